@@ -1,0 +1,103 @@
+"""One run of the MK system as a plain function: configuration in, results in memory out.
+
+:func:`run` keeps no state between calls and frees everything it opens (FMU
+instances, their extracted files, the ``sys.path`` entries pythonfmu adds), so
+a sweep or a Dask worker can call it many times in one process.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from contextlib import ExitStack
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .build import built_module, ensure_fmus
+from .config import INSTANCES, ConfigError, RunConfig
+from .fmu import FmuError, FmuInstance
+from .master import Connection, SimulationResult, simulate
+from .metrics import run_metrics
+
+__all__ = ["CONNECTIONS", "RunResult", "run"]
+
+#: True-state feedback: the plant's pose and velocities to the controller, torques back.
+CONNECTIONS = tuple(
+    [Connection(f"plant.{v}", f"controller.{v}") for v in ("x", "y", "theta", "eta1", "eta2")]
+    + [Connection(f"controller.{u}", f"plant.{u}") for u in ("u1", "u2")]
+)
+
+
+@dataclass
+class RunResult:
+    """A finished (or failed) run: its configuration, rows, metrics and the FMUs it used."""
+
+    config: RunConfig
+    simulation: SimulationResult
+    metrics: dict[str, Any]
+    fmus: dict[str, dict[str, str]]
+
+    @property
+    def ok(self) -> bool:
+        return self.simulation.status == "ok"
+
+
+def _initialize(inst: FmuInstance, values: Mapping[str, float | int], stop_time: float) -> None:
+    params = {v.name: v for v in inst.variables.values() if v.causality == "parameter"}
+    for name, value in values.items():
+        var = params.get(name)
+        if var is None:
+            raise ConfigError(
+                f"{inst.name}.{name} is not a parameter of {inst.model_name}; valid: {', '.join(params)}"
+            )
+        if var.type == "Integer" and float(value) != int(value):
+            raise ConfigError(f"{inst.name}.{name} = {value!r} is not allowed: it must be an integer")
+    try:
+        inst.initialize(values, 0.0, stop_time)
+    except FmuError as err:
+        text = str(err)
+        first = text.split(" ", 1)[0]
+        raise ConfigError(f"{inst.name}.{text}" if first in params else f"{inst.name}: {text}") from None
+
+
+def run(config: RunConfig, fmus: Mapping[str, Path] | None = None) -> RunResult:
+    """Co-simulate plant and controller as ``config`` says.
+
+    Parameters
+    ----------
+    config : RunConfig
+        Steps, stop time, parameters and exchange order.
+    fmus : mapping, optional
+        ``{"plant": path, "controller": path}``; default: this checkout's FMUs,
+        built first if missing or stale.
+
+    Raises
+    ------
+    ConfigError
+        A parameter that is unknown or that an FMU rejects; nothing has run.
+    """
+    paths = ensure_fmus() if fmus is None else dict(fmus)
+    stop = config.resolved_stop_time
+    with ExitStack() as stack:
+        instances = {}
+        for name in ("plant", "controller"):  # column order of the results
+            instances[name] = stack.enter_context(FmuInstance(paths[name], name))
+        for name, inst in instances.items():
+            _initialize(inst, config.parameters.get(name, {}), stop)
+        e, delta = instances["controller"].real_port(["e", "delta"]).get()
+        sim = simulate(
+            instances,
+            CONNECTIONS,
+            dt=config.dt,
+            n_steps=config.n_steps,
+            step_counts=config.step_counts,
+            order=INSTANCES,
+            exchange=config.exchange,
+        )
+        used = {
+            name: {"path": str(paths[name]), "guid": inst.guid, "model": inst.model_name,
+                   "module": built_module(paths[name]) or ""}
+            for name, inst in instances.items()
+        }
+    metrics = run_metrics(sim, config.trajectory, e, delta, config.dt)
+    return RunResult(config, sim, metrics, used)

@@ -1,0 +1,234 @@
+"""One FMI 2.0 co-simulation instance: the only module that touches fmpy's ``FMU2Slave``.
+
+Value references are looked up by name once; the per-step calls reuse
+preallocated ctypes arrays, so a step costs the FMU's own work plus a few
+microseconds of FMI plumbing.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import shutil
+import sys
+import tempfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+    fmi2Real,
+    fmi2ValueReference,
+)
+
+__all__ = ["FmuError", "FmuInstance", "RealPort", "Variable"]
+
+_STATUS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
+
+
+class FmuError(RuntimeError):
+    """An FMI call failed; the message is what the FMU logged (or the call and status)."""
+
+
+@dataclass(frozen=True)
+class Variable:
+    """What the master needs to know of one scalar variable."""
+
+    name: str
+    value_reference: int
+    type: str  # "Real", "Integer", "Boolean", "String"
+    causality: str
+    variability: str
+    unit: str | None
+    start: str | None
+    description: str | None
+
+
+class FmuInstance:
+    """An instantiated co-simulation FMU, freed (with its extracted files) by :meth:`close`.
+
+    Parameters
+    ----------
+    path : Path
+        The ``.fmu`` file.
+    instance_name : str
+        Name of the instance, used in messages.
+    """
+
+    def __init__(self, path: Path, instance_name: str) -> None:
+        self.name = instance_name
+        self.path = Path(path)
+        md = read_model_description(str(self.path))
+        self.guid: str = md.guid
+        self.model_name: str = md.modelName
+        self.variables: dict[str, Variable] = {}
+        for v in md.modelVariables:
+            unit = v.unit if v.unit is not None else (v.declaredType.unit if v.declaredType else None)
+            self.variables[v.name] = Variable(
+                v.name, v.valueReference, v.type, v.causality, v.variability, unit, v.start, v.description
+            )
+        self.messages: list[tuple[str, str]] = []
+        self._initialized = False
+        self._unzipdir = tempfile.mkdtemp(prefix=f"mk-{instance_name}-")
+        self._fmu: FMU2Slave | None = None
+        try:
+            extract(str(self.path), self._unzipdir)
+            self._resources = str(Path(self._unzipdir, "resources"))
+            self._callbacks = fmi2CallbackFunctions()
+            self._callbacks.logger = fmi2CallbackLoggerTYPE(self._log)
+            # The FMI 2.0 logger is variadic; fmpy's native proxy formats the message.
+            from fmpy.logging import addLoggerProxy
+
+            addLoggerProxy(ctypes.byref(self._callbacks))
+            fmu = FMU2Slave(
+                guid=md.guid,
+                unzipDirectory=self._unzipdir,
+                modelIdentifier=md.coSimulation.modelIdentifier,
+                instanceName=instance_name,
+            )
+            self._fmu = fmu
+            try:
+                fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
+            except Exception as err:  # fmpy raises a bare Exception here
+                raise FmuError(self.error_message(f"fmi2Instantiate of {self.path} failed: {err}")) from None
+        except BaseException:
+            self.close()
+            raise
+
+    # -- life cycle ---------------------------------------------------------------------------------
+
+    def _log(self, env: Any, instance: bytes, status: int, category: bytes, message: bytes) -> None:
+        self.messages.append((_STATUS[status], message.decode("utf-8", "replace")))
+
+    def error_message(self, default: str) -> str:
+        """The FMU's first error-level message (pythonfmu adds a fatal one after it), else ``default``."""
+        for status, text in self.messages:
+            if status in ("DISCARD", "ERROR", "FATAL"):
+                return text
+        return default
+
+    def _checked(self, what: str, call: Any, *args: Any) -> Any:
+        assert self._fmu is not None
+        try:
+            return call(*args)
+        except FMICallException as err:
+            raise FmuError(self.error_message(f"{what} failed: {err}")) from None
+
+    def initialize(self, parameters: Mapping[str, float | int], start_time: float, stop_time: float) -> None:
+        """Set ``parameters`` by name, then set up the experiment and initialise.
+
+        Raises
+        ------
+        KeyError
+            A name that is not a parameter of this FMU (message lists the valid ones).
+        FmuError
+            The FMU rejected the values (message is the FMU's own).
+        """
+        fmu = self._fmu
+        assert fmu is not None
+        reals: list[tuple[int, float]] = []
+        ints: list[tuple[int, int]] = []
+        for name, value in parameters.items():
+            var = self.variables.get(name)
+            if var is None or var.causality != "parameter":
+                raise KeyError(name)
+            if var.type == "Real":
+                reals.append((var.value_reference, float(value)))
+            elif var.type == "Integer":
+                ints.append((var.value_reference, int(value)))
+            else:
+                raise TypeError(f"{self.name}.{name} is of type {var.type}, which the master cannot set")
+        self._checked("fmi2SetupExperiment", fmu.setupExperiment, None, start_time, stop_time)
+        if reals:
+            self._checked("fmi2SetReal", fmu.setReal, [r for r, _ in reals], [v for _, v in reals])
+        if ints:
+            self._checked("fmi2SetInteger", fmu.setInteger, [r for r, _ in ints], [v for _, v in ints])
+        self._checked("fmi2EnterInitializationMode", fmu.enterInitializationMode)
+        self._checked("fmi2ExitInitializationMode", fmu.exitInitializationMode)
+        self._initialized = True
+
+    def close(self) -> None:
+        """Terminate, free the instance and unload the library; remove the extracted files."""
+        fmu, self._fmu = self._fmu, None
+        if fmu is not None:
+            try:
+                if self._initialized and fmu.component is not None:
+                    fmu.terminate()
+            except FMICallException:
+                pass  # already failed; freeing is all that is left to do
+            finally:
+                if fmu.component is not None:
+                    fmu.freeInstance()
+                else:
+                    fmu.freeLibrary()
+        # pythonfmu prepends the resources folder to sys.path at each instantiation.
+        while getattr(self, "_resources", None) in sys.path:
+            sys.path.remove(self._resources)
+        shutil.rmtree(self._unzipdir, ignore_errors=True)
+
+    def __enter__(self) -> FmuInstance:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+    # -- data exchange --------------------------------------------------------------------------------
+
+    def names(self, causality: str, type_: str = "Real") -> list[str]:
+        """Names of the variables of one causality and type, in value-reference order."""
+        return [v.name for v in self.variables.values() if v.causality == causality and v.type == type_]
+
+    def real_port(self, names: Sequence[str]) -> RealPort:
+        """A fast reader/writer of the Real variables ``names``."""
+        assert self._fmu is not None
+        refs = []
+        for name in names:
+            var = self.variables.get(name)
+            if var is None or var.type != "Real":
+                raise KeyError(name)
+            refs.append(var.value_reference)
+        return RealPort(self._fmu, refs)
+
+    def get_integers(self, names: Sequence[str]) -> list[int]:
+        """Current values of the Integer variables ``names``."""
+        assert self._fmu is not None
+        refs = [self.variables[n].value_reference for n in names]
+        return list(self._checked("fmi2GetInteger", self._fmu.getInteger, refs))
+
+    def do_step(self, t: float, h: float) -> None:
+        """Advance from communication point ``t`` by ``h`` [s]; :class:`FmuError` if the FMU refuses."""
+        assert self._fmu is not None
+        try:
+            self._fmu.fmi2DoStep(self._fmu.component, t, h, 1)
+        except FMICallException as err:
+            raise FmuError(self.error_message(f"fmi2DoStep at t = {t!r} s failed: {err}")) from None
+
+
+class RealPort:
+    """Preallocated ``fmi2GetReal``/``fmi2SetReal`` for a fixed list of value references."""
+
+    def __init__(self, fmu: FMU2Slave, refs: Sequence[int]) -> None:
+        self._fmu = fmu
+        self._n = len(refs)
+        self._refs = (fmi2ValueReference * self._n)(*refs)
+        self._values = (fmi2Real * self._n)()
+
+    def get(self) -> list[float]:
+        """Current values."""
+        if self._n:
+            self._fmu.fmi2GetReal(self._fmu.component, self._refs, self._n, self._values)
+        return self._values[:]
+
+    def set(self, values: Sequence[float]) -> None:
+        """Set ``values`` (in the order of the references)."""
+        if self._n:
+            self._values[:] = values
+            self._fmu.fmi2SetReal(self._fmu.component, self._refs, self._n, self._values)

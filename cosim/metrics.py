@@ -1,0 +1,59 @@
+"""Metrics of a run: tracking error of the true control point, saturation, effort."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from fmu_src import mk_model
+
+from .master import SimulationResult
+
+__all__ = ["reference", "tracking_error", "run_metrics"]
+
+
+def reference(times: np.ndarray, trajectory: str) -> np.ndarray:
+    """The reference ``zeta_d(t)`` [m] of (12)/(13) at ``times``, shape ``(n, 2)``."""
+    f = mk_model.trajectory(mk_model.TRAJECTORIES[trajectory])
+    return np.array([f(float(t))[0] for t in times]).reshape(-1, 2)
+
+
+def tracking_error(sim: SimulationResult, trajectory: str, e: float, delta: float) -> np.ndarray:
+    """``|zeta - zeta_d|`` [m] of the plant's true control point (5) at every row."""
+    x, y, theta = sim.column("plant.x"), sim.column("plant.y"), sim.column("plant.theta")
+    zeta = np.column_stack((x + e * np.cos(theta + delta), y + e * np.sin(theta + delta)))
+    return np.hypot(*(zeta - reference(sim.column("time"), trajectory)).T)
+
+
+def run_metrics(sim: SimulationResult, trajectory: str, e: float, delta: float, dt: float) -> dict[str, Any]:
+    """The metrics of ``metrics.json``.
+
+    ``error_*`` [m] are of the true control point against the reference over all
+    rows; ``saturation_fraction`` is the share of controller samples with a
+    clipped command; ``effort`` [N²·m²·s] is ``∫(u1² + u2²)dt`` of the torques
+    applied to the plant (exact for their zero-order hold).
+    """
+    err = tracking_error(sim, trajectory, e, delta)
+    u1, u2 = sim.column("plant.u1")[:-1], sim.column("plant.u2")[:-1]  # the last row starts no step
+    samples = sim.n_instance_steps.get("controller", 0)
+    saturated = sim.integers.get("controller.n_saturated")
+    finite = err[np.isfinite(err)]
+
+    def number(value: float) -> float | None:
+        return float(value) if math.isfinite(value) else None
+
+    return {
+        "status": sim.status,
+        "message": sim.message,
+        "final_time": float(sim.data[-1, 0]),
+        "rows": len(sim.data),
+        "error_rms": number(float(np.sqrt(np.mean(finite**2)))) if finite.size else None,
+        "error_max": number(float(np.max(finite))) if finite.size else None,
+        "error_final": number(float(err[-1])),
+        "saturation_fraction": (saturated / samples) if samples and saturated is not None else None,
+        "saturated_samples": saturated,
+        "controller_samples": samples,
+        "effort": number(float(np.sum(u1**2 + u2**2) * dt)),
+    }

@@ -1,0 +1,109 @@
+"""What both MK FMU classes share: variable declaration with units, and a complete model description.
+
+A default pythonfmu build writes no units, no output dependencies and no
+``InitialUnknowns``; ``fmpy validate`` rejects it, and tools such as OMSimulator
+then assume every output depends on every input (an algebraic loop between the
+plant and the controller).  :meth:`MKSlave.to_xml` adds all three.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+from xml.etree.ElementTree import Element, SubElement
+
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
+from pythonfmu.enums import Fmi2Status
+
+__all__ = ["UNITS", "MKSlave"]
+
+#: Every unit the FMUs use, with its SI base-unit exponents (FMI 2.0 ``BaseUnit``).
+UNITS: dict[str, dict[str, int]] = {
+    "m": {"m": 1},
+    "rad": {"rad": 1},
+    "s": {"s": 1},
+    "kg": {"kg": 1},
+    "m/s": {"m": 1, "s": -1},
+    "rad/s": {"rad": 1, "s": -1},
+    "N.m": {"kg": 1, "m": 2, "s": -2},
+    "kg.m2/s": {"kg": 1, "m": 2, "s": -1},
+    "1/s": {"s": -1},
+    "1/s2": {"s": -2},
+}
+
+_CAUSALITY = {
+    "parameter": (Fmi2Causality.parameter, Fmi2Variability.fixed),
+    "input": (Fmi2Causality.input, Fmi2Variability.continuous),
+    "output": (Fmi2Causality.output, Fmi2Variability.continuous),
+    "discrete_output": (Fmi2Causality.output, Fmi2Variability.discrete),
+}
+
+
+class MKSlave(Fmi2Slave):
+    """Base of the MK FMUs: declares variables with units and completes the XML."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self._units: dict[str, str] = {}
+
+    def declare(self, name: str, value: float, kind: str, unit: str | None, description: str) -> None:
+        """Set attribute ``name`` to ``value`` and register it as a Real of ``kind`` (see ``_CAUSALITY``)."""
+        causality, variability = _CAUSALITY[kind]
+        setattr(self, name, float(value))
+        self.register_variable(
+            Real(name, causality=causality, variability=variability, description=description)
+        )
+        if unit is not None:
+            self._units[name] = unit
+
+    def declare_integer(self, name: str, value: int, kind: str, description: str) -> None:
+        """Set attribute ``name`` to ``value`` and register it as an Integer of ``kind``."""
+        causality, variability = _CAUSALITY[kind]
+        if variability is Fmi2Variability.continuous:
+            variability = Fmi2Variability.discrete
+        setattr(self, name, int(value))
+        self.register_variable(
+            Integer(name, causality=causality, variability=variability, description=description)
+        )
+
+    def fail(self, message: str) -> None:
+        """Log ``message`` with error status and raise it: the host sees both."""
+        self.log(message, Fmi2Status.error)
+        raise ValueError(message)
+
+    def log_error(self, message: str) -> None:
+        """Log ``message`` with error status (the step then returns ``False``: fmi2Discard)."""
+        self.log(message, Fmi2Status.error)
+
+    def to_xml(self, model_options: dict[str, str] | None = None) -> Element:
+        """The pythonfmu model description plus units, output dependencies and InitialUnknowns."""
+        root = super().to_xml(model_options or {})
+        used = sorted(set(self._units.values()))
+        unit_defs = Element("UnitDefinitions")
+        for unit in used:
+            SubElement(SubElement(unit_defs, "Unit", name=unit), "BaseUnit", **{
+                k: str(v) for k, v in UNITS[unit].items()
+            })
+        position = list(root).index(root.find("CoSimulation")) + 1  # schema order
+        root.insert(position, unit_defs)
+
+        outputs: list[int] = []
+        for index, node in enumerate(root.find("ModelVariables"), start=1):
+            name = node.get("name")
+            if name in self._units:
+                node[0].set("unit", self._units[name])
+            if node.get("causality") == "output":
+                outputs.append(index)
+
+        structure = root.find("ModelStructure")
+        for child in list(structure):
+            structure.remove(child)
+        # Outputs change only in doStep: in co-simulation no output depends directly on an input.
+        outs = SubElement(structure, "Outputs")
+        for index in outputs:
+            SubElement(outs, "Unknown", index=str(index), dependencies="")
+        # Outputs are calculated in exitInitializationMode from the parameters (no
+        # ``dependencies`` attribute: may depend on every known, the conservative statement).
+        init = SubElement(structure, "InitialUnknowns")
+        for index in outputs:
+            SubElement(init, "Unknown", index=str(index))
+        return root

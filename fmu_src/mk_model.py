@@ -1,0 +1,305 @@
+"""The simplified MK robot model and its feedback-linearising controller.
+
+Plain functions on floats, standard library only, so that an FMU needs nothing
+but a Python 3 interpreter.  Equation numbers refer to Muszyński & Wronka,
+"MK mobile robot with simplified controller" (IFAC 2003); the mass matrix is the
+symmetric ``[[a, b], [b, a]]`` (see ``PAPER-NOTES.md``).
+
+State (2): ``(x, y, phi1, phi2, eta1, eta2)`` in m, m, rad, rad, m/s, m/s.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
+
+__all__ = [
+    "PAPER_CONTROLLER",
+    "PAPER_ROBOT",
+    "TRAJECTORIES",
+    "TRAJECTORY_STOP_TIMES",
+    "ControlLaw",
+    "Coefficients",
+    "Controller",
+    "Robot",
+    "check_controller",
+    "check_robot",
+    "circle",
+    "coefficients",
+    "control",
+    "control_point",
+    "decoupling_matrix",
+    "derivatives",
+    "initial_state",
+    "lissajous",
+    "mass_matrix",
+    "rk4_step",
+    "theta_of",
+    "trajectory",
+]
+
+State = tuple[float, float, float, float, float, float]
+Pair = tuple[float, float]
+
+
+class Robot(NamedTuple):
+    """Geometric and dynamic parameters of the simplified model (4).
+
+    Lengths in m, masses in kg, ``k1`` in kg·m²/s, ``alpha`` in rad.
+    """
+
+    R: float = 0.254
+    d: float = 0.225
+    l: float = 0.12  # noqa: E741 - the paper's name
+    lc: float = 0.165
+    rc: float = 0.035
+    mc: float = 7.0
+    mo: float = 0.5
+    mk: float = 2.0
+    k1: float = 0.05
+    alpha: float = 0.0
+
+
+class Controller(NamedTuple):
+    """Control point (5) and gains (10): ``e`` in m, ``delta`` in rad, ``K0`` in 1/s², ``K1`` in 1/s."""
+
+    e: float = 0.1
+    delta: float = 0.0
+    K0_1: float = 10.0
+    K0_2: float = 10.0
+    K1_1: float = 5.0
+    K1_2: float = 5.0
+
+
+PAPER_ROBOT = Robot()
+PAPER_CONTROLLER = Controller()
+
+#: Trajectory codes as the controller FMU's integer parameter ``trajectory`` takes them.
+TRAJECTORIES = {"circle": 1, "lissajous": 2}
+#: The paper's simulated duration of each trajectory [s].
+TRAJECTORY_STOP_TIMES = {"circle": 32.0, "lissajous": 256.0}
+
+_POSITIVE = ("R", "d", "l", "lc", "rc", "mc", "mo", "mk")
+
+
+def check_robot(p: Robot) -> None:
+    """Raise ``ValueError`` naming the first parameter of ``p`` out of its range."""
+    for name, value in zip(p._fields, p):
+        if not math.isfinite(value):
+            raise ValueError(f"{name} = {value!r} is not allowed: it must be a finite number")
+    for name in _POSITIVE:
+        value = getattr(p, name)
+        if value <= 0.0:
+            raise ValueError(f"{name} = {value!r} is not allowed: masses, lengths and radii must be > 0")
+    if p.k1 < 0.0:
+        raise ValueError(f"k1 = {p.k1!r} is not allowed: the friction coefficient must be >= 0")
+
+
+def check_controller(c: Controller) -> None:
+    """Raise ``ValueError`` if the control point makes H singular or a gain is not positive."""
+    for name, value in zip(c._fields, c):
+        if not math.isfinite(value):
+            raise ValueError(f"{name} = {value!r} is not allowed: it must be a finite number")
+    if c.e == 0.0:
+        raise ValueError(
+            "e = 0.0 is not allowed: the decoupling matrix H is singular (det H = 2(e/d)cos(delta)); "
+            "choose e != 0"
+        )
+    if abs(math.cos(c.delta)) < 1e-9:
+        raise ValueError(
+            f"delta = {c.delta!r} is not allowed: the decoupling matrix H is singular for "
+            "delta = pi/2 + k*pi (det H = 2(e/d)cos(delta)); choose |cos(delta)| >= 1e-9"
+        )
+    for name in ("K0_1", "K0_2", "K1_1", "K1_2"):
+        value = getattr(c, name)
+        if value <= 0.0:
+            raise ValueError(f"{name} = {value!r} is not allowed: the gains must be > 0")
+
+
+def mass_matrix(p: Robot) -> Pair:
+    """Entries ``(a, b)`` of the mass matrix ``M = [[a, b], [b, a]]`` of (4) [kg·m²]."""
+    body = p.mc * (p.rc**2 / 2.0 + p.lc**2 / 3.0 + p.l**2 * math.sin(p.alpha) ** 2)
+    a = (p.mc + 4.0 / 3.0 * p.mo + 8.0 * p.mk) * p.d**2 + p.mk * p.R**2 + body
+    b = (p.mc + 2.0 / 3.0 * p.mo) * p.d**2 - p.mk * p.R**2 - body
+    return a, b
+
+
+class Coefficients(NamedTuple):
+    """Constants of (3)-(4) computed once from :class:`Robot`."""
+
+    a: float  # M11 = M22 [kg·m²]
+    b: float  # M12 = M21 [kg·m²]
+    det: float  # det M = a² - b²
+    c_n: float  # 2·mc·l·sin(alpha), the Coriolis coefficient in N [kg·m]
+    f_n: float  # 4·d²·k1/R², the friction term of N is f_n·eta [kg·m²/s]
+    g_b: float  # 2·d²/R, the gain in B = g_b·I [m]
+    R: float
+    d: float
+
+
+def coefficients(p: Robot) -> Coefficients:
+    """Precompute the constants of the model (4) for parameters ``p``."""
+    a, b = mass_matrix(p)
+    return Coefficients(
+        a=a,
+        b=b,
+        det=a * a - b * b,
+        c_n=2.0 * p.mc * p.l * math.sin(p.alpha),
+        f_n=4.0 * p.d**2 * p.k1 / p.R**2,
+        g_b=2.0 * p.d**2 / p.R,
+        R=p.R,
+        d=p.d,
+    )
+
+
+def theta_of(phi1: float, phi2: float, R: float, d: float) -> float:
+    """Heading ``theta = R/(2d)·(phi2 - phi1)`` of (3) [rad]."""
+    return R / (2.0 * d) * (phi2 - phi1)
+
+
+def initial_state(x0: float, y0: float, theta0: float, R: float, d: float) -> State:
+    """State at rest with pose ``(x0, y0, theta0)``; the wheel angles split ``theta0`` evenly."""
+    half = theta0 * d / R
+    return (x0, y0, -half, half, 0.0, 0.0)
+
+
+def derivatives(s: Sequence[float], u1: float, u2: float, c: Coefficients) -> State:
+    """Right-hand side of the kinematics (3) and dynamics (4) for torques ``u1, u2`` [N·m]."""
+    x, y, phi1, phi2, eta1, eta2 = s
+    theta = c.R / (2.0 * c.d) * (phi2 - phi1)
+    v = eta1 + eta2
+    deta = eta2 - eta1
+    r1 = c.g_b * u1 - (-c.c_n * eta2 * deta + c.f_n * eta1)
+    r2 = c.g_b * u2 - (c.c_n * eta1 * deta + c.f_n * eta2)
+    return (
+        v * math.cos(theta),
+        v * math.sin(theta),
+        2.0 / c.R * eta1,
+        2.0 / c.R * eta2,
+        (c.a * r1 - c.b * r2) / c.det,
+        (c.a * r2 - c.b * r1) / c.det,
+    )
+
+
+def rk4_step(
+    f: Callable[[Sequence[float], float, float, Coefficients], State],
+    s: Sequence[float],
+    u1: float,
+    u2: float,
+    c: Coefficients,
+    h: float,
+) -> State:
+    """One classical Runge-Kutta step of length ``h`` [s] with the torques held."""
+    k1 = f(s, u1, u2, c)
+    s2 = [si + 0.5 * h * ki for si, ki in zip(s, k1)]
+    k2 = f(s2, u1, u2, c)
+    s3 = [si + 0.5 * h * ki for si, ki in zip(s, k2)]
+    k3 = f(s3, u1, u2, c)
+    s4 = [si + h * ki for si, ki in zip(s, k3)]
+    k4 = f(s4, u1, u2, c)
+    h6 = h / 6.0
+    return tuple(  # type: ignore[return-value]
+        si + h6 * (a + 2.0 * b + 2.0 * cc + dd) for si, a, b, cc, dd in zip(s, k1, k2, k3, k4)
+    )
+
+
+def control_point(x: float, y: float, theta: float, e: float, delta: float) -> Pair:
+    """The linearising output zeta of (5) [m]."""
+    return x + e * math.cos(theta + delta), y + e * math.sin(theta + delta)
+
+
+def decoupling_matrix(theta: float, e: float, delta: float, d: float) -> tuple[Pair, Pair]:
+    """The matrix H of (7), rows ``((H11, H12), (H21, H22))``."""
+    s = e / d * math.sin(theta + delta)
+    co = e / d * math.cos(theta + delta)
+    ct, st = math.cos(theta), math.sin(theta)
+    return (ct + s, ct - s), (st - co, st + co)
+
+
+def circle(t: float) -> tuple[Pair, Pair, Pair]:
+    """Circle (12): ``(zeta_d, xi_d, dxi_d)`` at time ``t`` [s]; held at (1, 0) from 24 s."""
+    if t >= 24.0:
+        return (1.0, 0.0), (0.0, 0.0), (0.0, 0.0)
+    w = math.pi / 4.0
+    c, s = math.cos(w * t), math.sin(w * t)
+    return (c, s), (-w * s, w * c), (-w * w * c, -w * w * s)
+
+
+def lissajous(t: float) -> tuple[Pair, Pair, Pair]:
+    """Lissajous figure (13): ``(zeta_d, xi_d, dxi_d)`` at ``t`` [s]; held at (0.1, 0) from 192 s."""
+    if t >= 192.0:
+        return (0.1, 0.0), (0.0, 0.0), (0.0, 0.0)
+    w1, w2 = math.pi / 32.0, math.pi / 16.0
+    c1, s1 = math.cos(w1 * t), math.sin(w1 * t)
+    c2, s2 = math.cos(w2 * t), math.sin(w2 * t)
+    return (c1 - 0.9, s2), (-w1 * s1, w2 * c2), (-w1 * w1 * c1, -w2 * w2 * s2)
+
+
+_BY_CODE = {TRAJECTORIES["circle"]: circle, TRAJECTORIES["lissajous"]: lissajous}
+
+
+def trajectory(code: int) -> Callable[[float], tuple[Pair, Pair, Pair]]:
+    """The reference function for a code of :data:`TRAJECTORIES`."""
+    try:
+        return _BY_CODE[code]
+    except KeyError:
+        allowed = ", ".join(f"{v} ({k})" for k, v in TRAJECTORIES.items())
+        raise ValueError(f"trajectory = {code!r} is not allowed: choose one of {allowed}") from None
+
+
+class ControlLaw(NamedTuple):
+    """Everything the linearising control (8)-(10) needs, computed once."""
+
+    m: Coefficients  # the controller's own copy of the model
+    e: float
+    delta: float
+    K0_1: float
+    K0_2: float
+    K1_1: float
+    K1_2: float
+
+
+def control(
+    law: ControlLaw,
+    x: float,
+    y: float,
+    theta: float,
+    eta1: float,
+    eta2: float,
+    ref: tuple[Pair, Pair, Pair],
+) -> tuple[Pair, Pair]:
+    """The linearising torques (8) with the regulator (10), unsaturated.
+
+    Returns ``((u1, u2), (zeta1, zeta2))``: torques in N·m and the control point
+    (5) in m.  Uses ``u = (H M⁻¹ B)⁻¹ (w - F) = B⁻¹ (M H⁻¹ (w - F0) + N)``, where
+    ``F0`` is the part of ``F`` that does not pass through ``M⁻¹``.
+    """
+    m = law.m
+    (zd1, zd2), (xid1, xid2), (dxid1, dxid2) = ref
+    e, dl = law.e, law.delta
+    dtheta = (eta2 - eta1) / m.d
+    v = eta1 + eta2
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(theta + dl), math.sin(theta + dl)
+    zeta1, zeta2 = x + e * cp, y + e * sp
+    xi1 = v * ct - e * dtheta * sp
+    xi2 = v * st + e * dtheta * cp
+    w1 = dxid1 - law.K1_1 * (xi1 - xid1) - law.K0_1 * (zeta1 - zd1)
+    w2 = dxid2 - law.K1_2 * (xi2 - xid2) - law.K0_2 * (zeta2 - zd2)
+    # w - F0, with F0 the velocity terms of (6)
+    g1 = w1 - (-v * dtheta * st - e * dtheta * dtheta * cp)
+    g2 = w2 - (v * dtheta * ct - e * dtheta * dtheta * sp)
+    # q = H⁻¹ (w - F0): the wheel accelerations deta that produce w
+    es, ec = e / m.d * sp, e / m.d * cp
+    h11, h12, h21, h22 = ct + es, ct - es, st - ec, st + ec
+    det_h = h11 * h22 - h12 * h21
+    q1 = (h22 * g1 - h12 * g2) / det_h
+    q2 = (h11 * g2 - h21 * g1) / det_h
+    # u = B⁻¹ (M q + N)
+    deta = eta2 - eta1
+    n1 = -m.c_n * eta2 * deta + m.f_n * eta1
+    n2 = m.c_n * eta1 * deta + m.f_n * eta2
+    u1 = (m.a * q1 + m.b * q2 + n1) / m.g_b
+    u2 = (m.b * q1 + m.a * q2 + n2) / m.g_b
+    return (u1, u2), (zeta1, zeta2)
