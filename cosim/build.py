@@ -171,16 +171,17 @@ def build_fmus(out_dir: Path, src: Path | None = None, *, force: bool = False) -
     return {key: out_dir / spec.filename for key, spec in FMUS.items()}
 
 
-def ensure_fmus(out_dir: Path | None = None) -> dict[str, Path]:
+def ensure_fmus(out_dir: Path | None = None, src: Path | None = None) -> dict[str, Path]:
     """Paths of up-to-date FMUs in ``out_dir``, building them in a subprocess if missing or stale.
 
     The build runs in a separate interpreter because pythonfmu's builder imports
     the model modules and edits ``sys.path`` of the process it runs in.
     """
     out_dir = default_fmu_dir() if out_dir is None else Path(out_dir)
-    if _stale(out_dir, source_digest()):
+    if _stale(out_dir, source_digest(src)):
+        extra = [] if src is None else ["--src", str(src)]
         subprocess.run(
-            [sys.executable, "-m", "cosim.build", "--out", str(out_dir)],
+            [sys.executable, "-m", "cosim.build", "--out", str(out_dir), *extra],
             check=True,
             stdout=subprocess.DEVNULL,
         )
@@ -192,10 +193,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="build_fmu.py", description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: build/fmu/)")
     parser.add_argument("--force", action="store_true", help="rebuild even if up to date")
+    parser.add_argument("--src", type=Path, default=None, help="a copy of fmu_src to build from")
     args = parser.parse_args(argv)
     out_dir = default_fmu_dir() if args.out is None else args.out
-    before = set(_stale(out_dir, source_digest()))
-    paths = build_fmus(out_dir, force=args.force)
+    before = set(_stale(out_dir, source_digest(args.src)))
+    paths = build_fmus(out_dir, args.src, force=args.force)
     for key, path in paths.items():
         state = "built" if args.force or key in before else "up to date"
         print(f"{path}  ({state})")

@@ -8,6 +8,7 @@ microseconds of FMI plumbing.
 from __future__ import annotations
 
 import ctypes
+import itertools
 import shutil
 import sys
 import tempfile
@@ -30,6 +31,23 @@ from fmpy.fmi2 import (
 __all__ = ["FmuError", "FmuInstance", "RealPort", "Variable"]
 
 _STATUS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
+
+# fmpy's native logger proxy (needed to format the variadic FMI 2.0 logger) keeps ONE
+# process-wide Python callback.  A callback per instance would route every instance's
+# messages to the newest one, and crash once that one is freed.  So there is a single
+# callback for the process, and each live instance is told apart by the
+# componentEnvironment pointer it passes to fmi2Instantiate.
+_LIVE: dict[int, list[tuple[str, str]]] = {}
+_KEYS = itertools.count(1)
+
+
+def _dispatch(env: int | None, instance: bytes, status: int, category: bytes, message: bytes) -> None:
+    messages = _LIVE.get(env or 0)
+    if messages is not None:
+        messages.append((_STATUS[status], message.decode("utf-8", "replace")))
+
+
+_LOGGER = fmi2CallbackLoggerTYPE(_dispatch)
 
 
 class FmuError(RuntimeError):
@@ -80,8 +98,11 @@ class FmuInstance:
         try:
             extract(str(self.path), self._unzipdir)
             self._resources = str(Path(self._unzipdir, "resources"))
+            self._key = next(_KEYS)
+            _LIVE[self._key] = self.messages
             self._callbacks = fmi2CallbackFunctions()
-            self._callbacks.logger = fmi2CallbackLoggerTYPE(self._log)
+            self._callbacks.logger = _LOGGER
+            self._callbacks.componentEnvironment = self._key
             # The FMI 2.0 logger is variadic; fmpy's native proxy formats the message.
             from fmpy.logging import addLoggerProxy
 
@@ -102,9 +123,6 @@ class FmuInstance:
             raise
 
     # -- life cycle ---------------------------------------------------------------------------------
-
-    def _log(self, env: Any, instance: bytes, status: int, category: bytes, message: bytes) -> None:
-        self.messages.append((_STATUS[status], message.decode("utf-8", "replace")))
 
     def error_message(self, default: str) -> str:
         """The FMU's first error-level message (pythonfmu adds a fatal one after it), else ``default``."""
@@ -167,6 +185,7 @@ class FmuInstance:
                     fmu.freeInstance()
                 else:
                     fmu.freeLibrary()
+        _LIVE.pop(getattr(self, "_key", 0), None)
         # pythonfmu prepends the resources folder to sys.path at each instantiation.
         while getattr(self, "_resources", None) in sys.path:
             sys.path.remove(self._resources)

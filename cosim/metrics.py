@@ -11,7 +11,7 @@ from fmu_src import mk_model
 
 from .master import SimulationResult
 
-__all__ = ["reference", "tracking_error", "run_metrics"]
+__all__ = ["reference", "run_metrics", "tracking_error", "true_control_point"]
 
 
 def reference(times: np.ndarray, trajectory: str) -> np.ndarray:
@@ -20,10 +20,15 @@ def reference(times: np.ndarray, trajectory: str) -> np.ndarray:
     return np.array([f(float(t))[0] for t in times]).reshape(-1, 2)
 
 
+def true_control_point(sim: SimulationResult, e: float, delta: float) -> np.ndarray:
+    """The control point (5) [m] of the plant's true pose at every row, shape ``(n, 2)``."""
+    x, y, theta = sim.column("plant.x"), sim.column("plant.y"), sim.column("plant.theta")
+    return np.column_stack((x + e * np.cos(theta + delta), y + e * np.sin(theta + delta)))
+
+
 def tracking_error(sim: SimulationResult, trajectory: str, e: float, delta: float) -> np.ndarray:
     """``|zeta - zeta_d|`` [m] of the plant's true control point (5) at every row."""
-    x, y, theta = sim.column("plant.x"), sim.column("plant.y"), sim.column("plant.theta")
-    zeta = np.column_stack((x + e * np.cos(theta + delta), y + e * np.sin(theta + delta)))
+    zeta = true_control_point(sim, e, delta)
     return np.hypot(*(zeta - reference(sim.column("time"), trajectory)).T)
 
 
@@ -35,6 +40,11 @@ def run_metrics(sim: SimulationResult, trajectory: str, e: float, delta: float, 
     clipped command; ``effort`` [N²·m²·s] is ``∫(u1² + u2²)dt`` of the torques
     applied to the plant (exact for their zero-order hold).
     """
+    with np.errstate(over="ignore", invalid="ignore"):  # a failed run may hold huge values
+        return _metrics(sim, trajectory, e, delta, dt)
+
+
+def _metrics(sim: SimulationResult, trajectory: str, e: float, delta: float, dt: float) -> dict[str, Any]:
     err = tracking_error(sim, trajectory, e, delta)
     u1, u2 = sim.column("plant.u1")[:-1], sim.column("plant.u2")[:-1]  # the last row starts no step
     samples = sim.n_instance_steps.get("controller", 0)
@@ -56,4 +66,5 @@ def run_metrics(sim: SimulationResult, trajectory: str, e: float, delta: float, 
         "saturated_samples": saturated,
         "controller_samples": samples,
         "effort": number(float(np.sum(u1**2 + u2**2) * dt)),
+        "control_point": {"e": e, "delta": delta},
     }
