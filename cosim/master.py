@@ -9,9 +9,14 @@ Data exchange at a communication point ``t_k``:
   given order; each reads the newest outputs of its sources just before it
   steps.  With the controller first, its torque computed from samples at
   ``t_k`` acts on the plant over ``[t_k, t_k + Ts)``: no hidden delay.
+  An output is visible to every instance from the moment its step is done:
+  right for a sampled controller's held torque; a plant that steps slower than
+  its consumers would show them the state at the end of its current step, so
+  give such a plant Jacobi exchange or the consumers' step.
 * **Jacobi**: every due instance reads the outputs as they were at ``t_k``,
-  then all step.  The plant then receives the torque computed at ``t_k - Ts``:
-  one controller sample of delay.
+  then all step; the outputs of a step ``[t_k, t_k + h)`` become visible at
+  ``t_k + h``.  The plant then receives the torque computed one controller
+  sample earlier: one sample of delay.
 
 Recording, one row per base step from ``t0`` to the stop time: an *output*
 column holds the output as the master sees it at ``t_k`` (after the
@@ -123,6 +128,7 @@ def simulate(
     rows: list[list[float]] = []
     steps_done = dict.fromkeys(names, 0)
     status, message = "ok", None
+    pending: dict[str, list[float]] = {}  # Jacobi: outputs of steps not yet ended
 
     def row(t: float, seen: Mapping[str, list[float]]) -> list[float]:
         r = [t]
@@ -136,6 +142,9 @@ def simulate(
         for k in range(n_steps):
             t = t0 + k * dt
             due = [(n, h) for n, every, h in schedule if k % every == 0]
+            for n, _ in due:  # Jacobi: the outputs of steps that end at t_k become visible
+                if n in pending:
+                    outputs[n] = pending.pop(n)
             seen = dict(outputs)  # outputs at t_k, before anyone steps
             if gauss_seidel:
                 for n, h in due:
@@ -156,9 +165,10 @@ def simulate(
                     instances[n].do_step(t, h)
                     steps_done[n] += 1
                 for n, _ in due:
-                    outputs[n] = out_port[n].get()
+                    pending[n] = out_port[n].get()
             rows.append(row(t, seen))
         k = n_steps
+        outputs.update(pending)
     except FmuError as err:
         status, message = "failed", f"{n}: {err}"
         rows.append(row(t0 + k * dt, seen))

@@ -90,9 +90,12 @@ class MKRobotController(MKSlave):
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         ref = self._reference(current_time)
-        (u1, u2), (self.zeta1, self.zeta2) = mk_model.control(
-            self._law, self.x, self.y, self.theta, self.eta1, self.eta2, ref
-        )
+        try:
+            (u1, u2), (self.zeta1, self.zeta2) = mk_model.control(
+                self._law, self.x, self.y, self.theta, self.eta1, self.eta2, ref
+            )
+        except (ValueError, OverflowError, ZeroDivisionError):  # e.g. cos(inf): "math domain error"
+            u1 = u2 = math.nan
         if not (math.isfinite(u1) and math.isfinite(u2)):
             self.log_error(f"control law gave non-finite torques ({u1!r}, {u2!r}) at t = {current_time!r} s")
             return False

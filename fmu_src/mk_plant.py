@@ -106,8 +106,11 @@ class MKRobotPlant(MKSlave):
         u2 = min(max(self.u2, -lim), lim)
         s = self._state
         coef = self._coef
-        for _ in range(n):
-            s = mk_model.rk4_step(mk_model.derivatives, s, u1, u2, coef, h)
+        try:
+            for _ in range(n):
+                s = mk_model.rk4_step(mk_model.derivatives, s, u1, u2, coef, h)
+        except (ValueError, OverflowError, ZeroDivisionError):  # e.g. cos(inf): "math domain error"
+            s = (math.nan,) * len(s)
         if not all(math.isfinite(v) for v in s):
             self.log_error(
                 f"state became non-finite in the step from t = {current_time!r} s "

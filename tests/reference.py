@@ -32,31 +32,36 @@ def monolithic(
     u_max: float = 1.5,
     h_max: float = 0.01,
     trajectory: str = "circle",
+    controller_robot: mk.Robot | None = None,
 ) -> dict[str, np.ndarray]:
     """Rows ``t_k = k·dt`` of pose and applied torque.
 
     The controller samples at every ``n_controller``-th base step and holds its
     torque.  The plant steps at every ``n_plant``-th base step with the torque
-    held after the controller's sample at that instant, or, with ``delay``, the
-    torque held before it (what a Jacobi exchange gives).
+    the controller holds, which is, without ``delay``, the one computed at its
+    latest sample, and with ``delay`` the one computed a sample earlier (what a
+    Jacobi exchange gives).
     """
     coef = mk.coefficients(robot)
-    law = mk.ControlLaw(coef, *gains)
+    law = mk.ControlLaw(mk.coefficients(controller_robot or robot), *gains)
     ref = mk.trajectory(mk.TRAJECTORIES[trajectory])
     s = mk.initial_state(0.0, 0.0, 0.0, robot.R, robot.d)
-    held = (0.0, 0.0)  # the controller's output, start value 0
+    held = visible = (0.0, 0.0)  # the controller's output, start value 0
     h_plant = n_plant * dt
     n_sub = max(1, math.ceil(h_plant / h_max - 1e-9))
     rows = []
     for k in range(n_steps + 1):
         t = k * dt
         theta = mk.theta_of(s[2], s[3], robot.R, robot.d)
-        before = held
         if k < n_steps and k % n_controller == 0:
+            if delay:
+                visible = held  # the torque of the previous sample, published at this one
             (u1, u2), _ = mk.control(law, s[0], s[1], theta, s[4], s[5], ref(t))
             held = (_clip(u1, u_max), _clip(u2, u_max))
+            if not delay:
+                visible = held
         if k < n_steps and k % n_plant == 0:
-            applied = before if delay else held
+            applied = visible
         rows.append((t, s[0], s[1], theta, *applied))
         if k < n_steps and k % n_plant == 0:
             u1, u2 = _clip(applied[0], u_max), _clip(applied[1], u_max)

@@ -129,3 +129,10 @@ def test_model_description_has_units_and_structure(cls: type) -> None:
     assert all(u.get("dependencies") == "" for u in listed)
     assert [int(u.get("index")) for u in root.find("ModelStructure/InitialUnknowns")] == outputs
     assert [child.tag for child in root][:2] == ["CoSimulation", "UnitDefinitions"]
+
+
+def test_controller_reports_non_finite_input() -> None:
+    c = _controller()
+    c.theta = math.inf
+    assert c.do_step(0.0, 0.01) is False
+    assert "non-finite torques" in c.log_queue[-1].msg
