@@ -42,10 +42,11 @@ __all__ = [
 _LAYOUT_VERSION = "2"
 
 # The entry module pythonfmu imports.  pythonfmu 0.7.0's findClass (PySlaveInstance.cpp)
-# calls Py_DECREF on the borrowed result of PyModule_GetDict once per fmi2Instantiate, so
-# the entry module's globals are freed after a few instantiations in one process (seen:
-# "module has no attribute" on the second instantiation, then a segfault).  The subclass
-# hands that reference back at every instantiation; _KEEP holds a reserve for the first.
+# calls Py_DECREF on the borrowed result of PyModule_GetDict at every fmi2Instantiate.
+# Measured: an entry module with only an import line lost one reference to its globals
+# per instantiation, and failed at the second one ("module has no attribute"), a
+# segfault following.  The entry module therefore defines the class itself, and each
+# instantiation hands one reference back (_KEEP, 8 bytes each), so the count can only grow.
 _ENTRY = '''"""Entry module of {spec.class_name} (written by cosim/build.py)."""
 
 from {package}.{spec.module} import {spec.class_name} as _Model
@@ -102,11 +103,11 @@ def _sources(src: Path) -> list[Path]:
 
 
 def source_digest(src: Path | None = None) -> str:
-    """A 16-hex-digit digest of the FMU sources, the pythonfmu version and this layout."""
+    """A 16-hex-digit digest of the FMU sources, the entry module, the pythonfmu version and the layout."""
     import pythonfmu
 
     src = source_dir() if src is None else Path(src)
-    h = hashlib.sha256(f"layout {_LAYOUT_VERSION}; pythonfmu {pythonfmu.__version__}\n".encode())
+    h = hashlib.sha256(f"layout {_LAYOUT_VERSION}; pythonfmu {pythonfmu.__version__}\n{_ENTRY}".encode())
     for path in _sources(src):
         h.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
     return h.hexdigest()[:16]
