@@ -170,6 +170,10 @@ class FmuInstance:
         self._checked("fmi2EnterInitializationMode", fmu.enterInitializationMode)
         self._checked("fmi2ExitInitializationMode", fmu.exitInitializationMode)
         self._initialized = True
+        # An FMU may also refuse its parameters by logging an error and returning fmi2OK
+        # (the MK FMUs do: a Python exception would be fatal in pythonfmu).
+        if any(status in ("ERROR", "FATAL") for status, _ in self.messages):
+            raise FmuError(self.error_message("initialisation logged an error"))
 
     def close(self) -> None:
         """Terminate, free the instance and unload the library; remove the extracted files."""

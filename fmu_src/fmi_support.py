@@ -44,6 +44,7 @@ class MKSlave(Fmi2Slave):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self._units: dict[str, str] = {}
+        self.rejection: str | None = None  # why the parameters were refused, if they were
 
     def declare(self, name: str, value: float, kind: str, unit: str | None, description: str) -> None:
         """Set attribute ``name`` to ``value`` and register it as a Real of ``kind`` (see ``_CAUSALITY``)."""
@@ -65,10 +66,21 @@ class MKSlave(Fmi2Slave):
             Integer(name, causality=causality, variability=variability, description=description)
         )
 
-    def fail(self, message: str) -> None:
-        """Log ``message`` with error status and raise it: the host sees both."""
+    def reject(self, message: str) -> None:
+        """Refuse the parameters: log ``message`` with error status; every later step is refused.
+
+        Not an exception: pythonfmu turns any Python exception into fmi2Fatal and
+        then frees its objects twice (seen: a later instantiation in the same
+        process crashed), so the error travels as a logged message plus a
+        refused step (fmi2Discard).
+        """
         self.log(message, Fmi2Status.error)
-        raise ValueError(message)
+        self.rejection = message
+
+    def refuse_step(self, current_time: float) -> bool:
+        """Log why a rejected instance cannot step; returns ``False`` for ``do_step``."""
+        self.log_error(f"cannot step at t = {current_time!r} s: {self.rejection}")
+        return False
 
     def log_error(self, message: str) -> None:
         """Log ``message`` with error status (the step then returns ``False``: fmi2Discard)."""

@@ -71,7 +71,8 @@ class MKRobotController(MKSlave):
         self.declare_integer("n_saturated", 0, "output", "number of samples with a command clipped")
         self._law = self._make_law()
 
-    def _make_law(self) -> mk_model.ControlLaw:
+    def _make_law(self) -> mk_model.ControlLaw | None:
+        """The control law of the current parameters, or ``None`` after rejecting them."""
         robot = mk_model.Robot(*(float(getattr(self, n)) for n in mk_model.Robot._fields))
         gains = mk_model.Controller(*(float(getattr(self, n)) for n in mk_model.Controller._fields))
         try:
@@ -79,16 +80,20 @@ class MKRobotController(MKSlave):
             mk_model.check_controller(gains)
             self._reference = mk_model.trajectory(int(self.trajectory))
         except ValueError as err:
-            self.fail(str(err))
+            self.reject(str(err))
+            return None
+        if not self.u_max > 0.0:
+            self.reject(f"u_max = {self.u_max!r} is not allowed: it must be > 0")
+            return None
         return mk_model.ControlLaw(mk_model.coefficients(robot), *gains)
 
     def exit_initialization_mode(self) -> None:
-        if not self.u_max > 0.0:
-            self.fail(f"u_max = {self.u_max!r} is not allowed: it must be > 0")
         self._law = self._make_law()
         self.n_saturated = 0
 
     def do_step(self, current_time: float, step_size: float) -> bool:
+        if self._law is None:
+            return self.refuse_step(current_time)
         ref = self._reference(current_time)
         try:
             (u1, u2), (self.zeta1, self.zeta2) = mk_model.control(

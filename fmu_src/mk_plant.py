@@ -81,24 +81,33 @@ class MKRobotPlant(MKSlave):
         self.dphi1 = 2.0 / self._coef.R * self.eta1
         self.dphi2 = 2.0 / self._coef.R * self.eta2
 
-    def exit_initialization_mode(self) -> None:
-        robot = self._robot()
+    def _check(self, robot: mk_model.Robot) -> str | None:
         try:
             mk_model.check_robot(robot)
         except ValueError as err:
-            self.fail(str(err))
+            return str(err)
         for name in ("u_max", "h_max"):
             value = getattr(self, name)
             if not value > 0.0:  # also rejects NaN
-                self.fail(f"{name} = {value!r} is not allowed: it must be > 0")
+                return f"{name} = {value!r} is not allowed: it must be > 0"
         for name in ("x0", "y0", "theta0"):
             if not math.isfinite(getattr(self, name)):
-                self.fail(f"{name} = {getattr(self, name)!r} is not allowed: it must be finite")
+                return f"{name} = {getattr(self, name)!r} is not allowed: it must be finite"
+        return None
+
+    def exit_initialization_mode(self) -> None:
+        robot = self._robot()
+        problem = self._check(robot)
+        if problem is not None:
+            self.reject(problem)
+            return
         self._coef = mk_model.coefficients(robot)
         self._state = mk_model.initial_state(self.x0, self.y0, self.theta0, robot.R, robot.d)
         self._publish()
 
     def do_step(self, current_time: float, step_size: float) -> bool:
+        if self.rejection is not None:
+            return self.refuse_step(current_time)
         n = max(1, math.ceil(step_size / self.h_max - 1e-9))
         h = step_size / n
         lim = self.u_max

@@ -146,3 +146,14 @@ def test_libcosim_runs_the_fmus_like_our_jacobi_master(fmus: dict[str, Path]) ->
     ours = np.column_stack([sim.column(f"plant.{v}") for v in ("x", "y", "theta")])[1:]
     # libcosim's time is integer ns turned into a double: the reference sees t to ~1e-16 s, not bit-equal
     np.testing.assert_allclose(theirs, ours, rtol=0, atol=1e-12)
+
+
+def test_rejected_parameters_leave_the_process_usable(fmus: dict[str, Path]) -> None:
+    # A Python exception inside a pythonfmu FMU is fatal and pythonfmu then frees its objects
+    # twice; when the FMUs raised on bad parameters, the third rejected run here crashed.
+    from cosim.config import ConfigError
+
+    for i in range(8):
+        with pytest.raises(ConfigError, match="is not allowed"):
+            run(RunConfig(stop_time=0.1, parameters={"plant" if i % 2 else "controller": {"mk": -1.0}}), fmus)
+    assert run(RunConfig(stop_time=0.5), fmus).ok

@@ -70,9 +70,11 @@ def test_plant_reports_non_finite_state() -> None:
 def test_plant_rejects_bad_parameters_with_a_logged_error(name: str, value: float) -> None:
     p = MKRobotPlant(instance_name="plant")
     setattr(p, name, value)
-    with pytest.raises(ValueError, match=f"{name} = "):
-        p.exit_initialization_mode()
+    p.exit_initialization_mode()  # no exception: pythonfmu would make it fatal (see MKSlave.reject)
+    assert p.rejection is not None and p.rejection.startswith(f"{name} = ")
     assert p.log_queue[-1].status.name == "error"
+    assert p.do_step(0.0, 0.01) is False
+    assert p.rejection in p.log_queue[-1].msg
 
 
 def test_controller_samples_at_step_start_and_holds() -> None:
@@ -113,8 +115,10 @@ def test_controller_uses_its_own_model() -> None:
 def test_controller_rejects_bad_parameters(name: str, value: float, words: str) -> None:
     c = MKRobotController(instance_name="controller")
     setattr(c, name, value)
-    with pytest.raises(ValueError, match=words):
-        c.exit_initialization_mode()
+    c.exit_initialization_mode()
+    assert c.rejection is not None and words in c.rejection
+    assert c.log_queue[-1].status.name == "error"
+    assert c.do_step(0.0, 0.01) is False
 
 
 @pytest.mark.parametrize("cls", [MKRobotPlant, MKRobotController])
