@@ -123,9 +123,7 @@ def built_module(fmu: Path) -> str | None:
 
 
 def _stale(out_dir: Path, digest: str) -> list[str]:
-    return [
-        key for key, spec in FMUS.items() if built_module(out_dir / spec.filename) != spec.stem(digest)
-    ]
+    return [key for key, spec in FMUS.items() if built_module(out_dir / spec.filename) != spec.stem(digest)]
 
 
 def build_fmus(out_dir: Path, src: Path | None = None, *, force: bool = False) -> dict[str, Path]:

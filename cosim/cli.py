@@ -29,8 +29,8 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def _parse_steps(items: Sequence[str]) -> dict[str, str]:
-    from .config import INSTANCES, ConfigError
+def _parse_steps(items: Sequence[str]) -> dict[str, float]:
+    from .config import INSTANCES, ConfigError, parse_number
 
     steps = {}
     for item in items:
@@ -38,14 +38,16 @@ def _parse_steps(items: Sequence[str]) -> dict[str, str]:
         if not sep:
             raise ConfigError(f"--step {item!r} is not of the form INSTANCE=SECONDS (e.g. controller=0.01)")
         if instance not in INSTANCES:
-            raise ConfigError(f"--step {item!r}: unknown instance {instance!r}; choose one of: {', '.join(INSTANCES)}")
-        steps[instance] = value
+            raise ConfigError(
+                f"--step {item!r}: unknown instance {instance!r}; choose one of: {', '.join(INSTANCES)}"
+            )
+        steps[instance] = parse_number(f"{instance} step", value)
     return steps
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     """``cosim run``: one co-simulation, written to ``--out``."""
-    from .config import ConfigError, RunConfig, parse_assignment, parse_value
+    from .config import ConfigError, RunConfig, parse_assignment, parse_number, parse_value
     from .results import OutputFolder, default_output_dir
 
     try:
@@ -58,8 +60,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             instance, name, value = parse_assignment(item)
             parameters.setdefault(instance, {})[name] = value
         config = RunConfig(
-            dt=args.dt,
-            stop_time=args.stop_time,
+            dt=parse_number("dt", args.dt),
+            stop_time=None if args.stop_time is None else parse_number("stop time", args.stop_time),
             steps=_parse_steps(args.step),
             parameters=parameters,
             exchange=args.exchange,
@@ -93,12 +95,19 @@ def _run_into(config: RunConfig, out: OutputFolder, *, plot: bool) -> int:
     target = out.commit()
     m = result.metrics
     stop = config.resolved_stop_time
-    print(f"cosim run: {config.trajectory}, dt = {config.dt:g} s, stop time = {stop:g} s, "
-          f"{config.exchange}: {m['status']}")
+    print(
+        f"cosim run: {config.trajectory}, dt = {config.dt:g} s, stop time = {stop:g} s, "
+        f"{config.exchange}: {m['status']}"
+    )
     if not result.ok:
         print(f"  failed at t = {m['final_time']:g} s: {m['message']}")
-    for key, unit in (("error_rms", "m"), ("error_max", "m"), ("error_final", "m"),
-                      ("saturation_fraction", ""), ("effort", "N^2.m^2.s")):
+    for key, unit in (
+        ("error_rms", "m"),
+        ("error_max", "m"),
+        ("error_final", "m"),
+        ("saturation_fraction", ""),
+        ("effort", "N^2.m^2.s"),
+    ):
         value = m[key]
         shown = "n/a" if value is None else f"{value:.6g} {unit}".rstrip()
         print(f"  {key:<20}{shown}")
@@ -112,15 +121,31 @@ def _build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     p = sub.add_parser("run", help="run plant and controller FMUs (the paper's simulation by default)")
     p.add_argument("--dt", default="0.01", help="base step [s] (default 0.01)")
-    p.add_argument("--step", action="append", default=[], metavar="INSTANCE=SECONDS",
-                   help="communication step of one instance, an integer multiple of --dt (repeatable)")
+    p.add_argument(
+        "--step",
+        action="append",
+        default=[],
+        metavar="INSTANCE=SECONDS",
+        help="communication step of one instance, an integer multiple of --dt (repeatable)",
+    )
     p.add_argument("--stop-time", default=None, help="end time [s] (default: 32 circle, 256 lissajous)")
-    p.add_argument("--set", action="append", default=[], metavar="INSTANCE.PARAM=VALUE",
-                   help="set an FMU parameter before initialisation, e.g. plant.mc=7.5 (repeatable)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="INSTANCE.PARAM=VALUE",
+        help="set an FMU parameter before initialisation, e.g. plant.mc=7.5 (repeatable)",
+    )
     p.add_argument("--trajectory", default=None, help="circle (12, default) or lissajous (13)")
-    p.add_argument("--exchange", choices=["gauss-seidel", "jacobi"], default="gauss-seidel",
-                   help="gauss-seidel: controller first, no delay (default); jacobi: one sample of delay")
-    p.add_argument("--out", type=Path, default=None, help="output folder, new or empty (default: results/run-*)")
+    p.add_argument(
+        "--exchange",
+        choices=["gauss-seidel", "jacobi"],
+        default="gauss-seidel",
+        help="gauss-seidel: controller first, no delay (default); jacobi: one sample of delay",
+    )
+    p.add_argument(
+        "--out", type=Path, default=None, help="output folder, new or empty (default: results/run-*)"
+    )
     p.add_argument("--no-plot", action="store_true", help="do not write run.png")
     p.set_defaults(func=cmd_run)
     return parser

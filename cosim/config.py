@@ -19,6 +19,7 @@ __all__ = [
     "ConfigError",
     "RunConfig",
     "parse_assignment",
+    "parse_number",
     "parse_value",
 ]
 
@@ -49,8 +50,18 @@ def _positive_finite(name: str, value: Any) -> float:
 def _multiple(name: str, value: float, dt: float) -> int:
     n = round(value / dt)
     if n < 1 or abs(n * dt - value) > _REL_TOL * max(value, dt):
-        raise ConfigError(f"{name} = {value!r} s is not allowed: it must be a positive integer multiple of dt = {dt!r} s")
+        raise ConfigError(
+            f"{name} = {value!r} s is not allowed: it must be a positive integer multiple of dt = {dt!r} s"
+        )
     return n
+
+
+def parse_number(name: str, text: str) -> float:
+    """The number in ``text`` (a CLI option called ``name``); its range is :class:`RunConfig`'s business."""
+    try:
+        return float(text)
+    except ValueError:
+        raise ConfigError(f"{name} = {text!r} is not a number; it must be a finite number > 0") from None
 
 
 def parse_value(instance: str, name: str, text: str) -> float | int:
@@ -61,7 +72,9 @@ def parse_value(instance: str, name: str, text: str) -> float | int:
         if text.strip().lstrip("+").isdigit() and int(text) in TRAJECTORIES.values():
             return int(text)
         allowed = ", ".join(TRAJECTORIES)
-        raise ConfigError(f"controller.trajectory = {text!r} is not a known trajectory; choose one of: {allowed}")
+        raise ConfigError(
+            f"controller.trajectory = {text!r} is not a known trajectory; choose one of: {allowed}"
+        )
     try:
         return float(text)
     except ValueError:
@@ -75,7 +88,9 @@ def parse_assignment(text: str) -> tuple[str, str, float | int]:
     if not sep or not dot or not name:
         raise ConfigError(f"--set {text!r} is not of the form INSTANCE.PARAM=VALUE (e.g. plant.mc=7.5)")
     if instance not in INSTANCES:
-        raise ConfigError(f"--set {text!r}: unknown instance {instance!r}; choose one of: {', '.join(INSTANCES)}")
+        raise ConfigError(
+            f"--set {text!r}: unknown instance {instance!r}; choose one of: {', '.join(INSTANCES)}"
+        )
     return instance, name, parse_value(instance, name, value.strip())
 
 
@@ -107,32 +122,42 @@ class RunConfig:
         dt = _positive_finite("dt", self.dt)
         object.__setattr__(self, "dt", dt)
         if self.exchange not in EXCHANGES:
-            raise ConfigError(f"exchange = {self.exchange!r} is not allowed; choose one of: {', '.join(EXCHANGES)}")
+            raise ConfigError(
+                f"exchange = {self.exchange!r} is not allowed; choose one of: {', '.join(EXCHANGES)}"
+            )
         steps: dict[str, float] = {}
         for instance, step in dict(self.steps).items():
             if instance not in INSTANCES:
-                raise ConfigError(f"step for unknown instance {instance!r}; choose one of: {', '.join(INSTANCES)}")
+                raise ConfigError(
+                    f"step for unknown instance {instance!r}; choose one of: {', '.join(INSTANCES)}"
+                )
             steps[instance] = _positive_finite(f"{instance} step", step)
             _multiple(f"{instance} step", steps[instance], dt)
         object.__setattr__(self, "steps", steps)
         parameters: dict[str, dict[str, float | int]] = {}
         for instance, values in dict(self.parameters).items():
             if instance not in INSTANCES:
-                raise ConfigError(f"parameters for unknown instance {instance!r}; choose one of: {', '.join(INSTANCES)}")
+                raise ConfigError(
+                    f"parameters for unknown instance {instance!r}; choose one of: {', '.join(INSTANCES)}"
+                )
             parameters[instance] = dict(values)
         object.__setattr__(self, "parameters", parameters)
         code = parameters.get("controller", {}).get("trajectory", TRAJECTORIES["circle"])
         if code not in TRAJECTORIES.values():
-            raise ConfigError(f"controller.trajectory = {code!r} is not a known trajectory code; choose one of: "
-                              + ", ".join(f"{v} ({k})" for k, v in TRAJECTORIES.items()))
+            raise ConfigError(
+                f"controller.trajectory = {code!r} is not a known trajectory code; choose one of: "
+                + ", ".join(f"{v} ({k})" for k, v in TRAJECTORIES.items())
+            )
         if self.stop_time is not None:
             object.__setattr__(self, "stop_time", _positive_finite("stop time", self.stop_time))
         stop = self.resolved_stop_time
         n_stop = _multiple("stop time", stop, dt)
         for instance, n in self.step_counts.items():
             if n_stop % n:
-                raise ConfigError(f"stop time = {stop!r} s is not allowed: it must be an integer multiple of "
-                                  f"the {instance} step {n * dt!r} s")
+                raise ConfigError(
+                    f"stop time = {stop!r} s is not allowed: it must be an integer multiple of "
+                    f"the {instance} step {n * dt!r} s"
+                )
 
     @property
     def trajectory(self) -> str:

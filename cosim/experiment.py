@@ -95,8 +95,12 @@ def run(config: RunConfig, fmus: Mapping[str, Path] | None = None) -> RunResult:
             exchange=config.exchange,
         )
         used = {
-            name: {"path": str(paths[name]), "guid": inst.guid, "model": inst.model_name,
-                   "module": built_module(paths[name]) or ""}
+            name: {
+                "path": str(paths[name]),
+                "guid": inst.guid,
+                "model": inst.model_name,
+                "module": built_module(paths[name]) or "",
+            }
             for name, inst in instances.items()
         }
     metrics = run_metrics(sim, config.trajectory, e, delta, config.dt)

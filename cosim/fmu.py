@@ -1,8 +1,11 @@
 """One FMI 2.0 co-simulation instance: the only module that touches fmpy's ``FMU2Slave``.
 
-Value references are looked up by name once; the per-step calls reuse
-preallocated ctypes arrays, so a step costs the FMU's own work plus a few
-microseconds of FMI plumbing.
+Value references are looked up by name once.  The per-step calls
+(``fmi2SetReal``, ``fmi2DoStep``, ``fmi2GetReal``) go straight to the ctypes
+functions fmpy loaded (``FMU2Slave._functions``, fmpy pinned at 0.3.32) with
+preallocated arrays, and check the status here: fmpy's per-call wrapper (a
+logging hook and the status check) costs about 3 µs a call, as much as the
+call itself.
 """
 
 from __future__ import annotations
@@ -12,7 +15,7 @@ import itertools
 import shutil
 import sys
 import tempfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -31,6 +34,7 @@ from fmpy.fmi2 import (
 __all__ = ["FmuError", "FmuInstance", "RealPort", "Variable"]
 
 _STATUS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
+_WARNING = 1  # fmi2Warning: statuses above it are failures
 
 # fmpy's native logger proxy (needed to format the variadic FMI 2.0 logger) keeps ONE
 # process-wide Python callback.  A callback per instance would route every instance's
@@ -226,32 +230,43 @@ class FmuInstance:
         refs = [self.variables[n].value_reference for n in names]
         return list(self._checked("fmi2GetInteger", self._fmu.getInteger, refs))
 
+    def stepper(self) -> Callable[[float, float], None]:
+        """A fast ``do_step(t, h)``: advance from ``t`` by ``h`` [s], :class:`FmuError` if refused."""
+        assert self._fmu is not None
+        raw, component = self._fmu._functions["fmi2DoStep"], self._fmu.component
+
+        def do_step(t: float, h: float) -> None:
+            status = raw(component, t, h, 1)
+            if status > _WARNING:
+                raise FmuError(self.error_message(f"fmi2DoStep at t = {t!r} s returned {_STATUS[status]}"))
+
+        return do_step
+
     def do_step(self, t: float, h: float) -> None:
         """Advance from communication point ``t`` by ``h`` [s]; :class:`FmuError` if the FMU refuses."""
-        assert self._fmu is not None
-        try:
-            self._fmu.fmi2DoStep(self._fmu.component, t, h, 1)
-        except FMICallException as err:
-            raise FmuError(self.error_message(f"fmi2DoStep at t = {t!r} s failed: {err}")) from None
+        self.stepper()(t, h)
 
 
 class RealPort:
     """Preallocated ``fmi2GetReal``/``fmi2SetReal`` for a fixed list of value references."""
 
     def __init__(self, fmu: FMU2Slave, refs: Sequence[int]) -> None:
-        self._fmu = fmu
+        self._component = fmu.component
+        self._get = fmu._functions["fmi2GetReal"]
+        self._set = fmu._functions["fmi2SetReal"]
         self._n = len(refs)
         self._refs = (fmi2ValueReference * self._n)(*refs)
         self._values = (fmi2Real * self._n)()
 
     def get(self) -> list[float]:
         """Current values."""
-        if self._n:
-            self._fmu.fmi2GetReal(self._fmu.component, self._refs, self._n, self._values)
+        if self._n and self._get(self._component, self._refs, self._n, self._values) > _WARNING:
+            raise FmuError("fmi2GetReal failed")
         return self._values[:]
 
     def set(self, values: Sequence[float]) -> None:
         """Set ``values`` (in the order of the references)."""
         if self._n:
             self._values[:] = values
-            self._fmu.fmi2SetReal(self._fmu.component, self._refs, self._n, self._values)
+            if self._set(self._component, self._refs, self._n, self._values) > _WARNING:
+                raise FmuError("fmi2SetReal failed")

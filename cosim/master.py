@@ -116,11 +116,15 @@ def simulate(
     for c in connections:
         src, src_var = _split(c.source)
         dst, dst_var = _split(c.target)
-        for inst, var, kind, table in ((src, src_var, "output", out_names), (dst, dst_var, "input", in_names)):
+        for inst, var, kind, table in (
+            (src, src_var, "output", out_names),
+            (dst, dst_var, "input", in_names),
+        ):
             if inst not in instances or var not in table[inst]:
                 raise KeyError(f"connection {c.source} -> {c.target}: {inst}.{var} is not a Real {kind}")
         feeds[dst].append((in_names[dst].index(dst_var), src, out_names[src].index(src_var)))
     schedule = [(n, step_counts[n], step_counts[n] * dt) for n in order]
+    step = {n: instances[n].stepper() for n in names}
     gauss_seidel = exchange == "gauss-seidel"
     columns = ["time"]
     for n in names:
@@ -152,7 +156,7 @@ def simulate(
                     for j, src, i in feeds[n]:
                         values[j] = outputs[src][i]
                     in_port[n].set(values)
-                    instances[n].do_step(t, h)
+                    step[n](t, h)
                     outputs[n] = out_port[n].get()
                     steps_done[n] += 1
             else:
@@ -162,7 +166,7 @@ def simulate(
                         values[j] = seen[src][i]
                     in_port[n].set(values)
                 for n, h in due:
-                    instances[n].do_step(t, h)
+                    step[n](t, h)
                     steps_done[n] += 1
                 for n, _ in due:
                     pending[n] = out_port[n].get()
@@ -178,8 +182,8 @@ def simulate(
     for n in names:
         int_names = instances[n].names("output", "Integer")
         try:
-            values = instances[n].get_integers(int_names) if int_names else []
+            ints = instances[n].get_integers(int_names) if int_names else []
         except FmuError:
             continue  # an instance that failed fatally can no longer be read
-        integers.update(zip((f"{n}.{v}" for v in int_names), values))
+        integers.update(zip((f"{n}.{v}" for v in int_names), ints, strict=True))
     return SimulationResult(columns, np.array(rows), status, message, integers, steps_done)

@@ -45,6 +45,7 @@ class MKSlave(Fmi2Slave):
         super().__init__(**kwargs)
         self._units: dict[str, str] = {}
         self.rejection: str | None = None  # why the parameters were refused, if they were
+        self._names: dict[tuple[int, ...], list[str]] = {}
 
     def declare(self, name: str, value: float, kind: str, unit: str | None, description: str) -> None:
         """Set attribute ``name`` to ``value`` and register it as a Real of ``kind`` (see ``_CAUSALITY``)."""
@@ -82,6 +83,30 @@ class MKSlave(Fmi2Slave):
         self.log_error(f"cannot step at t = {current_time!r} s: {self.rejection}")
         return False
 
+    # pythonfmu's get_real/set_real check every variable's type and call a lambda per value;
+    # the master calls them twice per instance and step, so the names are looked up once per list.
+    def get_real(self, vrs: list[int]) -> list[float]:
+        """Values of the Real variables ``vrs`` (``TypeError`` for any other type)."""
+        return [float(getattr(self, name)) for name in self._real_names(vrs)]
+
+    def set_real(self, vrs: list[int], values: list[float]) -> None:
+        """Set the Real variables ``vrs`` (``TypeError`` for any other type)."""
+        for name, value in zip(self._real_names(vrs), values, strict=False):
+            setattr(self, name, value)
+
+    def _real_names(self, vrs: list[int]) -> list[str]:
+        key = tuple(vrs)
+        names = self._names.get(key)
+        if names is None:
+            names = []
+            for vr in vrs:
+                var = self.vars[vr]
+                if not isinstance(var, Real):
+                    raise TypeError(f"Variable with valueReference={vr} is not of type Real!")
+                names.append(var.local_name)
+            self._names[key] = names
+        return names
+
     def log_error(self, message: str) -> None:
         """Log ``message`` with error status (the step then returns ``False``: fmi2Discard)."""
         self.log(message, Fmi2Status.error)
@@ -92,9 +117,11 @@ class MKSlave(Fmi2Slave):
         used = sorted(set(self._units.values()))
         unit_defs = Element("UnitDefinitions")
         for unit in used:
-            SubElement(SubElement(unit_defs, "Unit", name=unit), "BaseUnit", **{
-                k: str(v) for k, v in UNITS[unit].items()
-            })
+            SubElement(
+                SubElement(unit_defs, "Unit", name=unit),
+                "BaseUnit",
+                **{k: str(v) for k, v in UNITS[unit].items()},
+            )
         position = list(root).index(root.find("CoSimulation")) + 1  # schema order
         root.insert(position, unit_defs)
 

@@ -51,19 +51,23 @@ class MKRobotController(MKSlave):
     """Sampled controller: measured state in, held torques ``u1, u2`` [N·m] out."""
 
     author = "mk-cosim"
-    description = "Simplified static linearising controller of the MK robot (Muszynski & Wronka 2003, eqs. 8-10)"
+    description = (
+        "Simplified static linearising controller of the MK robot (Muszynski & Wronka 2003, eqs. 8-10)"
+    )
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=32.0, step_size=0.01)
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        for name, value in zip(mk_model.Robot._fields, mk_model.PAPER_ROBOT):
+        for name, value in zip(mk_model.Robot._fields, mk_model.PAPER_ROBOT, strict=False):
             unit, text = ROBOT_UNITS[name]
             self.declare(name, value, "parameter", unit, f"controller's model: {text}")
-        for (name, unit, text), value in zip(_GAINS, mk_model.PAPER_CONTROLLER):
+        for (name, unit, text), value in zip(_GAINS, mk_model.PAPER_CONTROLLER, strict=False):
             self.declare(name, value, "parameter", unit, text)
         self.declare("u_max", 1.5, "parameter", "N.m", "torque limit of the commands")
         codes = ", ".join(f"{v} = {k}" for k, v in mk_model.TRAJECTORIES.items())
-        self.declare_integer("trajectory", mk_model.TRAJECTORIES["circle"], "parameter", f"reference: {codes}")
+        self.declare_integer(
+            "trajectory", mk_model.TRAJECTORIES["circle"], "parameter", f"reference: {codes}"
+        )
         for name, unit, text in _INPUTS:
             self.declare(name, 0.0, "input", unit, text)
         for name, unit, text in _OUTPUTS:

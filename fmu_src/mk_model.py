@@ -19,8 +19,8 @@ __all__ = [
     "PAPER_ROBOT",
     "TRAJECTORIES",
     "TRAJECTORY_STOP_TIMES",
-    "ControlLaw",
     "Coefficients",
+    "ControlLaw",
     "Controller",
     "Robot",
     "check_controller",
@@ -85,7 +85,7 @@ _POSITIVE = ("R", "d", "l", "lc", "rc", "mc", "mo", "mk")
 
 def check_robot(p: Robot) -> None:
     """Raise ``ValueError`` naming the first parameter of ``p`` out of its range."""
-    for name, value in zip(p._fields, p):
+    for name, value in zip(p._fields, p, strict=False):
         if not math.isfinite(value):
             raise ValueError(f"{name} = {value!r} is not allowed: it must be a finite number")
     for name in _POSITIVE:
@@ -98,7 +98,7 @@ def check_robot(p: Robot) -> None:
 
 def check_controller(c: Controller) -> None:
     """Raise ``ValueError`` if the control point makes H singular or a gain is not positive."""
-    for name, value in zip(c._fields, c):
+    for name, value in zip(c._fields, c, strict=False):
         if not math.isfinite(value):
             raise ValueError(f"{name} = {value!r} is not allowed: it must be a finite number")
     if c.e == 0.0:
@@ -166,7 +166,7 @@ def initial_state(x0: float, y0: float, theta0: float, R: float, d: float) -> St
 
 def derivatives(s: Sequence[float], u1: float, u2: float, c: Coefficients) -> State:
     """Right-hand side of the kinematics (3) and dynamics (4) for torques ``u1, u2`` [N·m]."""
-    x, y, phi1, phi2, eta1, eta2 = s
+    _x, _y, phi1, phi2, eta1, eta2 = s
     theta = c.R / (2.0 * c.d) * (phi2 - phi1)
     v = eta1 + eta2
     deta = eta2 - eta1
@@ -192,15 +192,15 @@ def rk4_step(
 ) -> State:
     """One classical Runge-Kutta step of length ``h`` [s] with the torques held."""
     k1 = f(s, u1, u2, c)
-    s2 = [si + 0.5 * h * ki for si, ki in zip(s, k1)]
+    s2 = [si + 0.5 * h * ki for si, ki in zip(s, k1, strict=False)]
     k2 = f(s2, u1, u2, c)
-    s3 = [si + 0.5 * h * ki for si, ki in zip(s, k2)]
+    s3 = [si + 0.5 * h * ki for si, ki in zip(s, k2, strict=False)]
     k3 = f(s3, u1, u2, c)
-    s4 = [si + h * ki for si, ki in zip(s, k3)]
+    s4 = [si + h * ki for si, ki in zip(s, k3, strict=False)]
     k4 = f(s4, u1, u2, c)
     h6 = h / 6.0
     return tuple(  # type: ignore[return-value]
-        si + h6 * (a + 2.0 * b + 2.0 * cc + dd) for si, a, b, cc, dd in zip(s, k1, k2, k3, k4)
+        si + h6 * (a + 2.0 * b + 2.0 * cc + dd) for si, a, b, cc, dd in zip(s, k1, k2, k3, k4, strict=False)
     )
 
 

@@ -53,7 +53,7 @@ class MKRobotPlant(MKSlave):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        for name, value in zip(mk_model.Robot._fields, mk_model.PAPER_ROBOT):
+        for name, value in zip(mk_model.Robot._fields, mk_model.PAPER_ROBOT, strict=False):
             unit, text = ROBOT_UNITS[name]
             self.declare(name, value, "parameter", unit, text)
         self.declare("u_max", 1.5, "parameter", "N.m", "actuator torque limit, |u| <= u_max")
@@ -61,7 +61,10 @@ class MKRobotPlant(MKSlave):
         self.declare("y0", 0.0, "parameter", "m", "initial y")
         self.declare("theta0", 0.0, "parameter", "rad", "initial heading (wheels start at -+theta0 d/R)")
         self.declare(
-            "h_max", 0.01, "parameter", "s",
+            "h_max",
+            0.01,
+            "parameter",
+            "s",
             "longest internal RK4 step; a communication step is split into ceil(h/h_max) equal steps",
         )
         self.declare("u1", 0.0, "input", "N.m", "torque on wheel 1, relative to the body")

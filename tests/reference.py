@@ -87,7 +87,11 @@ def tight_reference(dt: float, n_steps: int, *, u_max: float = 1.5) -> dict[str,
         u1, u2 = _clip(u1, u_max), _clip(u2, u_max)
         sol = solve_ivp(
             lambda _t, y, u1=u1, u2=u2: mk.derivatives(y, u1, u2, coef),
-            (t, t + dt), s, method="DOP853", rtol=1e-12, atol=1e-13,
+            (t, t + dt),
+            s,
+            method="DOP853",
+            rtol=1e-12,
+            atol=1e-13,
         )
         s = sol.y[:, -1]
     a = np.array(rows)

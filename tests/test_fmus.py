@@ -29,7 +29,8 @@ def test_fmpy_validate_finds_no_problems(fmus: dict[str, Path], name: str) -> No
 @pytest.mark.parametrize("name", ["plant", "controller"])
 def test_model_description(fmus: dict[str, Path], name: str) -> None:
     md = read_model_description(str(fmus[name]))
-    assert md.defaultExperiment.stopTime == "32.0" and md.defaultExperiment.stepSize == "0.01"
+    assert md.defaultExperiment.stopTime == "32.0"
+    assert md.defaultExperiment.stepSize == "0.01"
     units = {u.name for u in md.unitDefinitions}
     assert units <= UNITS | {"1/s", "1/s2"}
     reals = [v for v in md.modelVariables if v.type == "Real"]
@@ -41,8 +42,19 @@ def test_model_description(fmus: dict[str, Path], name: str) -> None:
 def test_plant_parameters_are_the_papers(fmus: dict[str, Path]) -> None:
     md = read_model_description(str(fmus["plant"]))
     start = {v.name: float(v.start) for v in md.modelVariables if v.causality == "parameter"}
-    paper = {"R": 0.254, "d": 0.225, "l": 0.12, "lc": 0.165, "rc": 0.035, "mc": 7.0, "mo": 0.5, "mk": 2.0,
-             "k1": 0.05, "alpha": 0.0, "u_max": 1.5}
+    paper = {
+        "R": 0.254,
+        "d": 0.225,
+        "l": 0.12,
+        "lc": 0.165,
+        "rc": 0.035,
+        "mc": 7.0,
+        "mo": 0.5,
+        "mk": 2.0,
+        "k1": 0.05,
+        "alpha": 0.0,
+        "u_max": 1.5,
+    }
     assert {k: start[k] for k in paper} == paper
 
 
@@ -53,8 +65,12 @@ def _variant(tmp_path: Path, offset: float) -> Path:
     model = src / "mk_model.py"
     text = model.read_text()
     assert "    return (x0, y0, -half, half, 0.0, 0.0)" in text
-    model.write_text(text.replace("    return (x0, y0, -half, half, 0.0, 0.0)",
-                                  f"    return (x0 + {offset!r}, y0, -half, half, 0.0, 0.0)"))
+    model.write_text(
+        text.replace(
+            "    return (x0, y0, -half, half, 0.0, 0.0)",
+            f"    return (x0 + {offset!r}, y0, -half, half, 0.0, 0.0)",
+        )
+    )
     return src
 
 
@@ -127,8 +143,10 @@ def test_libcosim_runs_the_fmus_like_our_jacobi_master(fmus: dict[str, Path]) ->
 
     log_output_level(CosimLogLevel.ERROR)
     execution = CosimExecution.from_step_size(step_size=10_000_000)  # 10 ms in libcosim's nanoseconds
-    index = {n: execution.add_local_slave(CosimLocalSlave(fmu_path=str(fmus[n]), instance_name=n))
-             for n in ("plant", "controller")}
+    index = {
+        n: execution.add_local_slave(CosimLocalSlave(fmu_path=str(fmus[n]), instance_name=n))
+        for n in ("plant", "controller")
+    }
     refs = {n: {v.name.decode(): v.reference for v in execution.slave_variables(i)} for n, i in index.items()}
     for c in CONNECTIONS:
         (src, src_var), (dst, dst_var) = c.source.split("."), c.target.split(".")

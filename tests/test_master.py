@@ -36,9 +36,18 @@ CASES = {
         {"dt": 0.01, "n_steps": 800, "n_controller": 2, "delay": True},
     ),
     "lissajous, wrong model": (
-        {"dt": 0.01, "stop_time": 20.0, "parameters": {"controller": {"trajectory": 2, "mc": 7.7, "e": 0.15}}},
-        {"dt": 0.01, "n_steps": 2000, "trajectory": "lissajous",
-         "gains": mk.PAPER_CONTROLLER._replace(e=0.15), "controller_robot": mk.PAPER_ROBOT._replace(mc=7.7)},
+        {
+            "dt": 0.01,
+            "stop_time": 20.0,
+            "parameters": {"controller": {"trajectory": 2, "mc": 7.7, "e": 0.15}},
+        },
+        {
+            "dt": 0.01,
+            "n_steps": 2000,
+            "trajectory": "lissajous",
+            "gains": mk.PAPER_CONTROLLER._replace(e=0.15),
+            "controller_robot": mk.PAPER_ROBOT._replace(mc=7.7),
+        },
     ),
 }
 
@@ -96,11 +105,13 @@ def test_error_dynamics_follow_the_linear_solution(fmus: dict[str, Path]) -> Non
         sim = result.simulation
         t = sim.column("time")
         x, y, theta = sim.column("plant.x"), sim.column("plant.y"), sim.column("plant.theta")
-        eps = np.column_stack((x + 0.1 * np.cos(theta) - np.cos(np.pi * t / 4),
-                               y + 0.1 * np.sin(theta) - np.sin(np.pi * t / 4)))
+        eps = np.column_stack(
+            (x + 0.1 * np.cos(theta) - np.cos(np.pi * t / 4), y + 0.1 * np.sin(theta) - np.sin(np.pi * t / 4))
+        )
         # eps(0) = zeta(0) - zeta_d(0) = (0.1 - 1, 0); eps'(0) = xi(0) - xi_d(0) = (0, -pi/4)
-        expected = np.column_stack((_analytic_error(t, -0.9, 0.0, 10.0, 5.0),
-                                    _analytic_error(t, 0.0, -math.pi / 4, 10.0, 5.0)))
+        expected = np.column_stack(
+            (_analytic_error(t, -0.9, 0.0, 10.0, 5.0), _analytic_error(t, 0.0, -math.pi / 4, 10.0, 5.0))
+        )
         deviations.append(np.abs(eps - expected).max())
     assert deviations[-1] < 1e-3  # measured 5.5e-4 m at 1 ms, for an initial error of 0.9 m
     ratios = [deviations[i] / deviations[i + 1] for i in range(2)]
@@ -112,8 +123,14 @@ def test_unknown_connection_is_rejected(fmus: dict[str, Path]) -> None:
         for inst in (plant, ctl):
             inst.initialize({}, 0.0, 1.0)
         with pytest.raises(KeyError, match=r"plant\.z"):
-            simulate({"plant": plant, "controller": ctl}, [*CONNECTIONS, Connection("plant.z", "controller.x")],
-                     dt=0.01, n_steps=10, step_counts={"plant": 1, "controller": 1}, order=["controller", "plant"])
+            simulate(
+                {"plant": plant, "controller": ctl},
+                [*CONNECTIONS, Connection("plant.z", "controller.x")],
+                dt=0.01,
+                n_steps=10,
+                step_counts={"plant": 1, "controller": 1},
+                order=["controller", "plant"],
+            )
 
 
 @pytest.mark.parametrize(
@@ -151,7 +168,10 @@ def test_config_round_trip_and_unknown_keys() -> None:
         ({"plant": {"wheelbase": 3.0}}, "plant.wheelbase is not a parameter of MKRobotPlant; valid: R, d"),
         ({"plant": {"x": 1.0}}, "plant.x is not a parameter"),
         ({"plant": {"mc": -7.0}}, "plant.mc = -7.0 is not allowed"),
-        ({"controller": {"e": 0.0}}, "controller.e = 0.0 is not allowed: the decoupling matrix H is singular"),
+        (
+            {"controller": {"e": 0.0}},
+            "controller.e = 0.0 is not allowed: the decoupling matrix H is singular",
+        ),
         ({"controller": {"delta": 3 * math.pi / 2}}, "singular for delta = pi/2"),
         ({"plant": {"h_max": 0.0}}, "plant.h_max = 0.0 is not allowed: it must be > 0"),
     ],

@@ -46,7 +46,9 @@ def _kinetic_energy(robot: mk.Robot, eta1: float, eta2: float) -> float:
     wheels = 0.5 * p.mk * (v1**2 + v2**2) + 0.5 * p.mk * p.R**2 * (spin1**2 + spin2**2)
     wheels += 2 * 0.5 * (0.5 * p.mk * p.R**2) * w**2  # a ring's yaw inertia about a diameter
     axle = 0.5 * p.mo * v**2 + 0.5 * (p.mo * (2 * p.d) ** 2 / 12.0) * w**2
-    body = 0.5 * p.mc * v**2 + 0.5 * p.mc * (p.rc**2 / 2 + p.lc**2 / 3 + p.l**2 * math.sin(p.alpha) ** 2) * w**2
+    body = (
+        0.5 * p.mc * v**2 + 0.5 * p.mc * (p.rc**2 / 2 + p.lc**2 / 3 + p.l**2 * math.sin(p.alpha) ** 2) * w**2
+    )
     return wheels + axle + body
 
 
@@ -72,12 +74,14 @@ def test_det_H(theta: float, e: float, delta: float) -> None:
 
 def _xi(s: tuple[float, ...], p: mk.Robot, e: float, delta: float) -> tuple[float, float]:
     """xi = d(zeta)/dt written from (3) and (5), independently of mk_model.control."""
-    x, y, phi1, phi2, eta1, eta2 = s
+    _x, _y, phi1, phi2, eta1, eta2 = s
     theta = p.R / (2 * p.d) * (phi2 - phi1)
     dtheta = (eta2 - eta1) / p.d
     v = eta1 + eta2
-    return (v * math.cos(theta) - e * dtheta * math.sin(theta + delta),
-            v * math.sin(theta) + e * dtheta * math.cos(theta + delta))
+    return (
+        v * math.cos(theta) - e * dtheta * math.sin(theta + delta),
+        v * math.sin(theta) + e * dtheta * math.cos(theta + delta),
+    )
 
 
 @pytest.mark.parametrize("robot", ROBOTS)
@@ -92,7 +96,9 @@ def test_control_linearises(robot: mk.Robot, state: tuple[float, ...]) -> None:
     theta = mk.theta_of(state[2], state[3], robot.R, robot.d)
     (u1, u2), zeta = mk.control(law, state[0], state[1], theta, state[4], state[5], ref)
     xi = _xi(state, robot, e, delta)
-    w = [ref[2][i] - gains[4 + i] * (xi[i] - ref[1][i]) - gains[2 + i] * (zeta[i] - ref[0][i]) for i in (0, 1)]
+    w = [
+        ref[2][i] - gains[4 + i] * (xi[i] - ref[1][i]) - gains[2 + i] * (zeta[i] - ref[0][i]) for i in (0, 1)
+    ]
     h = 1e-4
     ahead = mk.rk4_step(mk.derivatives, state, u1, u2, coef, h)
     back = mk.rk4_step(mk.derivatives, state, u1, u2, coef, -h)
@@ -111,14 +117,18 @@ def test_control_inverts_dynamics_exactly(robot: mk.Robot, state: tuple[float, .
     coef = mk.coefficients(robot)
     theta = mk.theta_of(state[2], state[3], robot.R, robot.d)
     ref = ((1.0, 0.5), (-0.3, 0.2), (0.1, -0.7))
-    (u1, u2), zeta = mk.control(mk.ControlLaw(coef, *gains), state[0], state[1], theta, state[4], state[5], ref)
+    (u1, u2), zeta = mk.control(
+        mk.ControlLaw(coef, *gains), state[0], state[1], theta, state[4], state[5], ref
+    )
     deta1, deta2 = mk.derivatives(state, u1, u2, coef)[4:]
     eta1, eta2 = state[4], state[5]
     dth, ddth = (eta2 - eta1) / robot.d, (deta2 - deta1) / robot.d
     v, dv = eta1 + eta2, deta1 + deta2
     c, s, cp, sp = math.cos(theta), math.sin(theta), math.cos(theta + delta), math.sin(theta + delta)
-    dxi = (dv * c - v * dth * s - e * ddth * sp - e * dth**2 * cp,
-           dv * s + v * dth * c + e * ddth * cp - e * dth**2 * sp)  # (6)
+    dxi = (
+        dv * c - v * dth * s - e * ddth * sp - e * dth**2 * cp,
+        dv * s + v * dth * c + e * ddth * cp - e * dth**2 * sp,
+    )  # (6)
     xi = _xi(state, robot, e, delta)
     for i in (0, 1):
         w = ref[2][i] - gains[4 + i] * (xi[i] - ref[1][i]) - gains[2 + i] * (zeta[i] - ref[0][i])
@@ -132,7 +142,7 @@ def test_trajectory_derivatives(name: str, t: float) -> None:
     if name == "circle" and t > 23.0:
         t = min(t, 23.9)
     h = 1e-5
-    (z, xi, dxi) = f(t)
+    (_z, xi, dxi) = f(t)
     for i in (0, 1):
         # central differences, O(h²)·|f'''| with |f'''| <= (pi/4)³ ~ 0.5: 1e-10 plus round-off 1e-11/h
         assert (f(t + h)[0][i] - f(t - h)[0][i]) / (2 * h) == pytest.approx(xi[i], abs=1e-8)
@@ -185,8 +195,14 @@ def test_rk4_is_fourth_order() -> None:
 
 @pytest.mark.parametrize(
     ("change", "words"),
-    [({"mc": 0.0}, "mc = 0.0"), ({"R": -1.0}, "R = -1.0"), ({"l": 0.0}, "l = 0.0"),
-     ({"k1": -0.1}, "k1 = -0.1"), ({"d": math.nan}, "d = nan"), ({"alpha": math.inf}, "alpha = inf")],
+    [
+        ({"mc": 0.0}, "mc = 0.0"),
+        ({"R": -1.0}, "R = -1.0"),
+        ({"l": 0.0}, "l = 0.0"),
+        ({"k1": -0.1}, "k1 = -0.1"),
+        ({"d": math.nan}, "d = nan"),
+        ({"alpha": math.inf}, "alpha = inf"),
+    ],
 )
 def test_check_robot_names_the_value(change: dict[str, float], words: str) -> None:
     with pytest.raises(ValueError, match=words):
@@ -195,8 +211,13 @@ def test_check_robot_names_the_value(change: dict[str, float], words: str) -> No
 
 @pytest.mark.parametrize(
     ("change", "words"),
-    [({"e": 0.0}, "singular"), ({"delta": math.pi / 2}, "singular"), ({"delta": -3 * math.pi / 2}, "singular"),
-     ({"K0_1": 0.0}, "K0_1"), ({"K1_2": -5.0}, "K1_2")],
+    [
+        ({"e": 0.0}, "singular"),
+        ({"delta": math.pi / 2}, "singular"),
+        ({"delta": -3 * math.pi / 2}, "singular"),
+        ({"K0_1": 0.0}, "K0_1"),
+        ({"K1_2": -5.0}, "K1_2"),
+    ],
 )
 def test_check_controller_rejects_singular_and_unstable(change: dict[str, float], words: str) -> None:
     with pytest.raises(ValueError, match=words):

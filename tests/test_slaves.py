@@ -71,7 +71,8 @@ def test_plant_rejects_bad_parameters_with_a_logged_error(name: str, value: floa
     p = MKRobotPlant(instance_name="plant")
     setattr(p, name, value)
     p.exit_initialization_mode()  # no exception: pythonfmu would make it fatal (see MKSlave.reject)
-    assert p.rejection is not None and p.rejection.startswith(f"{name} = ")
+    assert p.rejection is not None
+    assert p.rejection.startswith(f"{name} = ")
     assert p.log_queue[-1].status.name == "error"
     assert p.do_step(0.0, 0.01) is False
     assert p.rejection in p.log_queue[-1].msg
@@ -110,13 +111,21 @@ def test_controller_uses_its_own_model() -> None:
     assert right.u1_cmd != wrong.u1_cmd
 
 
-@pytest.mark.parametrize(("name", "value", "words"), [("e", 0.0, "singular"), ("delta", math.pi / 2, "singular"),
-                                                      ("trajectory", 7, "trajectory = 7"), ("K1_1", 0.0, "K1_1")])
+@pytest.mark.parametrize(
+    ("name", "value", "words"),
+    [
+        ("e", 0.0, "singular"),
+        ("delta", math.pi / 2, "singular"),
+        ("trajectory", 7, "trajectory = 7"),
+        ("K1_1", 0.0, "K1_1"),
+    ],
+)
 def test_controller_rejects_bad_parameters(name: str, value: float, words: str) -> None:
     c = MKRobotController(instance_name="controller")
     setattr(c, name, value)
     c.exit_initialization_mode()
-    assert c.rejection is not None and words in c.rejection
+    assert c.rejection is not None
+    assert words in c.rejection
     assert c.log_queue[-1].status.name == "error"
     assert c.do_step(0.0, 0.01) is False
 
@@ -126,7 +135,8 @@ def test_model_description_has_units_and_structure(cls: type) -> None:
     root = cls(instance_name="x").to_xml()
     names = [u.get("name") for u in root.find("UnitDefinitions")]
     reals = [v for v in root.find("ModelVariables") if v[0].tag == "Real"]
-    assert reals and all(v[0].get("unit") in names for v in reals)
+    assert reals
+    assert all(v[0].get("unit") in names for v in reals)
     outputs = [i for i, v in enumerate(root.find("ModelVariables"), 1) if v.get("causality") == "output"]
     listed = root.find("ModelStructure/Outputs")
     assert [int(u.get("index")) for u in listed] == outputs
