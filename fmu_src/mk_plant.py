@@ -56,7 +56,8 @@ class MKRobotPlant(MKSlave):
         for name, value in zip(mk_model.Robot._fields, mk_model.PAPER_ROBOT, strict=False):
             unit, text = ROBOT_UNITS[name]
             self.declare(name, value, "parameter", unit, text)
-        self.declare("u_max", 1.5, "parameter", "N.m", "actuator torque limit: torques are clipped to [-u_max, u_max]")
+        limit = "actuator torque limit: torques are clipped to [-u_max, u_max]"
+        self.declare("u_max", 1.5, "parameter", "N.m", limit)
         self.declare("x0", 0.0, "parameter", "m", "initial x")
         self.declare("y0", 0.0, "parameter", "m", "initial y")
         self.declare("theta0", 0.0, "parameter", "rad", "initial heading (wheels start at -+theta0 d/R)")
