@@ -57,10 +57,10 @@ def test_paper_runs(tmp_path: Path, args: tuple[str, ...], stop: float, hold: fl
         assert isinstance(metrics[key], float)
     first_seconds = cols["time"] < 2.0
     applied = np.maximum(np.abs(cols["plant.u1"]), np.abs(cols["plant.u2"]))
-    if stop == 32.0:
-        # starts 0.9 m off the circle: the torques sit at the 1.5 N·m limit at first
-        assert (applied[first_seconds] == 1.5).mean() > 0.2
-        assert metrics["saturation_fraction"] > 0.0
+    # both start from rest (the circle 0.9 m off): the torques hit the 1.5 N·m limit at first
+    assert applied[0] == 1.5
+    assert (applied[first_seconds] == 1.5).mean() > (0.2 if stop == 32.0 else 0.01)
+    assert metrics["saturation_fraction"] > 0.0
     assert np.abs(cols["plant.u1"]).max() <= 1.5
 
 

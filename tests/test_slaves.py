@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import TypeVar
 
 import pytest
 
@@ -10,21 +11,23 @@ from fmu_src import mk_model as mk
 from fmu_src.mk_controller import MKRobotController
 from fmu_src.mk_plant import MKRobotPlant
 
+T = TypeVar("T", MKRobotPlant, MKRobotController)
+
+
+def _initialised(cls: type[T], **params: float) -> T:
+    slave = cls(instance_name=cls.__name__)
+    for k, v in params.items():
+        setattr(slave, k, v)
+    slave.exit_initialization_mode()
+    return slave
+
 
 def _plant(**params: float) -> MKRobotPlant:
-    p = MKRobotPlant(instance_name="plant")
-    for k, v in params.items():
-        setattr(p, k, v)
-    p.exit_initialization_mode()
-    return p
+    return _initialised(MKRobotPlant, **params)
 
 
 def _controller(**params: float) -> MKRobotController:
-    c = MKRobotController(instance_name="controller")
-    for k, v in params.items():
-        setattr(c, k, v)
-    c.exit_initialization_mode()
-    return c
+    return _initialised(MKRobotController, **params)
 
 
 @pytest.mark.parametrize(("h", "h_max", "n_internal"), [(0.01, 0.01, 1), (0.01, 0.004, 3), (0.001, 0.01, 1)])
