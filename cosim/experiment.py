@@ -23,7 +23,7 @@ __all__ = ["CONNECTIONS", "RunResult", "run"]
 
 #: True-state feedback: the plant's pose and velocities to the controller, torques back.
 CONNECTIONS = tuple(
-    [Connection(f"plant.{v}", f"controller.{v}") for v in ("x", "y", "theta", "eta1", "eta2")]
+    [Connection(f"plant.{v}", f"controller.{v}") for v in ("x", "y", "theta", "eta1", "eta2", "phi1", "phi2")]
     + [Connection(f"controller.{u}", f"plant.{u}") for u in ("u1", "u2")]
 )
 
@@ -60,6 +60,16 @@ def _initialize(inst: FmuInstance, values: Mapping[str, float | int], stop_time:
         raise ConfigError(f"{inst.name}.{text}" if first in params else f"{inst.name}: {text}") from None
 
 
+def _parameters(config: RunConfig, instance: str) -> dict[str, float | int]:
+    """The parameters set on ``instance``: the controller's sampling period is its step."""
+    values = dict(config.parameters.get(instance, {}))
+    if instance == "controller":
+        if "Ts" in values:
+            raise ConfigError("controller.Ts is the controller's step: give it as --step controller=SECONDS")
+        values["Ts"] = config.step_counts["controller"] * config.dt
+    return values
+
+
 def run(config: RunConfig, fmus: Mapping[str, Path] | None = None) -> RunResult:
     """Co-simulate plant and controller as ``config`` says.
 
@@ -83,7 +93,7 @@ def run(config: RunConfig, fmus: Mapping[str, Path] | None = None) -> RunResult:
         for name in ("plant", "controller"):  # column order of the results
             instances[name] = stack.enter_context(FmuInstance(paths[name], name))
         for name, inst in instances.items():
-            _initialize(inst, config.parameters.get(name, {}), stop)
+            _initialize(inst, _parameters(config, name), stop)
         e, delta = instances["controller"].real_port(["e", "delta"]).get()
         sim = simulate(
             instances,

@@ -1,28 +1,32 @@
-"""A fixed-step, multi-rate co-simulation master over :class:`cosim.fmu.FmuInstance`.
+"""A multi-rate co-simulation master over :class:`cosim.fmu.FmuInstance`.
 
-Time is ``t_k = t0 + k·dt`` from an integer counter.  Instance ``i`` steps at
-every ``n_i``-th base step with step size ``n_i·dt``.
+Time is ``t_k = t0 + k·dt`` from an integer counter.  An instance steps every
+``n_i``-th base step with step size ``n_i·dt``, unless it is *event-driven*: an
+instance with a Real output ``t_next`` says after every step (and after
+initialisation) where its next step must end, and the master steps it exactly
+there (variable communication steps, FMI 2.0 ``canHandleVariableCommunicationStepSize``).
+The other instances' steps are cut at those instants, so that a sampled
+controller's sampling instant, jittered or not, and the instant its delayed
+torque takes effect are communication points.  An event time within
+``1e-9·dt`` of a grid point is that grid point, so a periodic controller steps
+on the grid exactly.
 
-Data exchange at a communication point ``t_k``:
+Data exchange at a communication point ``t``:
 
 * **Gauss-Seidel** (default): due instances step one after the other in the
   given order; each reads the newest outputs of its sources just before it
   steps.  With the controller first, its torque computed from samples at
   ``t_k`` acts on the plant over ``[t_k, t_k + Ts)``: no hidden delay.
-  An output is visible to every instance from the moment its step is done:
-  right for a sampled controller's held torque; a plant that steps slower than
-  its consumers would show them the state at the end of its current step, so
-  give such a plant Jacobi exchange or the consumers' step.
-* **Jacobi**: every due instance reads the outputs as they were at ``t_k``,
-  then all step; the outputs of a step ``[t_k, t_k + h)`` become visible at
-  ``t_k + h``.  The plant then receives the torque computed one controller
+* **Jacobi**: every due instance reads the outputs as they were at ``t``,
+  then all step; the outputs of a step ``[t, t + h)`` become visible at
+  ``t + h``.  The plant then receives the torque computed one controller
   sample earlier: one sample of delay.
 
 Recording, one row per base step from ``t0`` to the stop time: an *output*
 column holds the output as the master sees it at ``t_k`` (after the
 instance's step that ended at or before ``t_k``); an *input* column holds the
 value applied over the step that starts at ``t_k`` (the final row repeats the
-last applied value).
+last applied value).  Communication points between grid points are not recorded.
 """
 
 from __future__ import annotations
@@ -123,8 +127,9 @@ def simulate(
             if inst not in instances or var not in table[inst]:
                 raise KeyError(f"connection {c.source} -> {c.target}: {inst}.{var} is not a Real {kind}")
         feeds[dst].append((in_names[dst].index(dst_var), src, out_names[src].index(src_var)))
-    schedule = [(n, step_counts[n], step_counts[n] * dt) for n in order]
     step = {n: instances[n].stepper() for n in names}
+    # Event-driven instances publish the end of the step they need next as output ``t_next``.
+    clock = {n: out_names[n].index("t_next") for n in names if "t_next" in out_names[n]}
     gauss_seidel = exchange == "gauss-seidel"
     columns = ["time"]
     for n in names:
@@ -133,6 +138,17 @@ def simulate(
     steps_done = dict.fromkeys(names, 0)
     status, message = "ok", None
     pending: dict[str, list[float]] = {}  # Jacobi: outputs of steps not yet ended
+    t_stop = t0 + n_steps * dt
+    end = dict.fromkeys(names, t0)  # where each instance's current step ends
+    own = {n: step_counts[n] for n in names if n not in clock}  # next own grid index
+
+    def grid(k: int) -> float:
+        return t0 + k * dt
+
+    def snap(t: float) -> float:
+        """An event time within round-off of a grid point is that grid point (ideal = periodic)."""
+        k = round((t - t0) / dt)
+        return grid(k) if abs(grid(k) - t) <= 1e-9 * dt else t
 
     def row(t: float, seen: Mapping[str, list[float]]) -> list[float]:
         r = [t]
@@ -141,43 +157,74 @@ def simulate(
             r += inputs[n]
         return r
 
-    k = 0
+    def plan(due: list[str], t: float) -> dict[str, tuple[float, float]]:
+        """(step size, end) of each due instance; grid steps are cut at the events of the others."""
+        ends = dict(end)
+        for n in due:
+            if n in clock:
+                t_next = snap(outputs[n][clock[n]])
+                if not t_next > t:
+                    raise FmuError(
+                        f"asks for its next step to end at t = {t_next!r} s, not after t = {t!r} s"
+                    )
+                ends[n] = min(t_next, t_stop)
+        events = [ends[n] for n in clock if ends[n] > t]
+        out = {}
+        for n in due:
+            if n in clock:
+                out[n] = (ends[n] - t, ends[n])
+                continue
+            target = grid(own[n])
+            cut = min([target, *events])
+            whole = cut == target and t == grid(own[n] - step_counts[n])
+            out[n] = (step_counts[n] * dt if whole else cut - t, cut)
+        return out
+
+    k, t, n, seen = 0, t0, names[0], dict(outputs)
     try:
-        for k in range(n_steps):
-            t = t0 + k * dt
-            due = [(n, h) for n, every, h in schedule if k % every == 0]
-            for n, _ in due:  # Jacobi: the outputs of steps that end at t_k become visible
+        while True:
+            due = [n for n in order if end[n] == t]
+            for n in due:  # Jacobi: the outputs of steps that end now become visible
                 if n in pending:
                     outputs[n] = pending.pop(n)
-            seen = dict(outputs)  # outputs at t_k, before anyone steps
+            seen = dict(outputs)  # outputs at t, before anyone steps
+            at_grid = t == grid(k)
+            if at_grid and k == n_steps:
+                break
+            steps = plan(due, t)
             if gauss_seidel:
-                for n, h in due:
+                for n in due:
                     values = inputs[n]
                     for j, src, i in feeds[n]:
                         values[j] = outputs[src][i]
                     in_port[n].set(values)
-                    step[n](t, h)
+                    step[n](t, steps[n][0])
                     outputs[n] = out_port[n].get()
                     steps_done[n] += 1
             else:
-                for n, _ in due:
+                for n in due:
                     values = inputs[n]
                     for j, src, i in feeds[n]:
                         values[j] = seen[src][i]
                     in_port[n].set(values)
-                for n, h in due:
-                    step[n](t, h)
+                for n in due:
+                    step[n](t, steps[n][0])
                     steps_done[n] += 1
-                for n, _ in due:
+                for n in due:
                     pending[n] = out_port[n].get()
-            rows.append(row(t, seen))
-        k = n_steps
-        outputs.update(pending)
+            for n in due:
+                end[n] = steps[n][1]
+                if n in own and end[n] == grid(own[n]):
+                    own[n] += step_counts[n]
+            if at_grid:
+                rows.append(row(t, seen))
+                k += 1
+            t = min(grid(k), *end.values())
+        rows.append(row(t, seen))
     except FmuError as err:
         status, message = "failed", f"{n}: {err}"
-        rows.append(row(t0 + k * dt, seen))
-    else:
-        rows.append(row(t0 + n_steps * dt, outputs))
+        if t == grid(k):  # the state at this grid point is valid; later ones never came
+            rows.append(row(t, seen))
     integers: dict[str, int] = {}
     for n in names:
         int_names = instances[n].names("output", "Integer")

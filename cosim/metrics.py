@@ -47,7 +47,7 @@ def run_metrics(sim: SimulationResult, trajectory: str, e: float, delta: float, 
 def _metrics(sim: SimulationResult, trajectory: str, e: float, delta: float, dt: float) -> dict[str, Any]:
     err = tracking_error(sim, trajectory, e, delta)
     u1, u2 = sim.column("plant.u1")[:-1], sim.column("plant.u2")[:-1]  # the last row starts no step
-    samples = sim.n_instance_steps.get("controller", 0)
+    samples = sim.integers.get("controller.n_samples", 0)
     saturated = sim.integers.get("controller.n_saturated")
     finite = err[np.isfinite(err)]
 

@@ -10,15 +10,20 @@ can give the controller a wrong model of the plant.
 from __future__ import annotations
 
 import math
+import random
+from collections import deque
 from typing import Any
 
 from pythonfmu import DefaultExperiment
 
-from . import mk_model
+from . import mk_model, mk_sensors
 from .fmi_support import MKSlave
 from .mk_plant import ROBOT_UNITS
 
-__all__ = ["MKRobotController"]
+__all__ = ["JITTER_DISTRIBUTIONS", "MKRobotController"]
+
+#: The integer parameter ``jitter_distribution``: j_k uniform on [0, J), or half-normal (sigma = J/3) cut at J.
+JITTER_DISTRIBUTIONS = {"uniform": 0, "normal": 1}
 
 _GAINS = (
     ("e", "m", "distance of the control point from the axle centre, eq. (5)"),
@@ -29,21 +34,65 @@ _GAINS = (
     ("K1_2", "1/s", "velocity gain K1 of axis 2, eq. (10)"),
 )
 _INPUTS = (
-    ("x", "m", "measured x of the axle centre"),
-    ("y", "m", "measured y of the axle centre"),
-    ("theta", "rad", "measured heading"),
-    ("eta1", "m/s", "measured auxiliary velocity of wheel 1"),
-    ("eta2", "m/s", "measured auxiliary velocity of wheel 2"),
+    ("x", "m", "measured x of the axle centre (true state; odometry: only for diagnostics)"),
+    ("y", "m", "measured y of the axle centre (true state; odometry: only for diagnostics)"),
+    ("theta", "rad", "measured heading (true state; odometry: only for diagnostics)"),
+    ("eta1", "m/s", "measured auxiliary velocity of wheel 1 (odometry: only for diagnostics)"),
+    ("eta2", "m/s", "measured auxiliary velocity of wheel 2 (odometry: only for diagnostics)"),
+    ("phi1", "rad", "wheel 1 angle at the encoder (feedback = odometry)"),
+    ("phi2", "rad", "wheel 2 angle at the encoder (feedback = odometry)"),
 )
 _OUTPUTS = (
-    ("u1", "N.m", "torque command to wheel 1, clipped to +-u_max, held over the step"),
-    ("u2", "N.m", "torque command to wheel 2, clipped to +-u_max, held over the step"),
-    ("u1_cmd", "N.m", "torque of the control law (8) for wheel 1 before clipping"),
-    ("u2_cmd", "N.m", "torque of the control law (8) for wheel 2 before clipping"),
-    ("zeta1", "m", "control point (5) from the measurements, axis 1"),
-    ("zeta2", "m", "control point (5) from the measurements, axis 2"),
+    ("u1", "N.m", "torque command to wheel 1 in effect: clipped to +-u_max, through the DAC"),
+    ("u2", "N.m", "torque command to wheel 2 in effect: clipped to +-u_max, through the DAC"),
+    ("u1_cmd", "N.m", "torque of the control law (8) for wheel 1 at the latest sample, before clipping"),
+    ("u2_cmd", "N.m", "torque of the control law (8) for wheel 2 at the latest sample, before clipping"),
+    ("zeta1", "m", "control point (5) from the feedback, axis 1"),
+    ("zeta2", "m", "control point (5) from the feedback, axis 2"),
     ("zeta1_d", "m", "reference zeta_d at the sampling instant, axis 1"),
     ("zeta2_d", "m", "reference zeta_d at the sampling instant, axis 2"),
+    ("x_hat", "m", "x the control law used (odometry estimate, or the input)"),
+    ("y_hat", "m", "y the control law used"),
+    ("theta_hat", "rad", "heading the control law used"),
+    ("eta1_hat", "m/s", "eta1 the control law used"),
+    ("eta2_hat", "m/s", "eta2 the control law used"),
+    ("pose_error", "m", "|(x_hat, y_hat) - (x, y)| at the latest sample"),
+    ("pose_error_max", "m", "largest pose_error so far"),
+    ("velocity_error", "m/s", "max_i |eta_i_hat - eta_i| at the latest sample"),
+    ("velocity_error_max", "m/s", "largest velocity_error so far"),
+    ("t_next", "s", "end of the step the controller needs next: its next sampling or release instant"),
+)
+_SETTINGS = (
+    ("Ts", 0.01, "s", "sampling period; sampling instants t_k = k*Ts + j_k"),
+    (
+        "delay",
+        0.0,
+        "s",
+        "computation delay tau: the torque from the samples at t_k acts from t_k + tau, 0 <= tau <= Ts",
+    ),
+    ("jitter", 0.0, "s", "bound J of the sampling jitter j_k in [0, J), J < Ts (0: periodic)"),
+    ("x0", 0.0, "m", "initial x known to the odometry"),
+    ("y0", 0.0, "m", "initial y known to the odometry"),
+    ("theta0", 0.0, "rad", "initial heading known to the odometry"),
+)
+
+
+def _codes(table: dict[str, int]) -> str:
+    return ", ".join(f"{v} = {k}" for k, v in table.items())
+
+
+_INTEGER_SETTINGS = (
+    ("feedback", 0, f"feedback: {_codes(mk_sensors.FEEDBACK)}"),
+    ("encoder_counts", 0, "encoder counts per wheel revolution (0: ideal encoder)"),
+    (
+        "velocity_estimator",
+        0,
+        f"wheel-rate estimate from the encoders: {_codes(mk_sensors.VELOCITY_ESTIMATORS)}",
+    ),
+    ("velocity_window", 4, "samples in the least-squares wheel-rate estimate (>= 2)"),
+    ("dac_bits", 0, "DAC resolution in bits over +-u_max (0: ideal DAC)"),
+    ("jitter_distribution", 0, f"distribution of j_k: {_codes(JITTER_DISTRIBUTIONS)}"),
+    ("seed", 1, "seed of the jitter's random sequence"),
 )
 
 
@@ -58,22 +107,30 @@ class MKRobotController(MKSlave):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        for name, value in zip(mk_model.Robot._fields, mk_model.PAPER_ROBOT, strict=False):
+        for name, value in zip(mk_model.Robot._fields, mk_model.PAPER_ROBOT, strict=True):
             unit, text = ROBOT_UNITS[name]
             self.declare(name, value, "parameter", unit, f"controller's model: {text}")
-        for (name, unit, text), value in zip(_GAINS, mk_model.PAPER_CONTROLLER, strict=False):
+        for (name, unit, text), value in zip(_GAINS, mk_model.PAPER_CONTROLLER, strict=True):
             self.declare(name, value, "parameter", unit, text)
         self.declare("u_max", 1.5, "parameter", "N.m", "torque limit of the commands")
-        codes = ", ".join(f"{v} = {k}" for k, v in mk_model.TRAJECTORIES.items())
         self.declare_integer(
-            "trajectory", mk_model.TRAJECTORIES["circle"], "parameter", f"reference: {codes}"
+            "trajectory",
+            mk_model.TRAJECTORIES["circle"],
+            "parameter",
+            f"reference: {_codes(mk_model.TRAJECTORIES)}",
         )
+        for name, value, unit, text in _SETTINGS:
+            self.declare(name, value, "parameter", unit, text)
+        for name, value, text in _INTEGER_SETTINGS:
+            self.declare_integer(name, value, "parameter", text)
         for name, unit, text in _INPUTS:
             self.declare(name, 0.0, "input", unit, text)
         for name, unit, text in _OUTPUTS:
             self.declare(name, 0.0, "discrete_output", unit, text)
         self.declare_integer("n_saturated", 0, "output", "number of samples with a command clipped")
+        self.declare_integer("n_samples", 0, "output", "number of samples taken")
         self._law = self._make_law()
+        self._start()
 
     def _make_law(self) -> mk_model.ControlLaw | None:
         """The control law of the current parameters, or ``None`` after rejecting them."""
@@ -83,36 +140,150 @@ class MKRobotController(MKSlave):
             mk_model.check_robot(robot)
             mk_model.check_controller(gains)
             self._reference = mk_model.trajectory(int(self.trajectory))
+            self._check_settings()
         except ValueError as err:
             self.reject(str(err))
             return None
-        if not self.u_max > 0.0:
-            self.reject(f"u_max = {self.u_max!r} is not allowed: it must be > 0")
-            return None
         return mk_model.ControlLaw(mk_model.coefficients(robot), *gains)
+
+    def _check_settings(self) -> None:
+        if not self.u_max > 0.0:
+            raise ValueError(f"u_max = {self.u_max!r} is not allowed: it must be > 0")
+        if not (math.isfinite(self.Ts) and self.Ts > 0.0):
+            raise ValueError(f"Ts = {self.Ts!r} is not allowed: the sampling period must be > 0")
+        if not 0.0 <= self.delay <= self.Ts:
+            raise ValueError(
+                f"delay = {self.delay!r} is not allowed: it must lie in [0, Ts] = [0, {self.Ts!r}] s"
+            )
+        if not 0.0 <= self.jitter < self.Ts:
+            raise ValueError(
+                f"jitter = {self.jitter!r} is not allowed: it must lie in [0, Ts) = [0, {self.Ts!r}) s"
+            )
+        for name in ("x0", "y0", "theta0"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"{name} = {getattr(self, name)!r} is not allowed: it must be finite")
+        for name, table in (
+            ("feedback", mk_sensors.FEEDBACK),
+            ("velocity_estimator", mk_sensors.VELOCITY_ESTIMATORS),
+            ("jitter_distribution", JITTER_DISTRIBUTIONS),
+        ):
+            if getattr(self, name) not in table.values():
+                raise ValueError(f"{name} = {getattr(self, name)!r} is not allowed: choose {_codes(table)}")
+        if self.encoder_counts < 0:
+            raise ValueError(
+                f"encoder_counts = {self.encoder_counts!r} is not allowed: it must be >= 0 (0: ideal)"
+            )
+        if not 0 <= self.dac_bits <= 32:
+            raise ValueError(f"dac_bits = {self.dac_bits!r} is not allowed: it must lie in 0..32 (0: ideal)")
+        if self.velocity_window < 2:
+            raise ValueError(f"velocity_window = {self.velocity_window!r} is not allowed: it must be >= 2")
+
+    def _start(self) -> None:
+        """Reset the sampling schedule and the estimators for a run starting at t = 0."""
+        self.n_saturated = self.n_samples = 0
+        self.pose_error_max = self.velocity_error_max = 0.0
+        self._rng = random.Random(self.seed)
+        self._times: list[float] = []  # the sampling instants drawn so far
+        self._k = 0  # index of the next sample
+        self._next_sample = self._sample_time(0)
+        self._pending: deque[tuple[float, float, float]] = deque()  # (release time, u1, u2)
+        self._odometry: mk_sensors.OdometryState | None = None
+        self._history: deque[tuple[float, float, float]] = deque(maxlen=max(2, self.velocity_window))
+        self._tol = 1e-9 * self.Ts
+        self.t_next = self._next_event_after(0.0)
 
     def exit_initialization_mode(self) -> None:
         self._law = self._make_law()
-        self.n_saturated = 0
+        if self._law is not None:
+            self._start()
 
-    def do_step(self, current_time: float, step_size: float) -> bool:
-        if self._law is None:
-            return self.refuse_step(current_time)
-        ref = self._reference(current_time)
-        try:
-            (u1, u2), (self.zeta1, self.zeta2) = mk_model.control(
-                self._law, self.x, self.y, self.theta, self.eta1, self.eta2, ref
+    def _sample_time(self, k: int) -> float:
+        """t_k = k*Ts + j_k, with j_k drawn in order from the seeded sequence (j = 0 without jitter)."""
+        while len(self._times) <= k:
+            n = len(self._times)
+            if self.jitter == 0.0:
+                j = 0.0
+            elif self.jitter_distribution == JITTER_DISTRIBUTIONS["uniform"]:
+                j = self._rng.random() * self.jitter
+            else:  # half-normal with sigma = J/3, kept below J
+                j = min(abs(self._rng.gauss(0.0, self.jitter / 3.0)), math.nextafter(self.jitter, 0.0))
+            self._times.append(n * self.Ts + j)
+        return self._times[k]
+
+    def _next_event_after(self, end: float) -> float:
+        """The first sampling or release instant after ``end`` [s], counting the events due at ``end``."""
+        tol = self._tol
+        candidates = [t for t, _, _ in self._pending if t > end + tol]
+        if self._next_sample > end + tol:
+            candidates.append(self._next_sample)
+        else:  # sampled at the start of the next step: then its release, and the sample after it
+            if self.delay > tol:
+                candidates.append(end + self.delay)
+            candidates.append(self._sample_time(self._k + 1))
+        return min(candidates)
+
+    def _feedback(self, t: float) -> tuple[float, float, float, float, float]:
+        """(x, y, theta, eta1, eta2) the control law uses at the sample at ``t``."""
+        if self.feedback == mk_sensors.FEEDBACK["ideal"]:
+            return self.x, self.y, self.theta, self.eta1, self.eta2
+        m = self._law.m  # type: ignore[union-attr]
+        phi1 = mk_sensors.encoder_angle(self.phi1, self.encoder_counts)
+        phi2 = mk_sensors.encoder_angle(self.phi2, self.encoder_counts)
+        if self._odometry is None:
+            self._phi0 = (phi1, phi2)
+            self._odometry = mk_sensors.odometry_start(self.x0, self.y0, self.theta0, phi1, phi2)
+        else:
+            self._odometry = mk_sensors.odometry_update(
+                self._odometry, phi1, phi2, m.R, m.d, self.theta0, self._phi0
             )
+        self._history.append((t, phi1, phi2))
+        times = [h[0] for h in self._history]
+        w1 = mk_sensors.wheel_rate(times, [h[1] for h in self._history], self.velocity_estimator)
+        w2 = mk_sensors.wheel_rate(times, [h[2] for h in self._history], self.velocity_estimator)
+        o = self._odometry
+        return o.x, o.y, o.theta, 0.5 * m.R * w1, 0.5 * m.R * w2
+
+    def _sample(self, t: float) -> bool:
+        """Sample at ``t``: feedback, reference, control law, limits; False if non-finite."""
+        try:
+            fb = self._feedback(t)
+            ref = self._reference(t)
+            (u1, u2), (zeta1, zeta2) = mk_model.control(self._law, *fb, ref)  # type: ignore[arg-type]
         except (ValueError, OverflowError, ZeroDivisionError):  # e.g. cos(inf): "math domain error"
             u1 = u2 = math.nan
         if not (math.isfinite(u1) and math.isfinite(u2)):
-            self.log_error(f"control law gave non-finite torques ({u1!r}, {u2!r}) at t = {current_time!r} s")
+            self.log_error(f"control law gave non-finite torques ({u1!r}, {u2!r}) at t = {t!r} s")
             return False
+        self.x_hat, self.y_hat, self.theta_hat, self.eta1_hat, self.eta2_hat = fb
+        self.zeta1, self.zeta2 = zeta1, zeta2
         self.zeta1_d, self.zeta2_d = ref[0]
         self.u1_cmd, self.u2_cmd = u1, u2
         lim = self.u_max
-        self.u1 = min(max(u1, -lim), lim)
-        self.u2 = min(max(u2, -lim), lim)
-        if self.u1 != u1 or self.u2 != u2:
+        if abs(u1) > lim or abs(u2) > lim:
             self.n_saturated += 1
+        self.n_samples += 1
+        self.pose_error = math.hypot(fb[0] - self.x, fb[1] - self.y)
+        self.velocity_error = max(abs(fb[3] - self.eta1), abs(fb[4] - self.eta2))
+        self.pose_error_max = max(self.pose_error_max, self.pose_error)
+        self.velocity_error_max = max(self.velocity_error_max, self.velocity_error)
+        command = (mk_sensors.dac(u1, lim, self.dac_bits), mk_sensors.dac(u2, lim, self.dac_bits))
+        if self.delay > self._tol:
+            self._pending.append((t + self.delay, *command))
+        else:
+            self.u1, self.u2 = command
+        return True
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        """Process the releases and the sample due at ``current_time``; hold the torque over the step."""
+        if self._law is None:
+            return self.refuse_step(current_time)
+        due = current_time + self._tol
+        while self._pending and self._pending[0][0] <= due:
+            _, self.u1, self.u2 = self._pending.popleft()
+        if self._next_sample <= due:
+            if not self._sample(current_time):
+                return False
+            self._k += 1
+            self._next_sample = self._sample_time(self._k)
+        self.t_next = self._next_event_after(current_time + step_size)
         return True

@@ -26,9 +26,9 @@ CASES = {
         {"dt": 0.001, "stop_time": 4.0, "steps": {"controller": 0.01}},
         {"dt": 0.001, "n_steps": 4000, "n_controller": 10},
     ),
-    "plant 10 ms, base 5 ms": (
-        {"dt": 0.005, "stop_time": 4.0, "steps": {"plant": 0.01}},
-        {"dt": 0.005, "n_steps": 800, "n_plant": 2},
+    "plant and controller 10 ms, base 5 ms": (
+        {"dt": 0.005, "stop_time": 4.0, "steps": {"plant": 0.01, "controller": 0.01}},
+        {"dt": 0.005, "n_steps": 800, "n_plant": 2, "n_controller": 2},
     ),
     "jacobi": ({"dt": 0.01, "exchange": "jacobi"}, {"dt": 0.01, "n_steps": 3200, "delay": True}),
     "jacobi, controller 20 ms": (

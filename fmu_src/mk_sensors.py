@@ -1,0 +1,103 @@
+"""What the onboard computer sees and writes: encoders, odometry (11), velocity estimates, the DAC.
+
+Plain functions on floats, standard library only.
+
+* Encoders: an incremental encoder with ``counts`` per wheel revolution reports
+  ``floor(phi / q)·q`` with ``q = 2π / counts`` (the count since start; within
+  one count of the true angle).  ``counts = 0`` is an ideal encoder.
+* Odometry (11) with α̇ = 0 (the simplified model freezes α): between two
+  samples the wheels turn by Δφ1, Δφ2; the axle centre travels
+  ``Δs = R/2·(Δφ1 + Δφ2)`` and the heading, from the encoders directly, is
+  ``θ = θ0 + R/(2d)·(φ2 - φ1)``.  The position is integrated with the
+  **midpoint-heading rule** ``x += Δs·cos((θ_prev + θ)/2)`` (likewise y), which
+  is second order in the sample period for smooth motion (tested).
+* Wheel-rate estimates from the quantised angles:
+  ``backward`` — ``(φ_k - φ_{k-1}) / (t_k - t_{k-1})``;
+  ``least_squares`` — the slope of the least-squares line through the last
+  ``window`` samples (Brown, Schneider & Mulligan, "Analysis of algorithms for
+  velocity estimation from discrete position versus time data", IEEE Trans.
+  Industrial Electronics 39(1), 1992): it averages the quantisation noise over
+  the window at the price of a lag of about (window - 1)/2 samples.
+* DAC: ``bits`` over ±u_max, two's complement codes ``-2^(bits-1) .. 2^(bits-1)-1``
+  with ``LSB = 2·u_max / 2^bits``, rounded to the nearest code after the
+  saturation at ±u_max.  ``bits = 0`` is an ideal DAC.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import NamedTuple
+
+__all__ = [
+    "FEEDBACK",
+    "VELOCITY_ESTIMATORS",
+    "OdometryState",
+    "dac",
+    "encoder_angle",
+    "odometry_start",
+    "odometry_update",
+    "wheel_rate",
+]
+
+#: The controller FMU's integer parameter ``feedback``.
+FEEDBACK = {"ideal": 0, "odometry": 1}
+#: The controller FMU's integer parameter ``velocity_estimator``.
+VELOCITY_ESTIMATORS = {"backward": 0, "least_squares": 1}
+
+
+def encoder_angle(phi: float, counts: int) -> float:
+    """The angle [rad] an encoder with ``counts`` per revolution reports for the true ``phi``."""
+    if counts == 0:
+        return phi
+    q = 2.0 * math.pi / counts
+    return math.floor(phi / q) * q
+
+
+def dac(u: float, u_max: float, bits: int) -> float:
+    """Torque [N·m] a ``bits``-bit DAC over ±``u_max`` produces for the (clipped) command ``u``."""
+    u = min(max(u, -u_max), u_max)
+    if bits == 0:
+        return u
+    lsb = 2.0 * u_max / 2**bits
+    code = min(max(round(u / lsb), -(2 ** (bits - 1))), 2 ** (bits - 1) - 1)
+    return code * lsb
+
+
+class OdometryState(NamedTuple):
+    """Pose estimate [m, m, rad] and the encoder angles [rad] it was computed from."""
+
+    x: float
+    y: float
+    theta: float
+    phi1: float
+    phi2: float
+
+
+def odometry_start(x0: float, y0: float, theta0: float, phi1: float, phi2: float) -> OdometryState:
+    """The estimate at the first sample: the given pose, the encoders' first reading as reference."""
+    return OdometryState(x0, y0, theta0, phi1, phi2)
+
+
+def odometry_update(
+    s: OdometryState, phi1: float, phi2: float, R: float, d: float, theta0: float, phi0: tuple[float, float]
+) -> OdometryState:
+    """Advance the estimate to new encoder angles with formula (11) and the midpoint-heading rule."""
+    ds = 0.5 * R * ((phi1 - s.phi1) + (phi2 - s.phi2))
+    theta = theta0 + R / (2.0 * d) * ((phi2 - phi0[1]) - (phi1 - phi0[0]))
+    mid = 0.5 * (s.theta + theta)
+    return OdometryState(s.x + ds * math.cos(mid), s.y + ds * math.sin(mid), theta, phi1, phi2)
+
+
+def wheel_rate(times: Sequence[float], angles: Sequence[float], estimator: int) -> float:
+    """Estimated wheel rate [rad/s] from the latest samples (oldest first); 0 with one sample."""
+    n = len(times)
+    if n < 2:
+        return 0.0
+    if estimator == VELOCITY_ESTIMATORS["backward"]:
+        return (angles[-1] - angles[-2]) / (times[-1] - times[-2])
+    t_mean = sum(times) / n
+    a_mean = sum(angles) / n
+    num = sum((t - t_mean) * (a - a_mean) for t, a in zip(times, angles, strict=True))
+    den = sum((t - t_mean) ** 2 for t in times)
+    return num / den
