@@ -38,9 +38,7 @@ def _parse_steps(items: Sequence[str]) -> dict[str, float]:
         if not sep:
             raise ConfigError(f"--step {item!r} is not of the form INSTANCE=SECONDS (e.g. controller=0.01)")
         if instance not in INSTANCES:
-            raise ConfigError(
-                f"--step {item!r}: unknown instance {instance!r}; choose one of: {', '.join(INSTANCES)}"
-            )
+            raise ConfigError(f"--step {item!r}: unknown instance {instance!r}; choose one of: {', '.join(INSTANCES)}")
         steps[instance] = parse_number(f"{instance} step", value)
     return steps
 
@@ -143,9 +141,7 @@ def _build_parser() -> argparse.ArgumentParser:
         default="gauss-seidel",
         help="gauss-seidel: controller first, no delay (default); jacobi: one sample of delay",
     )
-    p.add_argument(
-        "--out", type=Path, default=None, help="output folder, new or empty (default: results/run-*)"
-    )
+    p.add_argument("--out", type=Path, default=None, help="output folder, new or empty (default: results/run-*)")
     p.add_argument("--no-plot", action="store_true", help="do not write run.png")
     p.set_defaults(func=cmd_run)
     return parser

@@ -72,9 +72,7 @@ def parse_value(instance: str, name: str, text: str) -> float | int:
         if text.strip().lstrip("+").isdigit() and int(text) in TRAJECTORIES.values():
             return int(text)
         allowed = ", ".join(TRAJECTORIES)
-        raise ConfigError(
-            f"controller.trajectory = {text!r} is not a known trajectory; choose one of: {allowed}"
-        )
+        raise ConfigError(f"controller.trajectory = {text!r} is not a known trajectory; choose one of: {allowed}")
     try:
         return float(text)
     except ValueError:
@@ -88,9 +86,7 @@ def parse_assignment(text: str) -> tuple[str, str, float | int]:
     if not sep or not dot or not name:
         raise ConfigError(f"--set {text!r} is not of the form INSTANCE.PARAM=VALUE (e.g. plant.mc=7.5)")
     if instance not in INSTANCES:
-        raise ConfigError(
-            f"--set {text!r}: unknown instance {instance!r}; choose one of: {', '.join(INSTANCES)}"
-        )
+        raise ConfigError(f"--set {text!r}: unknown instance {instance!r}; choose one of: {', '.join(INSTANCES)}")
     return instance, name, parse_value(instance, name, value.strip())
 
 
@@ -122,15 +118,11 @@ class RunConfig:
         dt = _positive_finite("dt", self.dt)
         object.__setattr__(self, "dt", dt)
         if self.exchange not in EXCHANGES:
-            raise ConfigError(
-                f"exchange = {self.exchange!r} is not allowed; choose one of: {', '.join(EXCHANGES)}"
-            )
+            raise ConfigError(f"exchange = {self.exchange!r} is not allowed; choose one of: {', '.join(EXCHANGES)}")
         steps: dict[str, float] = {}
         for instance, step in dict(self.steps).items():
             if instance not in INSTANCES:
-                raise ConfigError(
-                    f"step for unknown instance {instance!r}; choose one of: {', '.join(INSTANCES)}"
-                )
+                raise ConfigError(f"step for unknown instance {instance!r}; choose one of: {', '.join(INSTANCES)}")
             steps[instance] = _positive_finite(f"{instance} step", step)
             _multiple(f"{instance} step", steps[instance], dt)
         object.__setattr__(self, "steps", steps)

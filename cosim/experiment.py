@@ -47,9 +47,7 @@ def _initialize(inst: FmuInstance, values: Mapping[str, float | int], stop_time:
     for name, value in values.items():
         var = params.get(name)
         if var is None:
-            raise ConfigError(
-                f"{inst.name}.{name} is not a parameter of {inst.model_name}; valid: {', '.join(params)}"
-            )
+            raise ConfigError(f"{inst.name}.{name} is not a parameter of {inst.model_name}; valid: {', '.join(params)}")
         if var.type == "Integer" and float(value) != int(value):
             raise ConfigError(f"{inst.name}.{name} = {value!r} is not allowed: it must be an integer")
     try:

@@ -164,9 +164,7 @@ def simulate(
             if n in clock:
                 t_next = snap(outputs[n][clock[n]])
                 if not t_next > t:
-                    raise FmuError(
-                        f"asks for its next step to end at t = {t_next!r} s, not after t = {t!r} s"
-                    )
+                    raise FmuError(f"asks for its next step to end at t = {t_next!r} s, not after t = {t!r} s")
                 ends[n] = min(t_next, t_stop)
         events = [ends[n] for n in clock if ends[n] > t]
         out = {}

@@ -48,8 +48,7 @@ class OutputFolder:
         if self.target.exists() and not (self.target.is_dir() and not any(self.target.iterdir())):
             kind = "folder" if self.target.is_dir() else "file"
             raise ConfigError(
-                f"--out {str(self.target)!r} is a {kind} that exists and is not empty; "
-                "give a new or empty folder"
+                f"--out {str(self.target)!r} is a {kind} that exists and is not empty; give a new or empty folder"
             )
         self._created: list[Path] = []
         parent = self.target.absolute().parent

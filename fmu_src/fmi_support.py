@@ -51,9 +51,7 @@ class MKSlave(Fmi2Slave):
         """Set attribute ``name`` to ``value`` and register it as a Real of ``kind`` (see ``_CAUSALITY``)."""
         causality, variability = _CAUSALITY[kind]
         setattr(self, name, float(value))
-        self.register_variable(
-            Real(name, causality=causality, variability=variability, description=description)
-        )
+        self.register_variable(Real(name, causality=causality, variability=variability, description=description))
         if unit is not None:
             self._units[name] = unit
 
@@ -63,9 +61,7 @@ class MKSlave(Fmi2Slave):
         if variability is Fmi2Variability.continuous:
             variability = Fmi2Variability.discrete
         setattr(self, name, int(value))
-        self.register_variable(
-            Integer(name, causality=causality, variability=variability, description=description)
-        )
+        self.register_variable(Integer(name, causality=causality, variability=variability, description=description))
 
     def reject(self, message: str) -> None:
         """Refuse the parameters: log ``message`` with error status; every later step is refused.

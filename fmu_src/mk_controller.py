@@ -100,9 +100,7 @@ class MKRobotController(MKSlave):
     """Sampled controller: measured state in, held torques ``u1, u2`` [N·m] out."""
 
     author = "mk-cosim"
-    description = (
-        "Simplified static linearising controller of the MK robot (Muszynski & Wronka 2003, eqs. 8-10)"
-    )
+    description = "Simplified static linearising controller of the MK robot (Muszynski & Wronka 2003, eqs. 8-10)"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=32.0, step_size=0.01)
 
     def __init__(self, **kwargs: Any) -> None:
@@ -152,13 +150,9 @@ class MKRobotController(MKSlave):
         if not (math.isfinite(self.Ts) and self.Ts > 0.0):
             raise ValueError(f"Ts = {self.Ts!r} is not allowed: the sampling period must be > 0")
         if not 0.0 <= self.delay <= self.Ts:
-            raise ValueError(
-                f"delay = {self.delay!r} is not allowed: it must lie in [0, Ts] = [0, {self.Ts!r}] s"
-            )
+            raise ValueError(f"delay = {self.delay!r} is not allowed: it must lie in [0, Ts] = [0, {self.Ts!r}] s")
         if not 0.0 <= self.jitter < self.Ts:
-            raise ValueError(
-                f"jitter = {self.jitter!r} is not allowed: it must lie in [0, Ts) = [0, {self.Ts!r}) s"
-            )
+            raise ValueError(f"jitter = {self.jitter!r} is not allowed: it must lie in [0, Ts) = [0, {self.Ts!r}) s")
         for name in ("x0", "y0", "theta0"):
             if not math.isfinite(getattr(self, name)):
                 raise ValueError(f"{name} = {getattr(self, name)!r} is not allowed: it must be finite")
@@ -170,9 +164,7 @@ class MKRobotController(MKSlave):
             if getattr(self, name) not in table.values():
                 raise ValueError(f"{name} = {getattr(self, name)!r} is not allowed: choose {_codes(table)}")
         if self.encoder_counts < 0:
-            raise ValueError(
-                f"encoder_counts = {self.encoder_counts!r} is not allowed: it must be >= 0 (0: ideal)"
-            )
+            raise ValueError(f"encoder_counts = {self.encoder_counts!r} is not allowed: it must be >= 0 (0: ideal)")
         if not 0 <= self.dac_bits <= 32:
             raise ValueError(f"dac_bits = {self.dac_bits!r} is not allowed: it must lie in 0..32 (0: ideal)")
         if self.velocity_window < 2:
@@ -233,9 +225,7 @@ class MKRobotController(MKSlave):
             self._phi0 = (phi1, phi2)
             self._odometry = mk_sensors.odometry_start(self.x0, self.y0, self.theta0, phi1, phi2)
         else:
-            self._odometry = mk_sensors.odometry_update(
-                self._odometry, phi1, phi2, m.R, m.d, self.theta0, self._phi0
-            )
+            self._odometry = mk_sensors.odometry_update(self._odometry, phi1, phi2, m.R, m.d, self.theta0, self._phi0)
         self._history.append((t, phi1, phi2))
         times = [h[0] for h in self._history]
         w1 = mk_sensors.wheel_rate(times, [h[1] for h in self._history], self.velocity_estimator)

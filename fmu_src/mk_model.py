@@ -103,8 +103,7 @@ def check_controller(c: Controller) -> None:
             raise ValueError(f"{name} = {value!r} is not allowed: it must be a finite number")
     if c.e == 0.0:
         raise ValueError(
-            "e = 0.0 is not allowed: the decoupling matrix H is singular (det H = 2(e/d)cos(delta)); "
-            "choose e != 0"
+            "e = 0.0 is not allowed: the decoupling matrix H is singular (det H = 2(e/d)cos(delta)); choose e != 0"
         )
     if abs(math.cos(c.delta)) < 1e-9:
         raise ValueError(

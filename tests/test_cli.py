@@ -15,9 +15,7 @@ from cosim.cli import main
 
 
 def _cosim(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "cosim.cli", *args], capture_output=True, text=True, timeout=600
-    )
+    return subprocess.run([sys.executable, "-m", "cosim.cli", *args], capture_output=True, text=True, timeout=600)
 
 
 def _load(out: Path) -> tuple[dict, dict[str, np.ndarray]]:

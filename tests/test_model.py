@@ -46,9 +46,7 @@ def _kinetic_energy(robot: mk.Robot, eta1: float, eta2: float) -> float:
     wheels = 0.5 * p.mk * (v1**2 + v2**2) + 0.5 * p.mk * p.R**2 * (spin1**2 + spin2**2)
     wheels += 2 * 0.5 * (0.5 * p.mk * p.R**2) * w**2  # a ring's yaw inertia about a diameter
     axle = 0.5 * p.mo * v**2 + 0.5 * (p.mo * (2 * p.d) ** 2 / 12.0) * w**2
-    body = (
-        0.5 * p.mc * v**2 + 0.5 * p.mc * (p.rc**2 / 2 + p.lc**2 / 3 + p.l**2 * math.sin(p.alpha) ** 2) * w**2
-    )
+    body = 0.5 * p.mc * v**2 + 0.5 * p.mc * (p.rc**2 / 2 + p.lc**2 / 3 + p.l**2 * math.sin(p.alpha) ** 2) * w**2
     return wheels + axle + body
 
 
@@ -96,9 +94,7 @@ def test_control_linearises(robot: mk.Robot, state: tuple[float, ...]) -> None:
     theta = mk.theta_of(state[2], state[3], robot.R, robot.d)
     (u1, u2), zeta = mk.control(law, state[0], state[1], theta, state[4], state[5], ref)
     xi = _xi(state, robot, e, delta)
-    w = [
-        ref[2][i] - gains[4 + i] * (xi[i] - ref[1][i]) - gains[2 + i] * (zeta[i] - ref[0][i]) for i in (0, 1)
-    ]
+    w = [ref[2][i] - gains[4 + i] * (xi[i] - ref[1][i]) - gains[2 + i] * (zeta[i] - ref[0][i]) for i in (0, 1)]
     h = 1e-4
     ahead = mk.rk4_step(mk.derivatives, state, u1, u2, coef, h)
     back = mk.rk4_step(mk.derivatives, state, u1, u2, coef, -h)
@@ -117,9 +113,7 @@ def test_control_inverts_dynamics_exactly(robot: mk.Robot, state: tuple[float, .
     coef = mk.coefficients(robot)
     theta = mk.theta_of(state[2], state[3], robot.R, robot.d)
     ref = ((1.0, 0.5), (-0.3, 0.2), (0.1, -0.7))
-    (u1, u2), zeta = mk.control(
-        mk.ControlLaw(coef, *gains), state[0], state[1], theta, state[4], state[5], ref
-    )
+    (u1, u2), zeta = mk.control(mk.ControlLaw(coef, *gains), state[0], state[1], theta, state[4], state[5], ref)
     deta1, deta2 = mk.derivatives(state, u1, u2, coef)[4:]
     eta1, eta2 = state[4], state[5]
     dth, ddth = (eta2 - eta1) / robot.d, (deta2 - deta1) / robot.d

@@ -17,12 +17,8 @@ def _table(model: str) -> list[list[str]]:
     return [[cell.strip().strip("`") for cell in row.strip("|").split(" | ")] for row in rows]
 
 
-@pytest.mark.parametrize(
-    ("instance", "model"), [("plant", "MKRobotPlant"), ("controller", "MKRobotController")]
-)
+@pytest.mark.parametrize(("instance", "model"), [("plant", "MKRobotPlant"), ("controller", "MKRobotController")])
 def test_variable_table_matches_model_description(fmus: dict[str, Path], instance: str, model: str) -> None:
     md = read_model_description(str(fmus[instance]))
-    expected = [
-        [v.name, v.causality, v.unit or "", v.start or "", v.description or ""] for v in md.modelVariables
-    ]
+    expected = [[v.name, v.causality, v.unit or "", v.start or "", v.description or ""] for v in md.modelVariables]
     assert _table(model) == expected
