@@ -11,11 +11,15 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
+from fmu_src.mk_arith import ARITHMETIC
+from fmu_src.mk_controller import JITTER_DISTRIBUTIONS
 from fmu_src.mk_model import TRAJECTORIES, TRAJECTORY_STOP_TIMES
+from fmu_src.mk_sensors import FEEDBACK, VELOCITY_ESTIMATORS
 
 __all__ = [
     "EXCHANGES",
     "INSTANCES",
+    "NAMED_CHOICES",
     "ConfigError",
     "RunConfig",
     "parse_assignment",
@@ -29,6 +33,15 @@ INSTANCES = ("controller", "plant")
 #: (the controller's torque from samples at t_k acts on the plant over [t_k, t_k + Ts)).
 #: ``jacobi``: all due instances read the outputs at t_k, then all step (one sample of delay).
 EXCHANGES = ("gauss-seidel", "jacobi")
+
+#: Integer FMU parameters whose values have names (``--set controller.feedback=odometry``).
+NAMED_CHOICES: dict[tuple[str, str], dict[str, int]] = {
+    ("controller", "trajectory"): TRAJECTORIES,
+    ("controller", "feedback"): FEEDBACK,
+    ("controller", "velocity_estimator"): VELOCITY_ESTIMATORS,
+    ("controller", "jitter_distribution"): JITTER_DISTRIBUTIONS,
+    ("controller", "arithmetic"): ARITHMETIC,
+}
 
 _REL_TOL = 1e-9  # how far a step may be from an integer multiple of dt (float round-off)
 
@@ -65,14 +78,16 @@ def parse_number(name: str, text: str) -> float:
 
 
 def parse_value(instance: str, name: str, text: str) -> float | int:
-    """The number in ``text`` for parameter ``instance.name``; trajectory names map to their codes."""
-    if instance == "controller" and name == "trajectory":
-        if text in TRAJECTORIES:
-            return TRAJECTORIES[text]
-        if text.strip().lstrip("+").isdigit() and int(text) in TRAJECTORIES.values():
+    """The number in ``text`` for parameter ``instance.name``; named choices map to their codes."""
+    table = NAMED_CHOICES.get((instance, name))
+    if table is not None:
+        if text in table:
+            return table[text]
+        if text.strip().lstrip("+").isdigit() and int(text) in table.values():
             return int(text)
-        allowed = ", ".join(TRAJECTORIES)
-        raise ConfigError(f"controller.trajectory = {text!r} is not a known trajectory; choose one of: {allowed}")
+        allowed = ", ".join(table)
+        what = "trajectory" if name == "trajectory" else f"{name} choice"
+        raise ConfigError(f"{instance}.{name} = {text!r} is not a known {what}; choose one of: {allowed}")
     try:
         return float(text)
     except ValueError:

@@ -28,6 +28,7 @@ UNITS: dict[str, dict[str, int]] = {
     "kg.m2/s": {"kg": 1, "m": 2, "s": -1},
     "1/s": {"s": -1},
     "1/s2": {"s": -2},
+    "Hz": {"s": -1},
 }
 
 _CAUSALITY = {

@@ -16,7 +16,7 @@ from typing import Any
 
 from pythonfmu import DefaultExperiment
 
-from . import mk_model, mk_sensors
+from . import mk_arith, mk_model, mk_sensors
 from .fmi_support import MKSlave
 from .mk_plant import ROBOT_UNITS
 
@@ -61,6 +61,7 @@ _OUTPUTS = (
     ("velocity_error", "m/s", "max_i |eta_i_hat - eta_i| at the latest sample"),
     ("velocity_error_max", "m/s", "largest velocity_error so far"),
     ("t_next", "s", "end of the step the controller needs next: its next sampling or release instant"),
+    ("exec_time", "s", "estimated execution time of one control step: operations x cycles / clock_hz"),
 )
 _SETTINGS = (
     ("Ts", 0.01, "s", "sampling period; sampling instants t_k = k*Ts + j_k"),
@@ -74,6 +75,7 @@ _SETTINGS = (
     ("x0", 0.0, "m", "initial x known to the odometry"),
     ("y0", 0.0, "m", "initial y known to the odometry"),
     ("theta0", 0.0, "rad", "initial heading known to the odometry"),
+    ("clock_hz", 16.78e6, "Hz", "CPU clock for the execution-time estimate (MC68332: 16.78 MHz)"),
 )
 
 
@@ -93,6 +95,12 @@ _INTEGER_SETTINGS = (
     ("dac_bits", 0, "DAC resolution in bits over +-u_max (0: ideal DAC)"),
     ("jitter_distribution", 0, f"distribution of j_k: {_codes(JITTER_DISTRIBUTIONS)}"),
     ("seed", 1, "seed of the jitter's random sequence"),
+    ("arithmetic", 0, f"number format of the control law: {_codes(mk_arith.ARITHMETIC)}"),
+    ("word_length", 32, "fixed point: bits per word, sign included (<= 64)"),
+    ("fraction_length", 16, "fixed point: fraction bits (< word_length)"),
+    ("cycles_add", 2, "clock cycles per addition, for the execution-time estimate"),
+    ("cycles_mul", 50, "clock cycles per multiplication (with the rescaling shift)"),
+    ("cycles_trig", 300, "clock cycles per sine/cosine pair"),
 )
 
 
@@ -127,6 +135,9 @@ class MKRobotController(MKSlave):
             self.declare(name, 0.0, "discrete_output", unit, text)
         self.declare_integer("n_saturated", 0, "output", "number of samples with a command clipped")
         self.declare_integer("n_samples", 0, "output", "number of samples taken")
+        self.declare_integer("n_overflow", 0, "output", "number of samples with a fixed-point overflow (saturated)")
+        for op in ("add", "mul", "trig"):
+            self.declare_integer(f"ops_{op}", 0, "output", f"{op} operations in one control step")
         self._law = self._make_law()
         self._start()
 
@@ -169,6 +180,20 @@ class MKRobotController(MKSlave):
             raise ValueError(f"dac_bits = {self.dac_bits!r} is not allowed: it must lie in 0..32 (0: ideal)")
         if self.velocity_window < 2:
             raise ValueError(f"velocity_window = {self.velocity_window!r} is not allowed: it must be >= 2")
+        if self.arithmetic not in mk_arith.ARITHMETIC.values():
+            raise ValueError(f"arithmetic = {self.arithmetic!r} is not allowed: choose {_codes(mk_arith.ARITHMETIC)}")
+        if not 1 <= self.word_length <= 64:
+            raise ValueError(f"word_length = {self.word_length!r} is not allowed: it must lie in 1..64")
+        if not 0 <= self.fraction_length < self.word_length:
+            raise ValueError(
+                f"fraction_length = {self.fraction_length!r} is not allowed: it must lie in 0..word_length-1 "
+                f"(= {self.word_length - 1}; one bit is the sign)"
+            )
+        if not (math.isfinite(self.clock_hz) and self.clock_hz > 0.0):
+            raise ValueError(f"clock_hz = {self.clock_hz!r} is not allowed: it must be > 0")
+        for name in ("cycles_add", "cycles_mul", "cycles_trig"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} = {getattr(self, name)!r} is not allowed: it must be >= 0")
 
     def _start(self) -> None:
         """Reset the sampling schedule and the estimators for a run starting at t = 0."""
@@ -183,6 +208,22 @@ class MKRobotController(MKSlave):
         self._history: deque[tuple[float, float, float]] = deque(maxlen=max(2, self.velocity_window))
         self._tol = 1e-9 * self.Ts
         self.t_next = self._next_event_after(0.0)
+        self.n_overflow = 0
+        kind = self.arithmetic
+        if kind == mk_arith.ARITHMETIC["fixed"]:
+            self._arith: mk_arith.Float64 = mk_arith.Fixed(self.word_length, self.fraction_length)
+        elif kind == mk_arith.ARITHMETIC["float32"]:
+            self._arith = mk_arith.Float32()
+        else:
+            self._arith = mk_arith.Float64()
+        if self._law is not None:  # the law is straight-line code: the same operations at every sample
+            self._inverses = mk_arith.reciprocals(self._law)
+            counter = mk_arith.Float64()
+            mk_arith.control_in(counter, self._law, self._inverses, 0.0, 0.0, 0.0, 0.0, 0.0, mk_model.circle(0.0))
+            self.ops_add, self.ops_mul, self.ops_trig = counter.adds, counter.muls, counter.trigs
+            self.exec_time = mk_arith.execution_time(
+                counter, self.clock_hz, self.cycles_add, self.cycles_mul, self.cycles_trig
+            )
 
     def exit_initialization_mode(self) -> None:
         self._law = self._make_law()
@@ -238,7 +279,19 @@ class MKRobotController(MKSlave):
         try:
             fb = self._feedback(t)
             ref = self._reference(t)
-            (u1, u2), (zeta1, zeta2) = mk_model.control(self._law, *fb, ref)  # type: ignore[arg-type]
+            if self.arithmetic == mk_arith.ARITHMETIC["float64"]:
+                (u1, u2), (zeta1, zeta2) = mk_model.control(self._law, *fb, ref)  # type: ignore[arg-type]
+            else:
+                self._arith.reset()
+                (u1, u2), (zeta1, zeta2) = mk_arith.control_in(
+                    self._arith,
+                    self._law,
+                    self._inverses,
+                    *fb,
+                    ref,  # type: ignore[arg-type]
+                )
+                if self._arith.overflows:
+                    self.n_overflow += 1
         except (ValueError, OverflowError, ZeroDivisionError):  # e.g. cos(inf): "math domain error"
             u1 = u2 = math.nan
         if not (math.isfinite(u1) and math.isfinite(u2)):
