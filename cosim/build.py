@@ -39,25 +39,33 @@ __all__ = [
 ]
 
 #: Changes whenever this module changes what it writes into an FMU.
-_LAYOUT_VERSION = "2"
+_LAYOUT_VERSION = "4"
 
 # The entry module pythonfmu imports.  pythonfmu 0.7.0's findClass (PySlaveInstance.cpp)
-# calls Py_DECREF on the borrowed result of PyModule_GetDict at every fmi2Instantiate.
-# Measured: an entry module with only an import line lost one reference to its globals
-# per instantiation, and failed at the second one ("module has no attribute"), a
-# segfault following.  The entry module therefore defines the class itself, and each
-# instantiation hands one reference back (_KEEP, 8 bytes each), so the count can only grow.
+# re-executes this file at every fmi2Instantiate (globals: the module's, locals: a new
+# dict), keeps a reference to every class it finds there (a list it never frees), and
+# calls Py_DECREF on the borrowed PyModule_GetDict result.  Measured: an entry module
+# with only an import line lost one reference to its globals per instantiation and failed
+# at the second one ("module has no attribute"), a segfault following; one that defined
+# its class leaked a class object (~13 KB) per instantiation.  So the class is defined on
+# the first import only (a re-execution just names it: what findClass still leaks is then
+# one MRO list and its repr strings, about 1 KB), and each instantiation hands one
+# reference to the globals back (_KEEP, 8 bytes each), so their count can only grow.
 _ENTRY = '''"""Entry module of {spec.class_name} (written by cosim/build.py)."""
 
-from {package}.{spec.module} import {spec.class_name} as _Model
+if "_CLASS" not in globals():  # the first import; see cosim/build.py for why
+    from {package}.{spec.module} import {spec.class_name} as _Model
 
-_KEEP = [globals()] * 4  # see cosim/build.py: pythonfmu 0.7.0 drops one reference per instance
+    _KEEP = [globals()] * 4
 
+    class {spec.class_name}(_Model):
+        def __init__(self, **kwargs):
+            _KEEP.append(globals())
+            super().__init__(**kwargs)
 
-class {spec.class_name}(_Model):
-    def __init__(self, **kwargs):
-        _KEEP.append(globals())
-        super().__init__(**kwargs)
+    _CLASS = {spec.class_name}
+else:  # pythonfmu re-executing this file: name the existing class, define no new one
+    {spec.class_name} = _CLASS
 '''
 
 

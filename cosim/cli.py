@@ -39,14 +39,25 @@ def _parse_steps(items: Sequence[str]) -> dict[str, float]:
             raise ConfigError(f"--step {item!r} is not of the form INSTANCE=SECONDS (e.g. controller=0.01)")
         if instance not in INSTANCES:
             raise ConfigError(f"--step {item!r}: unknown instance {instance!r}; choose one of: {', '.join(INSTANCES)}")
+        if instance in steps:
+            raise ConfigError(f"--step {item!r}: the step of {instance} is given twice")
         steps[instance] = parse_number(f"{instance} step", value)
     return steps
+
+
+def _terminate_cleanly() -> None:
+    """Make SIGTERM unwind like Ctrl-C, so that the staging folder is removed."""
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     """``cosim run``: one co-simulation, written to ``--out``."""
     from .config import ConfigError, RunConfig, parse_assignment, parse_number, parse_value
-    from .results import OutputFolder, default_output_dir
+    from .results import OutputFolder
 
     try:
         parameters: dict[str, dict[str, float | int]] = {}
@@ -56,6 +67,8 @@ def cmd_run(args: argparse.Namespace) -> int:
             )
         for item in args.set:
             instance, name, value = parse_assignment(item)
+            if name in parameters.get(instance, {}):
+                raise ConfigError(f"--set {item!r}: {instance}.{name} is given twice (or also by --trajectory)")
             parameters.setdefault(instance, {})[name] = value
         config = RunConfig(
             dt=parse_number("dt", args.dt),
@@ -64,10 +77,11 @@ def cmd_run(args: argparse.Namespace) -> int:
             parameters=parameters,
             exchange=args.exchange,
         )
-        out = OutputFolder(default_output_dir() if args.out is None else args.out)
+        out = OutputFolder(args.out)
     except ConfigError as err:
         print(f"cosim run: error: {err}", file=sys.stderr)
         return 2
+    _terminate_cleanly()
     try:
         return _run_into(config, out, plot=not args.no_plot)
     except ConfigError as err:
@@ -90,7 +104,14 @@ def _run_into(config: RunConfig, out: OutputFolder, *, plot: bool) -> int:
         from .plots import plot_run
 
         plot_run(result, out.path / "run.png")
-    target = out.commit()
+    try:
+        target = out.commit()
+    except OSError as err:
+        print(
+            f"cosim run: error: {out.target} changed during the run ({err.strerror}); the results are in {out.path}",
+            file=sys.stderr,
+        )
+        return 1
     m = result.metrics
     stop = config.resolved_stop_time
     print(

@@ -12,13 +12,13 @@ from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 from fmu_src.mk_arith import ARITHMETIC
-from fmu_src.mk_controller import JITTER_DISTRIBUTIONS
 from fmu_src.mk_model import TRAJECTORIES, TRAJECTORY_STOP_TIMES
-from fmu_src.mk_sensors import FEEDBACK, VELOCITY_ESTIMATORS
+from fmu_src.mk_sensors import FEEDBACK, JITTER_DISTRIBUTIONS, VELOCITY_ESTIMATORS
 
 __all__ = [
     "EXCHANGES",
     "INSTANCES",
+    "MAX_STEPS",
     "NAMED_CHOICES",
     "ConfigError",
     "RunConfig",
@@ -43,7 +43,9 @@ NAMED_CHOICES: dict[tuple[str, str], dict[str, int]] = {
     ("controller", "arithmetic"): ARITHMETIC,
 }
 
-_REL_TOL = 1e-9  # how far a step may be from an integer multiple of dt (float round-off)
+_REL_TOL = 1e-9  # how far, in units of dt, a step may be from an integer multiple of dt
+#: Most base steps in one run (a guard against dt = 1e-300, which would never finish).
+MAX_STEPS = 100_000_000
 
 
 class ConfigError(ValueError):
@@ -61,8 +63,12 @@ def _positive_finite(name: str, value: Any) -> float:
 
 
 def _multiple(name: str, value: float, dt: float) -> int:
-    n = round(value / dt)
-    if n < 1 or abs(n * dt - value) > _REL_TOL * max(value, dt):
+    ratio = value / dt
+    if not ratio <= MAX_STEPS:  # also catches an overflow to inf
+        raise ConfigError(f"{name} = {value!r} s is not allowed: it is more than {MAX_STEPS:,} steps of dt = {dt!r} s")
+    n = round(ratio)
+    # n·dt and value may differ by float round-off only: a fraction of dt and a few ulp of the value
+    if n < 1 or abs(n * dt - value) > _REL_TOL * dt + 4 * math.ulp(value):
         raise ConfigError(
             f"{name} = {value!r} s is not allowed: it must be a positive integer multiple of dt = {dt!r} s"
         )
@@ -190,6 +196,14 @@ class RunConfig:
     def to_dict(self) -> dict[str, Any]:
         """Plain data (JSON-ready) that :meth:`from_dict` turns back into this record."""
         return asdict(self)
+
+    def resolved(self) -> dict[str, Any]:
+        """What the defaults resolve to: trajectory, stop time, every instance's step [s]."""
+        return {
+            "trajectory": self.trajectory,
+            "stop_time": self.resolved_stop_time,
+            "steps": {i: n * self.dt for i, n in self.step_counts.items()},
+        }
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> RunConfig:

@@ -111,5 +111,5 @@ def run(config: RunConfig, fmus: Mapping[str, Path] | None = None) -> RunResult:
             }
             for name, inst in instances.items()
         }
-    metrics = run_metrics(sim, config.trajectory, e, delta, config.dt)
+    metrics = run_metrics(sim, config.trajectory, e, delta)
     return RunResult(config, sim, metrics, used)

@@ -32,21 +32,20 @@ def tracking_error(sim: SimulationResult, trajectory: str, e: float, delta: floa
     return np.hypot(*(zeta - reference(sim.column("time"), trajectory)).T)
 
 
-def run_metrics(sim: SimulationResult, trajectory: str, e: float, delta: float, dt: float) -> dict[str, Any]:
+def run_metrics(sim: SimulationResult, trajectory: str, e: float, delta: float) -> dict[str, Any]:
     """The metrics of ``metrics.json``.
 
     ``error_*`` [m] are of the true control point against the reference over all
     rows; ``saturation_fraction`` is the share of controller samples with a
     clipped command; ``effort`` [N²·m²·s] is ``∫(u1² + u2²)dt`` of the torques
-    applied to the plant (exact for their zero-order hold).
+    the plant applied, after its actuator limit (its output ``effort``).
     """
     with np.errstate(over="ignore", invalid="ignore"):  # a failed run may hold huge values
-        return _metrics(sim, trajectory, e, delta, dt)
+        return _metrics(sim, trajectory, e, delta)
 
 
-def _metrics(sim: SimulationResult, trajectory: str, e: float, delta: float, dt: float) -> dict[str, Any]:
+def _metrics(sim: SimulationResult, trajectory: str, e: float, delta: float) -> dict[str, Any]:
     err = tracking_error(sim, trajectory, e, delta)
-    u1, u2 = sim.column("plant.u1")[:-1], sim.column("plant.u2")[:-1]  # the last row starts no step
     samples = sim.integers.get("controller.n_samples", 0)
     saturated = sim.integers.get("controller.n_saturated")
     finite = err[np.isfinite(err)]
@@ -65,6 +64,6 @@ def _metrics(sim: SimulationResult, trajectory: str, e: float, delta: float, dt:
         "saturation_fraction": (saturated / samples) if samples and saturated is not None else None,
         "saturated_samples": saturated,
         "controller_samples": samples,
-        "effort": number(float(np.sum(u1**2 + u2**2) * dt)),
+        "effort": number(float(sim.column("plant.effort")[-1])),
         "control_point": {"e": e, "delta": delta},
     }

@@ -8,10 +8,12 @@ no half-written folder and never touches results already on disk.
 from __future__ import annotations
 
 import datetime
+import itertools
 import json
 import os
 import platform
 import shutil
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -20,22 +22,27 @@ import numpy as np
 from .config import ConfigError
 from .experiment import RunResult
 
-__all__ = ["OutputFolder", "default_output_dir", "metrics_document", "write_csv", "write_json"]
+__all__ = ["OutputFolder", "metrics_document", "write_csv", "write_json"]
 
 
-def default_output_dir(base: Path = Path("results")) -> Path:
-    """A new folder ``results/run-YYYYmmdd-HHMMSS[-n]`` that does not exist yet."""
+def _default_names(base: Path) -> Iterator[Path]:
     stamp = datetime.datetime.now().strftime("run-%Y%m%d-%H%M%S")
-    candidate = base / stamp
-    n = 1
-    while candidate.exists():
-        n += 1
-        candidate = base / f"{stamp}-{n}"
-    return candidate
+    yield base / stamp
+    for n in itertools.count(2):
+        yield base / f"{stamp}-{n}"
 
 
 class OutputFolder:
     """A staging folder that becomes ``target`` on :meth:`commit` and vanishes on :meth:`discard`.
+
+    The target is claimed at once (created empty, or an existing empty folder),
+    so two runs never pick the same one; the files are written into a hidden
+    sibling folder that replaces the empty target in one ``rename``.
+
+    Parameters
+    ----------
+    target : Path, optional
+        Folder for the results; default: a new ``results/run-YYYYmmdd-HHMMSS[-n]``.
 
     Raises
     ------
@@ -43,28 +50,53 @@ class OutputFolder:
         ``target`` exists and is not an empty folder, or cannot be created.
     """
 
-    def __init__(self, target: Path) -> None:
-        self.target = Path(target)
-        if self.target.exists() and not (self.target.is_dir() and not any(self.target.iterdir())):
-            kind = "folder" if self.target.is_dir() else "file"
-            raise ConfigError(
-                f"--out {str(self.target)!r} is a {kind} that exists and is not empty; give a new or empty folder"
-            )
+    def __init__(self, target: Path | None = None) -> None:
         self._created: list[Path] = []
-        parent = self.target.absolute().parent
-        missing = []
-        while not parent.exists():
-            missing.append(parent)
-            parent = parent.parent
         try:
-            for folder in reversed(missing):
-                folder.mkdir()
-                self._created.append(folder)
+            if target is None:
+                self.target = self._claim_default(Path("results"))
+            else:
+                self.target = Path(target)
+                self._claim(self.target)
             self.path = self.target.absolute().parent / f".{self.target.name}.partial-{os.getpid()}"
             self.path.mkdir()
         except OSError as err:
             self._remove_created()
-            raise ConfigError(f"--out {str(self.target)!r} cannot be written: {err.strerror}") from None
+            shown = str(target if target is not None else "results")
+            raise ConfigError(f"--out {shown!r} cannot be written: {err.strerror}") from None
+
+    def _mkdirs(self, folder: Path) -> None:
+        missing = []
+        while not folder.exists():
+            missing.append(folder)
+            folder = folder.parent
+        for f in reversed(missing):
+            f.mkdir()
+            self._created.append(f)
+
+    def _claim(self, target: Path) -> None:
+        if target.exists():
+            if not target.is_dir():
+                raise ConfigError(f"--out {str(target)!r} is a file; give a new or empty folder")
+            if any(target.iterdir()):
+                raise ConfigError(
+                    f"--out {str(target)!r} is a folder that exists and is not empty; give a new or empty folder"
+                )
+            return
+        self._mkdirs(target.absolute().parent)
+        target.mkdir()  # exclusive: FileExistsError if another run took it first
+        self._created.append(target)
+
+    def _claim_default(self, base: Path) -> Path:
+        self._mkdirs(base.absolute())
+        for candidate in _default_names(base):
+            try:
+                candidate.mkdir()
+            except FileExistsError:
+                continue
+            self._created.append(candidate)
+            return candidate
+        raise AssertionError("unreachable")
 
     def _remove_created(self) -> None:
         for folder in reversed(self._created):
@@ -74,12 +106,12 @@ class OutputFolder:
                 break
 
     def commit(self) -> Path:
-        """Move the staged files to ``target`` (an empty ``target`` is replaced)."""
+        """Move the staged files to ``target``, which must still be empty (it is replaced)."""
         os.replace(self.path, self.target)
         return self.target
 
     def discard(self) -> None:
-        """Remove the staging folder and any parent folders it created."""
+        """Remove the staging folder and the folders this object created."""
         shutil.rmtree(self.path, ignore_errors=True)
         self._remove_created()
 
@@ -97,8 +129,8 @@ def metrics_document(result: RunResult) -> dict[str, Any]:
 
     return {
         **result.metrics,
-        "trajectory": result.config.trajectory,
         "config": result.config.to_dict(),
+        "resolved": result.config.resolved(),
         "fmus": result.fmus,
         "versions": {
             "python": platform.python_version(),

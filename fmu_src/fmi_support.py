@@ -29,6 +29,7 @@ UNITS: dict[str, dict[str, int]] = {
     "1/s": {"s": -1},
     "1/s2": {"s": -2},
     "Hz": {"s": -1},
+    "N2.m2.s": {"kg": 2, "m": 4, "s": -3},
 }
 
 _CAUSALITY = {
@@ -117,7 +118,7 @@ class MKSlave(Fmi2Slave):
             SubElement(
                 SubElement(unit_defs, "Unit", name=unit),
                 "BaseUnit",
-                **{k: str(v) for k, v in UNITS[unit].items()},
+                {k: str(v) for k, v in UNITS[unit].items()},
             )
         position = list(root).index(root.find("CoSimulation")) + 1  # schema order
         root.insert(position, unit_defs)

@@ -20,10 +20,9 @@ from . import mk_arith, mk_model, mk_sensors
 from .fmi_support import MKSlave
 from .mk_plant import ROBOT_UNITS
 
-__all__ = ["JITTER_DISTRIBUTIONS", "MKRobotController"]
+__all__ = ["MKRobotController"]
 
-#: The integer parameter ``jitter_distribution``: j_k uniform on [0, J), or half-normal (sigma = J/3) cut at J.
-JITTER_DISTRIBUTIONS = {"uniform": 0, "normal": 1}
+JITTER_DISTRIBUTIONS = mk_sensors.JITTER_DISTRIBUTIONS
 
 _GAINS = (
     ("e", "m", "distance of the control point from the axle centre, eq. (5)"),
@@ -156,8 +155,8 @@ class MKRobotController(MKSlave):
         return mk_model.ControlLaw(mk_model.coefficients(robot), *gains)
 
     def _check_settings(self) -> None:
-        if not self.u_max > 0.0:
-            raise ValueError(f"u_max = {self.u_max!r} is not allowed: it must be > 0")
+        if not (math.isfinite(self.u_max) and self.u_max > 0.0):
+            raise ValueError(f"u_max = {self.u_max!r} is not allowed: it must be a finite number > 0")
         if not (math.isfinite(self.Ts) and self.Ts > 0.0):
             raise ValueError(f"Ts = {self.Ts!r} is not allowed: the sampling period must be > 0")
         if not 0.0 <= self.delay <= self.Ts:
@@ -277,19 +276,15 @@ class MKRobotController(MKSlave):
     def _sample(self, t: float) -> bool:
         """Sample at ``t``: feedback, reference, control law, limits; False if non-finite."""
         try:
+            law = self._law
+            assert law is not None  # do_step refuses to step without one
             fb = self._feedback(t)
             ref = self._reference(t)
             if self.arithmetic == mk_arith.ARITHMETIC["float64"]:
-                (u1, u2), (zeta1, zeta2) = mk_model.control(self._law, *fb, ref)  # type: ignore[arg-type]
+                (u1, u2), (zeta1, zeta2) = mk_model.control(law, *fb, ref)
             else:
                 self._arith.reset()
-                (u1, u2), (zeta1, zeta2) = mk_arith.control_in(
-                    self._arith,
-                    self._law,
-                    self._inverses,
-                    *fb,
-                    ref,  # type: ignore[arg-type]
-                )
+                (u1, u2), (zeta1, zeta2) = mk_arith.control_in(self._arith, law, self._inverses, *fb, ref)
                 if self._arith.overflows:
                     self.n_overflow += 1
         except (ValueError, OverflowError, ZeroDivisionError):  # e.g. cos(inf): "math domain error"

@@ -41,7 +41,11 @@ _OUTPUTS = (
     ("eta2", "m/s", "auxiliary velocity of wheel 2, eq. (2)"),
     ("dphi1", "rad/s", "wheel rate (2/R) eta1"),
     ("dphi2", "rad/s", "wheel rate (2/R) eta2"),
+    ("effort", "N2.m2.s", "integral of u1^2 + u2^2 over time, of the torques applied (after the actuator limit)"),
 )
+
+
+_MAX_INTERNAL_STEPS = 1_000_000  # per communication step: a guard against h_max = 1e-300
 
 
 class MKRobotPlant(MKSlave):
@@ -92,8 +96,8 @@ class MKRobotPlant(MKSlave):
             return str(err)
         for name in ("u_max", "h_max"):
             value = getattr(self, name)
-            if not value > 0.0:  # also rejects NaN
-                return f"{name} = {value!r} is not allowed: it must be > 0"
+            if not (math.isfinite(value) and value > 0.0):
+                return f"{name} = {value!r} is not allowed: it must be a finite number > 0"
         for name in ("x0", "y0", "theta0"):
             if not math.isfinite(getattr(self, name)):
                 return f"{name} = {getattr(self, name)!r} is not allowed: it must be finite"
@@ -107,12 +111,19 @@ class MKRobotPlant(MKSlave):
             return
         self._coef = mk_model.coefficients(robot)
         self._state = mk_model.initial_state(self.x0, self.y0, self.theta0, robot.R, robot.d)
+        self.effort = 0.0
         self._publish()
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         if self.rejection is not None:
             return self.refuse_step(current_time)
         n = max(1, math.ceil(step_size / self.h_max - 1e-9))
+        if n > _MAX_INTERNAL_STEPS:
+            self.log_error(
+                f"a step of {step_size!r} s needs {n} internal steps of h_max = {self.h_max!r} s; "
+                f"at most {_MAX_INTERNAL_STEPS} are allowed: raise h_max"
+            )
+            return False
         h = step_size / n
         lim = self.u_max
         u1 = min(max(self.u1, -lim), lim)
@@ -131,5 +142,6 @@ class MKRobotPlant(MKSlave):
             )
             return False
         self._state = s
+        self.effort += (u1 * u1 + u2 * u2) * step_size  # exact: the torques are held over the step
         self._publish()
         return True

@@ -31,6 +31,7 @@ from typing import NamedTuple
 
 __all__ = [
     "FEEDBACK",
+    "JITTER_DISTRIBUTIONS",
     "VELOCITY_ESTIMATORS",
     "OdometryState",
     "dac",
@@ -42,6 +43,9 @@ __all__ = [
 
 #: The controller FMU's integer parameter ``feedback``.
 FEEDBACK = {"ideal": 0, "odometry": 1}
+#: The controller FMU's integer parameter ``jitter_distribution``: the sampling jitter j_k is
+#: uniform on [0, J), or half-normal with sigma = J/3 cut just below J.
+JITTER_DISTRIBUTIONS = {"uniform": 0, "normal": 1}
 #: The controller FMU's integer parameter ``velocity_estimator``.
 VELOCITY_ESTIMATORS = {"backward": 0, "least_squares": 1}
 

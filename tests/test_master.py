@@ -173,7 +173,7 @@ def test_config_round_trip_and_unknown_keys() -> None:
             "controller.e = 0.0 is not allowed: the decoupling matrix H is singular",
         ),
         ({"controller": {"delta": 3 * math.pi / 2}}, "singular for delta = pi/2"),
-        ({"plant": {"h_max": 0.0}}, "plant.h_max = 0.0 is not allowed: it must be > 0"),
+        ({"plant": {"h_max": 0.0}}, "plant.h_max = 0.0 is not allowed: it must be a finite number > 0"),
     ],
 )
 def test_fmu_rejects_parameters_before_running(fmus: dict[str, Path], parameters: dict, words: str) -> None:

@@ -61,8 +61,8 @@ def test_plant_initial_pose() -> None:
 
 
 def test_plant_reports_non_finite_state() -> None:
-    p = _plant(u_max=math.inf)
-    p.u1 = math.inf  # e.g. a diverging controller upstream
+    p = _plant()
+    p.u1 = math.nan  # e.g. a diverging controller upstream
     assert p.do_step(0.0, 0.01) is False
     (message,) = [m.msg for m in p.log_queue]
     assert "non-finite" in message
