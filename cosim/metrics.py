@@ -66,4 +66,25 @@ def _metrics(sim: SimulationResult, trajectory: str, e: float, delta: float) -> 
         "controller_samples": samples,
         "effort": number(float(sim.column("plant.effort")[-1])),
         "control_point": {"e": e, "delta": delta},
+        **_onboard(sim),
+    }
+
+
+def _onboard(sim: SimulationResult) -> dict[str, Any]:
+    """What the controller reports of its sensors and arithmetic (final values of its outputs)."""
+    if "controller.pose_error" not in sim.columns:
+        return {}
+    last = {
+        name: float(sim.column(f"controller.{name}")[-1])
+        for name in ("pose_error_max", "velocity_error_max", "exec_time")
+    }
+    pose, velocity = sim.column("controller.pose_error"), sim.column("controller.velocity_error")
+    return {
+        "odometry_pose_error_max": last["pose_error_max"],
+        "odometry_pose_error_rms": float(np.sqrt(np.mean(pose**2))),
+        "velocity_estimate_error_max": last["velocity_error_max"],
+        "velocity_estimate_error_rms": float(np.sqrt(np.mean(velocity**2))),
+        "overflowed_samples": sim.integers.get("controller.n_overflow"),
+        "operations_per_step": {op: sim.integers.get(f"controller.ops_{op}") for op in ("add", "mul", "trig")},
+        "execution_time_estimate": last["exec_time"],
     }
