@@ -47,7 +47,7 @@ def test_odometry_with_ideal_sensors_converges_with_the_period(fmus: dict[str, P
         result = _run(fmus, dt=ts, stop_time=8.0, parameters={"controller": {"feedback": 1}})
         errors.append(result.metrics["odometry_pose_error_max"])
     orders = [math.log2(errors[i] / errors[i + 1]) for i in range(2)]
-    # measured 1.99 and 2.00: the midpoint-heading rule is second order (tests/test_sensors.py)
+    # measured 1.99 and 1.99: the midpoint-heading rule is second order (tests/test_sensors.py)
     assert orders == pytest.approx([2.0, 2.0], abs=0.1)
     assert errors[-1] < 1e-6
 
