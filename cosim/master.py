@@ -159,21 +159,20 @@ def simulate(
 
     def plan(due: list[str], t: float) -> dict[str, tuple[float, float]]:
         """(step size, end) of each due instance; grid steps are cut at the events of the others."""
-        ends = dict(end)
+        out = {}
         for n in due:
             if n in clock:
                 t_next = snap(outputs[n][clock[n]])
                 if not t_next > t:
                     raise FmuError(f"asks for its next step to end at t = {t_next!r} s, not after t = {t!r} s")
-                ends[n] = min(t_next, t_stop)
-        events = [ends[n] for n in clock if ends[n] > t]
-        out = {}
+                t_next = min(t_next, t_stop)
+                out[n] = (t_next - t, t_next)
+        events = [out[n][1] if n in out else end[n] for n in clock]
         for n in due:
             if n in clock:
-                out[n] = (ends[n] - t, ends[n])
                 continue
             target = grid(own[n])
-            cut = min([target, *events])
+            cut = min(target, *[e for e in events if e > t]) if events else target
             whole = cut == target and t == grid(own[n] - step_counts[n])
             out[n] = (step_counts[n] * dt if whole else cut - t, cut)
         return out

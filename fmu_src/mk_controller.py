@@ -245,6 +245,8 @@ class MKRobotController(MKSlave):
     def _next_event_after(self, end: float) -> float:
         """The first sampling or release instant after ``end`` [s], counting the events due at ``end``."""
         tol = self._tol
+        if not self._pending and self.delay <= tol:  # periodic or jittered sampling only
+            return self._next_sample if self._next_sample > end + tol else self._sample_time(self._k + 1)
         candidates = [t for t, _, _ in self._pending if t > end + tol]
         if self._next_sample > end + tol:
             candidates.append(self._next_sample)
@@ -300,11 +302,15 @@ class MKRobotController(MKSlave):
         if abs(u1) > lim or abs(u2) > lim:
             self.n_saturated += 1
         self.n_samples += 1
-        self.pose_error = math.hypot(fb[0] - self.x, fb[1] - self.y)
-        self.velocity_error = max(abs(fb[3] - self.eta1), abs(fb[4] - self.eta2))
-        self.pose_error_max = max(self.pose_error_max, self.pose_error)
-        self.velocity_error_max = max(self.velocity_error_max, self.velocity_error)
-        command = (mk_sensors.dac(u1, lim, self.dac_bits), mk_sensors.dac(u2, lim, self.dac_bits))
+        if self.feedback != mk_sensors.FEEDBACK["ideal"]:  # ideal feedback: both errors stay 0
+            self.pose_error = math.hypot(fb[0] - self.x, fb[1] - self.y)
+            self.velocity_error = max(abs(fb[3] - self.eta1), abs(fb[4] - self.eta2))
+            self.pose_error_max = max(self.pose_error_max, self.pose_error)
+            self.velocity_error_max = max(self.velocity_error_max, self.velocity_error)
+        if self.dac_bits:
+            command = (mk_sensors.dac(u1, lim, self.dac_bits), mk_sensors.dac(u2, lim, self.dac_bits))
+        else:
+            command = (min(max(u1, -lim), lim), min(max(u2, -lim), lim))
         if self.delay > self._tol:
             self._pending.append((t + self.delay, *command))
         else:
