@@ -161,6 +161,12 @@ class RunConfig:
                 f"controller.trajectory = {code!r} is not a known trajectory code; choose one of: "
                 + ", ".join(f"{v} ({k})" for k, v in TRAJECTORIES.items())
             )
+        delay = parameters.get("controller", {}).get("delay", 0.0)
+        if self.exchange == "jacobi" and delay != 0.0:
+            raise ConfigError(
+                f"controller.delay = {delay!r} is not allowed with exchange = 'jacobi': a Jacobi exchange already "
+                "delays the torque by a whole controller step; model a delay with gauss-seidel"
+            )
         if self.stop_time is not None:
             object.__setattr__(self, "stop_time", _positive_finite("stop time", self.stop_time))
         stop = self.resolved_stop_time

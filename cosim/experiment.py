@@ -7,6 +7,7 @@ a sweep or a Dask worker can call it many times in one process.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from contextlib import ExitStack
 from dataclasses import dataclass
@@ -48,8 +49,10 @@ def _initialize(inst: FmuInstance, values: Mapping[str, float | int], stop_time:
         var = params.get(name)
         if var is None:
             raise ConfigError(f"{inst.name}.{name} is not a parameter of {inst.model_name}; valid: {', '.join(params)}")
-        if var.type == "Integer" and float(value) != int(value):
+        if var.type == "Integer" and not (math.isfinite(value) and float(value) == int(value)):
             raise ConfigError(f"{inst.name}.{name} = {value!r} is not allowed: it must be an integer")
+        if var.type == "Integer" and not -(2**31) <= int(value) < 2**31:
+            raise ConfigError(f"{inst.name}.{name} = {value!r} is not allowed: it must fit a 32-bit integer")
     try:
         inst.initialize(values, 0.0, stop_time)
     except FmuError as err:

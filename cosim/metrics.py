@@ -76,12 +76,13 @@ def _onboard(sim: SimulationResult) -> dict[str, Any]:
         return {}
     last = {
         name: float(sim.column(f"controller.{name}")[-1])
-        for name in ("pose_error_max", "velocity_error_max", "exec_time")
+        for name in ("pose_error_max", "heading_error_max", "velocity_error_max", "exec_time")
     }
     pose, velocity = sim.column("controller.pose_error"), sim.column("controller.velocity_error")
     return {
         "odometry_pose_error_max": last["pose_error_max"],
         "odometry_pose_error_rms": float(np.sqrt(np.mean(pose**2))),
+        "odometry_heading_error_max": last["heading_error_max"],
         "velocity_estimate_error_max": last["velocity_error_max"],
         "velocity_estimate_error_rms": float(np.sqrt(np.mean(velocity**2))),
         "overflowed_samples": sim.integers.get("controller.n_overflow"),

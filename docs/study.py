@@ -7,11 +7,11 @@ step dt = Ts).  The figure of merit is the RMS of |zeta - zeta_d| of the true
 control point after the start-up transient (whose tail, e^(-2.5 t) from 0.9 m,
 is below 1e-10 m by 10 s) and before the reference stops.  Sweep 1, the circle
 (12) over 10 s <= t < 24 s: odometry feedback (formula (11), backward-difference
-wheel rates) with ideal and quantised encoders.  Sweep 2, the Lissajous figure
+wheel rates unless the row says otherwise) with ideal and quantised encoders.  Sweep 2, the Lissajous figure
 (13) over 10 s <= t < 192 s: true-state feedback with a computation delay
 tau = fraction * Ts.  (On the circle the steady torques are constant, and a
-zero-order hold or a delay of a constant changes nothing: the true-state error
-there stays near 1e-11 m for any Ts and tau.)
+zero-order hold or a delay of a constant changes almost nothing: measured, the
+true-state error there stays below 3e-10 m for Ts up to 40 ms and tau up to Ts.)
 """
 
 from __future__ import annotations
@@ -28,7 +28,14 @@ from cosim.metrics import tracking_error
 
 HERE = Path(__file__).resolve().parent
 PERIODS = (0.002, 0.005, 0.01, 0.02, 0.04)
-COUNTS = (0, 4096, 1024, 256)  # 0: ideal encoder
+#: (label, controller settings) of the encoder sweep; odometry feedback in all
+ENCODERS = (
+    ("ideal encoder", {"encoder_counts": 0}),
+    ("4096 counts/rev", {"encoder_counts": 4096}),
+    ("1024 counts/rev", {"encoder_counts": 1024}),
+    ("1024 counts/rev, least-squares rate", {"encoder_counts": 1024, "velocity_estimator": 1}),
+    ("256 counts/rev", {"encoder_counts": 256}),
+)
 DELAYS = (0.0, 0.25, 0.5, 0.75, 1.0)  # fraction of Ts
 DELAY_PERIODS = (0.01, 0.04)
 
@@ -46,10 +53,10 @@ def tracking_rms(result: RunResult, trajectory: str, until: float) -> float:
 
 def sweep() -> tuple[np.ndarray, np.ndarray]:
     fmus = ensure_fmus()
-    encoders = np.empty((len(COUNTS), len(PERIODS)))
-    for i, counts in enumerate(COUNTS):
+    encoders = np.empty((len(ENCODERS), len(PERIODS)))
+    for i, (_, settings) in enumerate(ENCODERS):
         for j, ts in enumerate(PERIODS):
-            cfg = RunConfig(dt=ts, parameters={"controller": {"feedback": 1, "encoder_counts": counts}})
+            cfg = RunConfig(dt=ts, parameters={"controller": {"feedback": 1, **settings}})
             encoders[i, j] = tracking_rms(run(cfg, fmus), "circle", 24.0)
     delays = np.empty((len(DELAY_PERIODS), len(DELAYS)))
     for i, ts in enumerate(DELAY_PERIODS):
@@ -66,13 +73,13 @@ def figure(encoders: np.ndarray, delays: np.ndarray, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2), layout="constrained")
-    for i, counts in enumerate(COUNTS):
-        label = "ideal encoder" if counts == 0 else f"{counts} counts/rev"
-        a.loglog(np.array(PERIODS) * 1e3, encoders[i], "o-", label=label)
+    for i, (label, settings) in enumerate(ENCODERS):
+        style = "s--" if settings.get("velocity_estimator") else "o-"
+        a.loglog(np.array(PERIODS) * 1e3, encoders[i], style, label=label)
     a.set(
         xlabel="sample period Ts [ms]",
         ylabel="RMS tracking error, 10-24 s [m]",
-        title="circle, odometry feedback, backward-difference rates",
+        title="circle, odometry feedback",
     )
     a.set_xticks(np.array(PERIODS) * 1e3, [f"{ts * 1e3:g}" for ts in PERIODS])
     a.minorticks_off()
@@ -97,8 +104,7 @@ def table(encoders: np.ndarray, delays: np.ndarray) -> str:
         "| encoder \\ Ts | " + " | ".join(f"{ts * 1e3:g} ms" for ts in PERIODS) + " |",
         "| --- |" + " --- |" * len(PERIODS),
     ]
-    for i, counts in enumerate(COUNTS):
-        name = "ideal" if counts == 0 else f"{counts} counts/rev"
+    for i, (name, _) in enumerate(ENCODERS):
         lines.append(f"| {name} | " + " | ".join(f"{v:.3g}" for v in encoders[i]) + " |")
     lines += ["", "| Ts \\ tau/Ts | " + " | ".join(f"{f:g}" for f in DELAYS) + " |", "| --- |" + " --- |" * len(DELAYS)]
     for i, ts in enumerate(DELAY_PERIODS):
@@ -119,16 +125,18 @@ RMS tracking error [m] of the true control point: circle, 10 s <= t < 24 s, odom
 
 What it shows (the numbers are deterministic: a rerun gives the same table):
 
-- **Ideal encoders, circle**: the error is the odometry's own pose error, second order in Ts (about 4x
-  per doubling of Ts from 10 ms up). The sampling itself costs nothing here in steady state: on the
-  circle the torques settle to constants, which a zero-order hold reproduces exactly.
+- **Ideal encoders, circle**: the error is the odometry's own pose error, about second order in Ts
+  (3.3-3.8x per doubling of Ts from 10 ms up, 6x from 2 to 5 ms). The sampling itself costs almost
+  nothing here in steady state: on the circle the torques settle to constants, which a zero-order hold
+  reproduces.
 - **Quantised encoders**: below some period the error grows as the controller samples *faster*. The
   backward-difference wheel rate divides one encoder count by Ts, so its noise grows like 1/Ts and
   reaches the torques through the gain K1. With 4096 counts/rev the best period is near 5 ms and 2 ms is
   about 15x worse; with 1024 counts/rev the error still falls at 40 ms; with 256 counts/rev the robot loses
-  the circle (errors near 1 m) at 2 and 5 ms. A windowed least-squares rate
-  (`--set controller.velocity_estimator=least_squares`) averages that noise and moves the optimum to
-  shorter periods (`tests/test_onboard.py`).
+  the circle (errors near 1 m) at 2 and 5 ms. A windowed least-squares rate over 4 samples
+  (`--set controller.velocity_estimator=least_squares`) averages that noise: with 1024 counts/rev it
+  cuts the error fivefold at 2 ms and eightfold at 5 ms, and keeps it between 0.5 and 1.1 mm from 5 to
+  40 ms, where the backward difference ranges from 0.6 to 6.8 mm.
 - **Computation delay, Lissajous**: the error grows about linearly with tau and roughly triples from
   tau = 0 to tau = Ts (which is exactly the Jacobi exchange); at tau = 0 it grows about in proportion to
   Ts, the first-order error of the zero-order hold.

@@ -116,8 +116,8 @@ class Fixed(Float64):
 
     def __init__(self, word: int, frac: int) -> None:
         super().__init__()
-        if not 0 <= frac < word <= 64:
-            raise ValueError(f"fixed point word = {word}, frac = {frac}: need 0 <= frac < word <= 64")
+        if not 0 <= frac <= word - 3 <= 61:
+            raise ValueError(f"fixed point word = {word}, frac = {frac}: need 0 <= frac <= word - 3 <= 61")
         self.word, self.frac = word, frac
         self.lo, self.hi = -(1 << (word - 1)), (1 << (word - 1)) - 1
         self._half = 1 << (frac - 1) if frac else 0
@@ -128,8 +128,7 @@ class Fixed(Float64):
             gain /= math.sqrt(1.0 + 2.0 ** (-2 * i))
         self._gain = self.const(gain)
         self._pi = self.const(math.pi)
-        self._half_pi = self.const(math.pi / 2)
-        self.overflows = 0  # the constants above fit for word - frac >= 3
+        self._half_pi = self.const(math.pi / 2)  # all these fit: word - frac >= 3 bits hold |v| < 4
 
     def _sat(self, v: int) -> int:
         if v > self.hi:

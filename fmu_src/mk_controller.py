@@ -57,6 +57,8 @@ _OUTPUTS = (
     ("eta2_hat", "m/s", "eta2 the control law used"),
     ("pose_error", "m", "|(x_hat, y_hat) - (x, y)| at the latest sample"),
     ("pose_error_max", "m", "largest pose_error so far"),
+    ("heading_error", "rad", "|theta_hat - theta| at the latest sample"),
+    ("heading_error_max", "rad", "largest heading_error so far"),
     ("velocity_error", "m/s", "max_i |eta_i_hat - eta_i| at the latest sample"),
     ("velocity_error_max", "m/s", "largest velocity_error so far"),
     ("t_next", "s", "end of the step the controller needs next: its next sampling or release instant"),
@@ -91,12 +93,16 @@ _INTEGER_SETTINGS = (
         f"wheel-rate estimate from the encoders: {_codes(mk_sensors.VELOCITY_ESTIMATORS)}",
     ),
     ("velocity_window", 4, "samples in the least-squares wheel-rate estimate (>= 2)"),
-    ("dac_bits", 0, "DAC resolution in bits over +-u_max (0: ideal DAC)"),
+    ("dac_bits", 0, "DAC resolution in bits over +-u_max, symmetric levels (0: ideal DAC)"),
     ("jitter_distribution", 0, f"distribution of j_k: {_codes(JITTER_DISTRIBUTIONS)}"),
     ("seed", 1, "seed of the jitter's random sequence"),
-    ("arithmetic", 0, f"number format of the control law: {_codes(mk_arith.ARITHMETIC)}"),
-    ("word_length", 32, "fixed point: bits per word, sign included (<= 64)"),
-    ("fraction_length", 16, "fixed point: fraction bits (< word_length)"),
+    (
+        "arithmetic",
+        0,
+        f"number format of the control law (8)-(10); odometry stays float64: {_codes(mk_arith.ARITHMETIC)}",
+    ),
+    ("word_length", 32, "fixed point: bits per word, sign included (3..64)"),
+    ("fraction_length", 16, "fixed point: fraction bits (<= word_length - 3)"),
     ("cycles_add", 2, "clock cycles per addition, for the execution-time estimate"),
     ("cycles_mul", 50, "clock cycles per multiplication (with the rescaling shift)"),
     ("cycles_trig", 300, "clock cycles per sine/cosine pair"),
@@ -175,18 +181,18 @@ class MKRobotController(MKSlave):
                 raise ValueError(f"{name} = {getattr(self, name)!r} is not allowed: choose {_codes(table)}")
         if self.encoder_counts < 0:
             raise ValueError(f"encoder_counts = {self.encoder_counts!r} is not allowed: it must be >= 0 (0: ideal)")
-        if not 0 <= self.dac_bits <= 32:
-            raise ValueError(f"dac_bits = {self.dac_bits!r} is not allowed: it must lie in 0..32 (0: ideal)")
+        if not (self.dac_bits == 0 or 2 <= self.dac_bits <= 32):
+            raise ValueError(f"dac_bits = {self.dac_bits!r} is not allowed: it must be 0 (ideal) or lie in 2..32")
         if self.velocity_window < 2:
             raise ValueError(f"velocity_window = {self.velocity_window!r} is not allowed: it must be >= 2")
         if self.arithmetic not in mk_arith.ARITHMETIC.values():
             raise ValueError(f"arithmetic = {self.arithmetic!r} is not allowed: choose {_codes(mk_arith.ARITHMETIC)}")
-        if not 1 <= self.word_length <= 64:
-            raise ValueError(f"word_length = {self.word_length!r} is not allowed: it must lie in 1..64")
-        if not 0 <= self.fraction_length < self.word_length:
+        if not 3 <= self.word_length <= 64:
+            raise ValueError(f"word_length = {self.word_length!r} is not allowed: it must lie in 3..64")
+        if not 0 <= self.fraction_length <= self.word_length - 3:
             raise ValueError(
-                f"fraction_length = {self.fraction_length!r} is not allowed: it must lie in 0..word_length-1 "
-                f"(= {self.word_length - 1}; one bit is the sign)"
+                f"fraction_length = {self.fraction_length!r} is not allowed: it must lie in 0..word_length-3 "
+                f"(= {self.word_length - 3}: a sign bit and two integer bits, so that pi fits)"
             )
         if not (math.isfinite(self.clock_hz) and self.clock_hz > 0.0):
             raise ValueError(f"clock_hz = {self.clock_hz!r} is not allowed: it must be > 0")
@@ -197,7 +203,7 @@ class MKRobotController(MKSlave):
     def _start(self) -> None:
         """Reset the sampling schedule and the estimators for a run starting at t = 0."""
         self.n_saturated = self.n_samples = 0
-        self.pose_error_max = self.velocity_error_max = 0.0
+        self.pose_error_max = self.velocity_error_max = self.heading_error_max = 0.0
         self._rng = random.Random(self.seed)
         self._times: list[float] = []  # the sampling instants drawn so far
         self._k = 0  # index of the next sample
@@ -306,6 +312,8 @@ class MKRobotController(MKSlave):
             self.pose_error = math.hypot(fb[0] - self.x, fb[1] - self.y)
             self.velocity_error = max(abs(fb[3] - self.eta1), abs(fb[4] - self.eta2))
             self.pose_error_max = max(self.pose_error_max, self.pose_error)
+            self.heading_error = abs(fb[2] - self.theta)
+            self.heading_error_max = max(self.heading_error_max, self.heading_error)
             self.velocity_error_max = max(self.velocity_error_max, self.velocity_error)
         if self.dac_bits:
             command = (mk_sensors.dac(u1, lim, self.dac_bits), mk_sensors.dac(u2, lim, self.dac_bits))

@@ -3,7 +3,7 @@
 Plain functions on floats, standard library only, so that an FMU needs nothing
 but a Python 3 interpreter.  Equation numbers refer to Muszyński & Wronka,
 "MK mobile robot with simplified controller" (IFAC 2003); the mass matrix is the
-symmetric ``[[a, b], [b, a]]`` (see ``PAPER-NOTES.md``).
+symmetric ``[[a, b], [b, a]]`` (the extracted text prints its four entries in one column).
 
 State (2): ``(x, y, phi1, phi2, eta1, eta2)`` in m, m, rad, rad, m/s, m/s.
 """

@@ -18,9 +18,10 @@ Plain functions on floats, standard library only.
   velocity estimation from discrete position versus time data", IEEE Trans.
   Industrial Electronics 39(1), 1992): it averages the quantisation noise over
   the window at the price of a lag of about (window - 1)/2 samples.
-* DAC: ``bits`` over ±u_max, two's complement codes ``-2^(bits-1) .. 2^(bits-1)-1``
-  with ``LSB = 2·u_max / 2^bits``, rounded to the nearest code after the
-  saturation at ±u_max.  ``bits = 0`` is an ideal DAC.
+* DAC: ``bits`` (>= 2) over ±u_max, symmetric levels ``k·LSB`` for
+  ``|k| <= 2^(bits-1) - 1`` with ``LSB = u_max / (2^(bits-1) - 1)`` (sign and
+  magnitude: zero and both full scales are levels), rounded to the nearest level
+  after the saturation at ±u_max.  ``bits = 0`` is an ideal DAC.
 """
 
 from __future__ import annotations
@@ -63,9 +64,9 @@ def dac(u: float, u_max: float, bits: int) -> float:
     u = min(max(u, -u_max), u_max)
     if bits == 0:
         return u
-    lsb = 2.0 * u_max / 2**bits
-    code = min(max(round(u / lsb), -(2 ** (bits - 1))), 2 ** (bits - 1) - 1)
-    return code * lsb
+    top = 2 ** (bits - 1) - 1
+    lsb = u_max / top
+    return min(max(round(u / lsb), -top), top) * lsb
 
 
 class OdometryState(NamedTuple):

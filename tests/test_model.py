@@ -22,7 +22,7 @@ def _random_states(n: int, seed: int) -> list[tuple[float, ...]]:
 
 
 def test_paper_mass_matrix_entries() -> None:
-    # PAPER-NOTES.md, checked by hand there: a ~ 1.395, b ~ 0.174 kg·m² (3 digits given).
+    # the project's hand check of the paper (shared/PAPER-NOTES.md, beside this repo): a ~ 1.395, b ~ 0.174 kg·m²
     a, b = mk.mass_matrix(mk.PAPER_ROBOT)
     assert a == pytest.approx(1.395, abs=5e-4)
     assert b == pytest.approx(0.174, abs=5e-4)
@@ -52,7 +52,7 @@ def _kinetic_energy(robot: mk.Robot, eta1: float, eta2: float) -> float:
 
 @pytest.mark.parametrize("robot", ROBOTS)
 def test_mass_matrix_is_kinetic_energy(robot: mk.Robot) -> None:
-    # PAPER-NOTES.md: M is d² times the kinetic energy's matrix in (eta1, eta2).
+    # M is d² times the kinetic energy's matrix in (eta1, eta2): the energy computed body by body below
     a, b = mk.mass_matrix(robot)
     rng = random.Random(1)
     for _ in range(20):

@@ -112,8 +112,10 @@ def test_fixed_point_in_the_loop(fmus: dict[str, Path]) -> None:
     long = _run(fmus, dt=0.01, parameters={"controller": {"arithmetic": 2, "word_length": 64, "fraction_length": 40}})
     short = _run(fmus, dt=0.01, parameters={"controller": {"arithmetic": 2, "word_length": 12, "fraction_length": 8}})
     assert long.metrics["overflowed_samples"] == 0
-    # torque differences of ~1e-9 N·m (tests/test_sensors.py) move the robot by far less than 1 µm
-    np.testing.assert_allclose(long.simulation.column("plant.x"), ref.simulation.column("plant.x"), atol=1e-6)
+    # within the 2048 LSB of tests/test_sensors.py (measured in the loop: ~440 LSB = 4e-10 N·m)
+    lsb = 2.0**-40
+    for u in ("controller.u1_cmd", "controller.u2_cmd"):
+        np.testing.assert_allclose(long.simulation.column(u), ref.simulation.column(u), rtol=0, atol=2048 * lsb)
     assert short.metrics["overflowed_samples"] > 0  # counted, not hidden
     assert ref.metrics["overflowed_samples"] == 0
     assert long.metrics["operations_per_step"] == {"add": 32, "mul": 38, "trig": 2}
@@ -122,10 +124,11 @@ def test_fixed_point_in_the_loop(fmus: dict[str, Path]) -> None:
 
 def test_dac_torques_sit_on_its_levels(fmus: dict[str, Path]) -> None:
     result = _run(fmus, dt=0.01, stop_time=4.0, parameters={"controller": {"dac_bits": 6}})
-    lsb = 3.0 / 64
+    lsb = 1.5 / 31  # symmetric: levels k * 1.5/31, |k| <= 31
     u = result.simulation.column("plant.u1")
     np.testing.assert_allclose(u / lsb, np.round(u / lsb), atol=1e-9)
-    assert u.max() <= 1.5 - lsb + 1e-12
+    assert u.max() == pytest.approx(1.5)  # the full scales are levels
+    assert u.min() == pytest.approx(-1.5)
 
 
 @pytest.mark.parametrize(
@@ -133,12 +136,20 @@ def test_dac_torques_sit_on_its_levels(fmus: dict[str, Path]) -> None:
     [
         ("controller.encoder_counts=-1", "encoder_counts = -1 is not allowed"),
         ("controller.dac_bits=-3", "dac_bits = -3 is not allowed"),
+        ("controller.dac_bits=1", "dac_bits = 1 is not allowed: it must be 0 (ideal) or lie in 2..32"),
+        ("controller.encoder_counts=nan", "encoder_counts = nan is not allowed: it must be an integer"),
+        ("controller.seed=inf", "seed = inf is not allowed: it must be an integer"),
+        ("controller.encoder_counts=3000000000", "must fit a 32-bit integer"),
+        ("controller.velocity_estimator=median", "'median' is not a known velocity_estimator choice"),
+        ("controller.jitter_distribution=cauchy", "'cauchy' is not a known jitter_distribution choice"),
+        ("controller.word_length=2", "word_length = 2 is not allowed: it must lie in 3..64"),
         ("controller.delay=-0.001", "delay = -0.001 is not allowed: it must lie in [0, Ts]"),
         ("controller.delay=0.02", "delay = 0.02 is not allowed"),
         ("controller.jitter=0.01", "jitter = 0.01 is not allowed: it must lie in [0, Ts)"),
         ("controller.jitter=-0.001", "jitter = -0.001 is not allowed"),
         ("controller.fraction_length=40", "fraction_length = 40 is not allowed"),
-        ("controller.word_length=65", "word_length = 65 is not allowed: it must lie in 1..64"),
+        ("controller.fraction_length=30", "fraction_length = 30 is not allowed: it must lie in 0..word_length-3"),
+        ("controller.word_length=65", "word_length = 65 is not allowed: it must lie in 3..64"),
         ("controller.feedback=gps", "'gps' is not a known feedback choice; choose one of: ideal, odometry"),
         ("controller.arithmetic=bcd", "'bcd' is not a known arithmetic choice; choose one of: float64"),
         ("controller.velocity_window=1", "velocity_window = 1 is not allowed"),
@@ -152,3 +163,22 @@ def test_bad_onboard_settings(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     assert err.count("\n") == 1, err
     assert words in err, err
     assert not out.exists()
+
+
+def test_delay_with_jacobi_is_rejected(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    args = ["run", "--exchange", "jacobi", "--set", "controller.delay=0.005", "--out", str(tmp_path / "x")]
+    assert main(args) == 2
+    assert "a Jacobi exchange already delays the torque" in capsys.readouterr().err
+
+
+def test_jitter_and_delay_together_on_two_grids(fmus: dict[str, Path]) -> None:
+    """Jitter plus delay: the events fall where the controller says, whatever the base grid."""
+    cfg = {"controller": {"jitter": 0.006, "delay": 0.0045, "seed": 3, "jitter_distribution": 1}}
+    coarse = _run(fmus, dt=0.01, stop_time=4.0, parameters=cfg)
+    fine = _run(fmus, dt=0.001, stop_time=4.0, steps={"controller": 0.01}, parameters=cfg)
+    # the same switching instants; only RK4's split of the plant's steps differs (~1e-11 m measured)
+    np.testing.assert_allclose(
+        coarse.simulation.column("plant.x"), fine.simulation.column("plant.x")[::10], rtol=0, atol=1e-9
+    )
+    plain = _run(fmus, dt=0.01, stop_time=4.0, parameters={"controller": {"jitter": 0.006, "seed": 3}})
+    assert not _same(coarse, plain)

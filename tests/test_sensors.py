@@ -85,17 +85,20 @@ def test_least_squares_averages_quantisation_noise() -> None:
     assert spread["least_squares"] < 0.5 * spread["backward"]
 
 
-@pytest.mark.parametrize("bits", [1, 4, 8, 12])
+@pytest.mark.parametrize("bits", [2, 4, 8, 12])
 def test_dac_levels(bits: int) -> None:
-    lsb = 2 * 1.5 / 2**bits
+    lsb = 1.5 / (2 ** (bits - 1) - 1)
     rng = random.Random(bits)
     for _ in range(300):
         u = rng.uniform(-3, 3)
         out = ms.dac(u, 1.5, bits)
-        assert abs(round(out / lsb) - out / lsb) < 1e-9  # a code
-        assert -1.5 <= out <= 1.5 - lsb + 1e-12  # two's complement: one code fewer above zero
+        assert abs(round(out / lsb) - out / lsb) < 1e-9  # a level
+        assert -1.5 <= out <= 1.5
         clipped = min(max(u, -1.5), 1.5)
-        assert abs(out - clipped) <= lsb / 2 + 1e-12 or out == 1.5 - lsb
+        assert abs(out - clipped) <= lsb / 2 + 1e-12  # the nearest level
+    assert ms.dac(5.0, 1.5, 2) == 1.5
+    assert ms.dac(-5.0, 1.5, 2) == -1.5
+    assert ms.dac(0.1, 1.5, 2) == 0.0
     assert ms.dac(0.7, 1.5, 0) == 0.7
     assert ms.dac(2.0, 1.5, 0) == 1.5
 
@@ -176,7 +179,7 @@ def test_operation_counts_and_execution_time() -> None:
 
 
 def test_fixed_point_rejects_bad_formats() -> None:
-    with pytest.raises(ValueError, match="word = 16, frac = 16"):
-        ar.Fixed(16, 16)
+    with pytest.raises(ValueError, match="word = 16, frac = 14"):
+        ar.Fixed(16, 14)
     with pytest.raises(ValueError, match="word = 65"):
         ar.Fixed(65, 10)
