@@ -140,15 +140,15 @@ def simulate(
     pending: dict[str, list[float]] = {}  # Jacobi: outputs of steps not yet ended
     t_stop = t0 + n_steps * dt
     end = dict.fromkeys(names, t0)  # where each instance's current step ends
-    own = {n: step_counts[n] for n in names if n not in clock}  # next own grid index
-
-    def grid(k: int) -> float:
-        return t0 + k * dt
+    # grid instances: the grid index where the current own step ends, its time, and its start time
+    own = {n: step_counts[n] for n in names if n not in clock}
+    own_end = {n: t0 + own[n] * dt for n in own}
+    own_start = dict.fromkeys(own, t0)
 
     def snap(t: float) -> float:
         """An event time within round-off of a grid point is that grid point (ideal = periodic)."""
-        k = round((t - t0) / dt)
-        return grid(k) if abs(grid(k) - t) <= 1e-9 * dt else t
+        g = t0 + round((t - t0) / dt) * dt
+        return g if abs(g - t) <= 1e-9 * dt else t
 
     def row(t: float, seen: Mapping[str, list[float]]) -> list[float]:
         r = [t]
@@ -167,17 +167,18 @@ def simulate(
                     raise FmuError(f"asks for its next step to end at t = {t_next!r} s, not after t = {t!r} s")
                 t_next = min(t_next, t_stop)
                 out[n] = (t_next - t, t_next)
-        events = [out[n][1] if n in out else end[n] for n in clock]
+        events = [e for e in (out[n][1] if n in out else end[n] for n in clock) if e > t]
         for n in due:
             if n in clock:
                 continue
-            target = grid(own[n])
-            cut = min(target, *[e for e in events if e > t]) if events else target
-            whole = cut == target and t == grid(own[n] - step_counts[n])
+            target = own_end[n]
+            cut = min(target, *events) if events else target
+            whole = cut == target and t == own_start[n]
             out[n] = (step_counts[n] * dt if whole else cut - t, cut)
         return out
 
     k, t, n, seen = 0, t0, names[0], dict(outputs)
+    next_row = t0  # time of grid point k
     try:
         while True:
             due = [n for n in order if end[n] == t]
@@ -185,7 +186,7 @@ def simulate(
                 if n in pending:
                     outputs[n] = pending.pop(n)
             seen = dict(outputs)  # outputs at t, before anyone steps
-            at_grid = t == grid(k)
+            at_grid = t == next_row
             if at_grid and k == n_steps:
                 break
             steps = plan(due, t)
@@ -211,16 +212,19 @@ def simulate(
                     pending[n] = out_port[n].get()
             for n in due:
                 end[n] = steps[n][1]
-                if n in own and end[n] == grid(own[n]):
+                if n in own and end[n] == own_end[n]:
+                    own_start[n] = own_end[n]
                     own[n] += step_counts[n]
+                    own_end[n] = t0 + own[n] * dt
             if at_grid:
                 rows.append(row(t, seen))
                 k += 1
-            t = min(grid(k), *end.values())
+                next_row = t0 + k * dt
+            t = min(next_row, *end.values())
         rows.append(row(t, seen))
     except FmuError as err:
         status, message = "failed", f"{n}: {err}"
-        if t == grid(k):  # the state at this grid point is valid; later ones never came
+        if t == next_row:  # the state at this grid point is valid; later ones never came
             rows.append(row(t, seen))
     integers: dict[str, int] = {}
     for n in names:
