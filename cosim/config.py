@@ -45,7 +45,7 @@ NAMED_CHOICES: dict[tuple[str, str], dict[str, int]] = {
 
 _REL_TOL = 1e-9  # how far, in units of dt, a step may be from an integer multiple of dt
 #: Most base steps in one run (a guard against dt = 1e-300, which would never finish).
-MAX_STEPS = 100_000_000
+MAX_STEPS = 10_000_000
 
 
 class ConfigError(ValueError):

@@ -134,7 +134,8 @@ def simulate(
     columns = ["time"]
     for n in names:
         columns += [f"{n}.{v}" for v in out_names[n]] + [f"{n}.{v}" for v in in_names[n]]
-    rows: list[list[float]] = []
+    data = np.empty((n_steps + 1, len(columns)))  # one row per grid point, filled as they come
+    n_rows = 0
     steps_done = dict.fromkeys(names, 0)
     status, message = "ok", None
     pending: dict[str, list[float]] = {}  # Jacobi: outputs of steps not yet ended
@@ -217,15 +218,18 @@ def simulate(
                     own[n] += step_counts[n]
                     own_end[n] = t0 + own[n] * dt
             if at_grid:
-                rows.append(row(t, seen))
+                data[n_rows] = row(t, seen)
+                n_rows += 1
                 k += 1
                 next_row = t0 + k * dt
             t = min(next_row, *end.values())
-        rows.append(row(t, seen))
+        data[n_rows] = row(t, seen)
+        n_rows += 1
     except FmuError as err:
         status, message = "failed", f"{n}: {err}"
         if t == next_row:  # the state at this grid point is valid; later ones never came
-            rows.append(row(t, seen))
+            data[n_rows] = row(t, seen)
+            n_rows += 1
     integers: dict[str, int] = {}
     for n in names:
         int_names = instances[n].names("output", "Integer")
@@ -234,4 +238,5 @@ def simulate(
         except FmuError:
             continue  # an instance that failed fatally can no longer be read
         integers.update(zip((f"{n}.{v}" for v in int_names), ints, strict=True))
-    return SimulationResult(columns, np.array(rows), status, message, integers, steps_done)
+    kept = data if n_rows == len(data) else data[:n_rows].copy()  # a failed run: free the rest
+    return SimulationResult(columns, kept, status, message, integers, steps_done)
