@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, NoReturn
 
@@ -45,20 +45,29 @@ def _parse_steps(items: Sequence[str]) -> dict[str, float]:
     return steps
 
 
-def _terminate_cleanly() -> None:
-    """Make SIGTERM unwind like Ctrl-C, so that the staging folder is removed."""
+def _catch_signals() -> list[int]:
+    """SIGTERM and SIGINT only set a flag, which the master checks before every step.
+
+    Raising from the handler would raise inside whatever Python runs at that
+    moment, often an FMU's ``do_step``, which PythonFMU turns into a fatal FMU error.
+    """
     import signal
     import threading
 
+    caught: list[int] = []
     if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
+        for signum in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(signum, lambda number, frame: caught.append(number))
+    return caught
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     """``cosim run``: one co-simulation, written to ``--out``."""
     from .config import ConfigError, RunConfig, parse_assignment, parse_number, parse_value
+    from .master import Interrupted
     from .results import OutputFolder
 
+    caught = _catch_signals()
     try:
         parameters: dict[str, dict[str, float | int]] = {}
         if args.trajectory is not None:
@@ -81,23 +90,29 @@ def cmd_run(args: argparse.Namespace) -> int:
     except ConfigError as err:
         print(f"cosim run: error: {err}", file=sys.stderr)
         return 2
-    _terminate_cleanly()
+    if caught:
+        out.discard()
+        return 128 + caught[0]
     try:
-        return _run_into(config, out, plot=not args.no_plot)
+        return _run_into(config, out, plot=not args.no_plot, should_stop=lambda: bool(caught))
     except ConfigError as err:
         out.discard()
         print(f"cosim run: error: {err}", file=sys.stderr)
         return 2
+    except Interrupted as err:
+        out.discard()
+        print(f"cosim run: interrupted by signal {caught[0]} ({err}); nothing written", file=sys.stderr)
+        return 128 + caught[0]
     except BaseException:
         out.discard()
         raise
 
 
-def _run_into(config: RunConfig, out: OutputFolder, *, plot: bool) -> int:
+def _run_into(config: RunConfig, out: OutputFolder, *, plot: bool, should_stop: Callable[[], bool]) -> int:
     from .experiment import run
     from .results import metrics_document, write_csv, write_json
 
-    result = run(config)
+    result = run(config, should_stop=should_stop)
     write_csv(out.path / "results.csv", result)
     write_json(out.path / "metrics.json", metrics_document(result))
     if plot:

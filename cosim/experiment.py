@@ -8,7 +8,7 @@ a sweep or a Dask worker can call it many times in one process.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
@@ -71,7 +71,9 @@ def _parameters(config: RunConfig, instance: str) -> dict[str, float | int]:
     return values
 
 
-def run(config: RunConfig, fmus: Mapping[str, Path] | None = None) -> RunResult:
+def run(
+    config: RunConfig, fmus: Mapping[str, Path] | None = None, should_stop: Callable[[], bool] | None = None
+) -> RunResult:
     """Co-simulate plant and controller as ``config`` says.
 
     Parameters
@@ -81,6 +83,9 @@ def run(config: RunConfig, fmus: Mapping[str, Path] | None = None) -> RunResult:
     fmus : mapping, optional
         ``{"plant": path, "controller": path}``; default: this checkout's FMUs,
         built first if missing or stale.
+    should_stop : callable, optional
+        Asked before every communication step; ``True`` raises
+        :class:`cosim.master.Interrupted` (for signal handlers and cancellation).
 
     Raises
     ------
@@ -104,6 +109,7 @@ def run(config: RunConfig, fmus: Mapping[str, Path] | None = None) -> RunResult:
             step_counts=config.step_counts,
             order=INSTANCES,
             exchange=config.exchange,
+            should_stop=should_stop,
         )
         used = {
             name: {

@@ -31,14 +31,18 @@ last applied value).  Communication points between grid points are not recorded.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .fmu import FmuError, FmuInstance, RealPort
 
-__all__ = ["Connection", "SimulationResult", "simulate"]
+__all__ = ["Connection", "Interrupted", "SimulationResult", "simulate"]
+
+
+class Interrupted(Exception):
+    """The ``should_stop`` callback of :func:`simulate` asked to stop; nothing is returned."""
 
 
 @dataclass(frozen=True)
@@ -85,6 +89,7 @@ def simulate(
     order: Sequence[str],
     exchange: str = "gauss-seidel",
     t0: float = 0.0,
+    should_stop: Callable[[], bool] | None = None,
 ) -> SimulationResult:
     """Run initialised ``instances`` for ``n_steps`` base steps of ``dt`` [s].
 
@@ -106,6 +111,10 @@ def simulate(
         ``"gauss-seidel"`` or ``"jacobi"``.
     t0 : float
         Start time [s].
+    should_stop : callable, optional
+        Asked before every communication step; ``True`` raises :class:`Interrupted`
+        (a signal handler sets it: an exception raised inside an FMU's Python would
+        make the FMU fail fatally instead).
     """
     if exchange not in ("gauss-seidel", "jacobi"):
         raise ValueError(f"exchange = {exchange!r}; choose 'gauss-seidel' or 'jacobi'")
@@ -182,6 +191,8 @@ def simulate(
     next_row = t0  # time of grid point k
     try:
         while True:
+            if should_stop is not None and should_stop():
+                raise Interrupted(f"stopped at t = {t!r} s")
             due = [n for n in order if end[n] == t]
             for n in due:  # Jacobi: the outputs of steps that end now become visible
                 if n in pending:

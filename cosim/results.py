@@ -64,6 +64,9 @@ class OutputFolder:
             self._remove_created()
             shown = str(target if target is not None else "results")
             raise ConfigError(f"--out {shown!r} cannot be written: {err.strerror}") from None
+        except BaseException:  # ConfigError, or a signal in the middle: leave nothing behind
+            self._remove_created()
+            raise
 
     def _mkdirs(self, folder: Path) -> None:
         missing = []

@@ -206,3 +206,39 @@ def test_failed_simulation_keeps_rows_and_exits_1(tmp_path: Path) -> None:
     assert "non-finite" in metrics["message"]
     assert len(cols["time"]) == metrics["rows"] < 3201
     assert (out / "run.png").exists()
+
+
+def test_too_many_steps_is_bad_input(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    assert main(["run", "--dt", "1e-310", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert "is more than 10,000,000 steps of dt = 1e-310 s" in err
+    assert err.count("\n") == 1
+
+
+def test_concurrent_runs_claim_different_default_folders(tmp_path: Path) -> None:
+    cmd = [sys.executable, "-m", "cosim.cli", "run", "--stop-time", "2", "--no-plot"]
+    procs = [subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE) for _ in range(3)]
+    assert [p.wait(timeout=300) for p in procs] == [0, 0, 0]
+    folders = sorted((tmp_path / "results").iterdir())
+    assert len(folders) == 3  # started within a second: the same stamp, then -2, -3
+    assert all((f / "metrics.json").exists() for f in folders)
+
+
+def test_sigterm_leaves_no_folder_behind(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    import signal
+    import time
+
+    out = tmp_path / "long"
+    cmd = [sys.executable, "-m", "cosim.cli", "run", "--trajectory", "lissajous", "--dt", "0.0005", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 60
+    while not any(p.name.startswith(".long.partial") for p in tmp_path.iterdir()):
+        assert time.monotonic() < deadline
+        assert proc.poll() is None
+        time.sleep(0.05)
+    time.sleep(1.5)  # well into the 512,000 steps (the fmus fixture has built the FMUs)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=60) == 128 + signal.SIGTERM
+    err = proc.stderr.read().decode() if proc.stderr else ""
+    assert "interrupted by signal 15 (stopped at t = " in err  # inside the run, between two steps
+    assert list(tmp_path.iterdir()) == []  # neither the claimed folder nor the staging one
