@@ -10,8 +10,9 @@ Not to be confused with OSP's C++ tool of the same name (``cosim run <system>``)
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, NoReturn
 
@@ -45,29 +46,42 @@ def _parse_steps(items: Sequence[str]) -> dict[str, float]:
     return steps
 
 
-def _catch_signals() -> list[int]:
-    """SIGTERM and SIGINT only set a flag, which the master checks before every step.
+@contextlib.contextmanager
+def _signals_as_flag() -> Iterator[list[int]]:
+    """While running, SIGTERM and SIGINT only append to a list the master checks before every step.
 
     Raising from the handler would raise inside whatever Python runs at that
-    moment, often an FMU's ``do_step``, which PythonFMU turns into a fatal FMU error.
+    moment, often an FMU's ``do_step``, which PythonFMU turns into a fatal FMU
+    error.  The previous handlers come back afterwards.
     """
     import signal
     import threading
 
     caught: list[int] = []
-    if threading.current_thread() is threading.main_thread():
-        for signum in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(signum, lambda number, frame: caught.append(number))
-    return caught
+    if threading.current_thread() is not threading.main_thread():
+        yield caught
+        return
+    previous = {
+        s: signal.signal(s, lambda number, frame: caught.append(number)) for s in (signal.SIGTERM, signal.SIGINT)
+    }
+    try:
+        yield caught
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     """``cosim run``: one co-simulation, written to ``--out``."""
+    with _signals_as_flag() as caught:
+        return _cmd_run(args, caught)
+
+
+def _cmd_run(args: argparse.Namespace, caught: list[int]) -> int:
     from .config import ConfigError, RunConfig, parse_assignment, parse_number, parse_value
     from .master import Interrupted
     from .results import OutputFolder
 
-    caught = _catch_signals()
     try:
         parameters: dict[str, dict[str, float | int]] = {}
         if args.trajectory is not None:
@@ -90,10 +104,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     except ConfigError as err:
         print(f"cosim run: error: {err}", file=sys.stderr)
         return 2
-    if caught:
-        out.discard()
-        return 128 + caught[0]
     try:
+        if caught:
+            raise Interrupted("before the first step")
         return _run_into(config, out, plot=not args.no_plot, should_stop=lambda: bool(caught))
     except ConfigError as err:
         out.discard()
