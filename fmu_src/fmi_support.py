@@ -8,6 +8,7 @@ plant and the controller).  :meth:`MKSlave.to_xml` adds all three.
 
 from __future__ import annotations
 
+from operator import attrgetter
 from typing import Any
 from xml.etree.ElementTree import Element, SubElement
 
@@ -40,6 +41,14 @@ _CAUSALITY = {
 }
 
 
+def _single(names: list[str]) -> Any:
+    """Like ``attrgetter(*names)`` but always a tuple (``attrgetter`` of one name is not)."""
+    if not names:
+        return lambda obj: ()
+    name = names[0]
+    return lambda obj: (getattr(obj, name),)
+
+
 class MKSlave(Fmi2Slave):
     """Base of the MK FMUs: declares variables with units and completes the XML."""
 
@@ -48,6 +57,7 @@ class MKSlave(Fmi2Slave):
         self._units: dict[str, str] = {}
         self.rejection: str | None = None  # why the parameters were refused, if they were
         self._names: dict[tuple[int, ...], list[str]] = {}
+        self._getters: dict[tuple[int, ...], Any] = {}
 
     def declare(self, name: str, value: float, kind: str, unit: str | None, description: str) -> None:
         """Set attribute ``name`` to ``value`` and register it as a Real of ``kind`` (see ``_CAUSALITY``)."""
@@ -85,7 +95,12 @@ class MKSlave(Fmi2Slave):
     # the master calls them twice per instance and step, so the names are looked up once per list.
     def get_real(self, vrs: list[int]) -> list[float]:
         """Values of the Real variables ``vrs`` (``TypeError`` for any other type)."""
-        return [float(getattr(self, name)) for name in self._real_names(vrs)]
+        key = tuple(vrs)
+        getter = self._getters.get(key)
+        if getter is None:
+            names = self._real_names(vrs)
+            getter = self._getters[key] = attrgetter(*names) if len(names) > 1 else _single(names)
+        return list(getter(self))
 
     def set_real(self, vrs: list[int], values: list[float]) -> None:
         """Set the Real variables ``vrs`` (``TypeError`` for any other type)."""
