@@ -51,41 +51,56 @@ def tracking_rms(result: RunResult, trajectory: str, until: float) -> float:
     return float(np.sqrt(np.mean(err[window] ** 2)))
 
 
-def sweep() -> tuple[np.ndarray, np.ndarray]:
+def sweep(
+    periods: tuple[float, ...] = PERIODS,
+    encoders: tuple[tuple[str, dict[str, int]], ...] = ENCODERS,
+    delay_periods: tuple[float, ...] = DELAY_PERIODS,
+    delays: tuple[float, ...] = DELAYS,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The two tables of tracking errors [m]: encoders x periods, and delay periods x delay fractions."""
     fmus = ensure_fmus()
-    encoders = np.empty((len(ENCODERS), len(PERIODS)))
-    for i, (_, settings) in enumerate(ENCODERS):
-        for j, ts in enumerate(PERIODS):
+    by_encoder = np.empty((len(encoders), len(periods)))
+    for i, (_, settings) in enumerate(encoders):
+        for j, ts in enumerate(periods):
             cfg = RunConfig(dt=ts, parameters={"controller": {"feedback": 1, **settings}})
-            encoders[i, j] = tracking_rms(run(cfg, fmus), "circle", 24.0)
-    delays = np.empty((len(DELAY_PERIODS), len(DELAYS)))
-    for i, ts in enumerate(DELAY_PERIODS):
-        for j, fraction in enumerate(DELAYS):
+            by_encoder[i, j] = tracking_rms(run(cfg, fmus), "circle", 24.0)
+    by_delay = np.empty((len(delay_periods), len(delays)))
+    for i, ts in enumerate(delay_periods):
+        for j, fraction in enumerate(delays):
             cfg = RunConfig(dt=ts, parameters={"controller": {"delay": fraction * ts, "trajectory": 2}})
-            delays[i, j] = tracking_rms(run(cfg, fmus), "lissajous", 192.0)
-    return encoders, delays
+            by_delay[i, j] = tracking_rms(run(cfg, fmus), "lissajous", 192.0)
+    return by_encoder, by_delay
 
 
-def figure(encoders: np.ndarray, delays: np.ndarray, path: Path) -> None:
+def figure(
+    by_encoder: np.ndarray,
+    by_delay: np.ndarray,
+    path: Path,
+    periods: tuple[float, ...] = PERIODS,
+    encoders: tuple[tuple[str, dict[str, int]], ...] = ENCODERS,
+    delay_periods: tuple[float, ...] = DELAY_PERIODS,
+    delays: tuple[float, ...] = DELAYS,
+) -> None:
+    """The two panels of ``study.png`` for the tables of :func:`sweep` and its axes."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.2), layout="constrained")
-    for i, (label, settings) in enumerate(ENCODERS):
+    for i, (label, settings) in enumerate(encoders):
         style = "s--" if settings.get("velocity_estimator") else "o-"
-        a.loglog(np.array(PERIODS) * 1e3, encoders[i], style, label=label)
+        a.loglog(np.array(periods) * 1e3, by_encoder[i], style, label=label)
     a.set(
         xlabel="sample period Ts [ms]",
         ylabel="RMS tracking error, 10-24 s [m]",
         title="circle, odometry feedback",
     )
-    a.set_xticks(np.array(PERIODS) * 1e3, [f"{ts * 1e3:g}" for ts in PERIODS])
+    a.set_xticks(np.array(periods) * 1e3, [f"{ts * 1e3:g}" for ts in periods])
     a.minorticks_off()
     a.legend(fontsize=8)
-    for i, ts in enumerate(DELAY_PERIODS):
-        b.plot(DELAYS, delays[i], "o-", label=f"Ts = {ts * 1e3:g} ms")
+    for i, ts in enumerate(delay_periods):
+        b.plot(delays, by_delay[i], "o-", label=f"Ts = {ts * 1e3:g} ms")
     b.set(
         xlabel="computation delay tau / Ts",
         ylabel="RMS tracking error, 10-192 s [m]",
@@ -99,16 +114,17 @@ def figure(encoders: np.ndarray, delays: np.ndarray, path: Path) -> None:
     plt.close(fig)
 
 
-def table(encoders: np.ndarray, delays: np.ndarray) -> str:
+def table(by_encoder: np.ndarray, by_delay: np.ndarray) -> str:
+    """The two Markdown tables of the full sweep."""
     lines = [
         "| encoder \\ Ts | " + " | ".join(f"{ts * 1e3:g} ms" for ts in PERIODS) + " |",
         "| --- |" + " --- |" * len(PERIODS),
     ]
     for i, (name, _) in enumerate(ENCODERS):
-        lines.append(f"| {name} | " + " | ".join(f"{v:.3g}" for v in encoders[i]) + " |")
+        lines.append(f"| {name} | " + " | ".join(f"{v:.3g}" for v in by_encoder[i]) + " |")
     lines += ["", "| Ts \\ tau/Ts | " + " | ".join(f"{f:g}" for f in DELAYS) + " |", "| --- |" + " --- |" * len(DELAYS)]
     for i, ts in enumerate(DELAY_PERIODS):
-        lines.append(f"| {ts * 1e3:g} ms | " + " | ".join(f"{v:.3g}" for v in delays[i]) + " |")
+        lines.append(f"| {ts * 1e3:g} ms | " + " | ".join(f"{v:.3g}" for v in by_delay[i]) + " |")
     return "\n".join(lines)
 
 
@@ -144,10 +160,11 @@ What it shows (the numbers are deterministic: a rerun gives the same table):
 
 
 def main() -> int:
-    encoders, delays = sweep()
-    figure(encoders, delays, HERE / "study.png")
-    (HERE / "study.md").write_text(TEXT.format(doc=__doc__.split("\n\n", 2)[2].strip(), table=table(encoders, delays)))
-    print(table(encoders, delays))
+    by_encoder, by_delay = sweep()
+    figure(by_encoder, by_delay, HERE / "study.png")
+    tables = table(by_encoder, by_delay)
+    (HERE / "study.md").write_text(TEXT.format(doc=__doc__.split("\n\n", 2)[2].strip(), table=tables))
+    print(tables)
     return 0
 
 
