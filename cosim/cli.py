@@ -91,7 +91,8 @@ def _cmd_run(args: argparse.Namespace, caught: list[int]) -> int:
         for item in args.set:
             instance, name, value = parse_assignment(item)
             if name in parameters.get(instance, {}):
-                raise ConfigError(f"--set {item!r}: {instance}.{name} is given twice (or also by --trajectory)")
+                also = " (or also by --trajectory)" if (instance, name) == ("controller", "trajectory") else ""
+                raise ConfigError(f"--set {item!r}: {instance}.{name} is given twice{also}")
             parameters.setdefault(instance, {})[name] = value
         config = RunConfig(
             dt=parse_number("dt", args.dt),

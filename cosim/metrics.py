@@ -11,7 +11,7 @@ from fmu_src import mk_model
 
 from .master import SimulationResult
 
-__all__ = ["reference", "run_metrics", "tracking_error", "true_control_point"]
+__all__ = ["number", "reference", "run_metrics", "tracking_error", "true_control_point"]
 
 
 def reference(times: np.ndarray, trajectory: str) -> np.ndarray:
@@ -50,15 +50,12 @@ def _metrics(sim: SimulationResult, trajectory: str, e: float, delta: float) -> 
     saturated = sim.integers.get("controller.n_saturated")
     finite = err[np.isfinite(err)]
 
-    def number(value: float) -> float | None:
-        return float(value) if math.isfinite(value) else None
-
     return {
         "status": sim.status,
         "message": sim.message,
         "final_time": float(sim.data[-1, 0]),
         "rows": len(sim.data),
-        "error_rms": number(float(np.sqrt(np.mean(finite**2)))) if finite.size else None,
+        "error_rms": number(_rms(finite)) if finite.size else None,
         "error_max": number(float(np.max(finite))) if finite.size else None,
         "error_final": number(float(err[-1])),
         "saturation_fraction": (saturated / samples) if samples and saturated is not None else None,
@@ -68,6 +65,17 @@ def _metrics(sim: SimulationResult, trajectory: str, e: float, delta: float) -> 
         "control_point": {"e": e, "delta": delta},
         **_onboard(sim),
     }
+
+
+def number(value: float) -> float | None:
+    """``value`` as a float, or None if it is not finite (JSON has no inf or nan)."""
+    return float(value) if math.isfinite(value) else None
+
+
+def _rms(values: np.ndarray) -> float:
+    """Root mean square, scaled so that huge values (a failed run) do not overflow."""
+    scale = float(np.max(np.abs(values)))
+    return scale * float(np.sqrt(np.mean((values / scale) ** 2))) if scale > 0 else 0.0
 
 
 def _onboard(sim: SimulationResult) -> dict[str, Any]:
@@ -80,12 +88,12 @@ def _onboard(sim: SimulationResult) -> dict[str, Any]:
     }
     pose, velocity = sim.column("controller.pose_error"), sim.column("controller.velocity_error")
     return {
-        "odometry_pose_error_max": last["pose_error_max"],
-        "odometry_pose_error_rms": float(np.sqrt(np.mean(pose**2))),
-        "odometry_heading_error_max": last["heading_error_max"],
-        "velocity_estimate_error_max": last["velocity_error_max"],
-        "velocity_estimate_error_rms": float(np.sqrt(np.mean(velocity**2))),
+        "odometry_pose_error_max": number(last["pose_error_max"]),
+        "odometry_pose_error_rms": number(_rms(pose)),
+        "odometry_heading_error_max": number(last["heading_error_max"]),
+        "velocity_estimate_error_max": number(last["velocity_error_max"]),
+        "velocity_estimate_error_rms": number(_rms(velocity)),
         "overflowed_samples": sim.integers.get("controller.n_overflow"),
         "operations_per_step": {op: sim.integers.get(f"controller.ops_{op}") for op in ("add", "mul", "trig")},
-        "execution_time_estimate": last["exec_time"],
+        "execution_time_estimate": number(last["exec_time"]),
     }

@@ -151,15 +151,18 @@ What it shows (the numbers are deterministic: a rerun gives the same table):
   about 15x worse; with 1024 counts/rev the error still falls at 40 ms; with 256 counts/rev the robot loses
   the circle (errors near 1 m) at 2 and 5 ms. A windowed least-squares rate over 4 samples
   (`--set controller.velocity_estimator=least_squares`) averages that noise: with 1024 counts/rev it
-  cuts the error fivefold at 2 ms and eightfold at 5 ms, and keeps it between 0.5 and 1.1 mm from 5 to
-  40 ms, where the backward difference ranges from 0.6 to 6.8 mm.
+  cuts the error fivefold at 2 ms and eightfold at 5 ms, and keeps it between 0.46 and 1.05 mm from 5 to
+  40 ms, where the backward difference ranges from 0.64 to 6.8 mm.
 - **Computation delay, Lissajous**: the error grows about linearly with tau and roughly triples from
   tau = 0 to tau = Ts (which is exactly the Jacobi exchange); at tau = 0 it grows about in proportion to
   Ts, the first-order error of the zero-order hold.
 """
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args(argv)  # --help, nothing else
     by_encoder, by_delay = sweep()
     figure(by_encoder, by_delay, HERE / "study.png")
     tables = table(by_encoder, by_delay)

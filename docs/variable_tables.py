@@ -31,7 +31,10 @@ def tables() -> str:
     return "\n".join(parts)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    import argparse
+
+    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args(argv)  # --help, nothing else
     text = README.read_text()
     head, rest = text.split(START, 1)
     _, tail = rest.split(END, 1)

@@ -173,10 +173,10 @@ def test_delay_with_jacobi_is_rejected(capsys: pytest.CaptureFixture[str], tmp_p
 
 def test_jitter_and_delay_together_on_two_grids(fmus: dict[str, Path]) -> None:
     """Jitter plus delay: the events fall where the controller says, whatever the base grid."""
-    cfg = {"controller": {"jitter": 0.006, "delay": 0.0045, "seed": 3, "jitter_distribution": 1}}
+    cfg = {"controller": {"jitter": 0.006, "delay": 0.0037, "seed": 3, "jitter_distribution": 1}}
     coarse = _run(fmus, dt=0.01, stop_time=4.0, parameters=cfg)
     fine = _run(fmus, dt=0.001, stop_time=4.0, steps={"controller": 0.01}, parameters=cfg)
-    # the same switching instants; only RK4's split of the plant's steps differs (1.6e-12 m measured)
+    # the same switching instants; only RK4's split of the plant's steps differs (2.0e-12 m measured)
     np.testing.assert_allclose(
         coarse.simulation.column("plant.x"), fine.simulation.column("plant.x")[::10], rtol=0, atol=1e-9
     )
