@@ -61,6 +61,7 @@ def _metrics(sim: SimulationResult, trajectory: str, e: float, delta: float) -> 
         "saturation_fraction": (saturated / samples) if samples and saturated is not None else None,
         "saturated_samples": saturated,
         "controller_samples": samples,
+        "communication_steps": dict(sim.n_instance_steps),  # per instance; the plant's count shows its cuts
         "effort": number(float(sim.column("plant.effort")[-1])),
         "control_point": {"e": e, "delta": delta},
         **_onboard(sim),
