@@ -165,6 +165,8 @@ def _run_into(config: RunConfig, out: OutputFolder, *, plot: bool, should_stop: 
 
 
 def _build_parser() -> argparse.ArgumentParser:
+    from .config import EXCHANGES
+
     parser = _Parser(prog="cosim", description="Co-simulation of the MK mobile robot and its controller.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     p = sub.add_parser("run", help="run plant and controller FMUs (the paper's simulation by default)")
@@ -187,7 +189,7 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trajectory", default=None, help="circle (12, default) or lissajous (13)")
     p.add_argument(
         "--exchange",
-        choices=["gauss-seidel", "jacobi"],
+        choices=EXCHANGES,
         default="gauss-seidel",
         help="gauss-seidel: controller first, no delay (default); jacobi: one sample of delay",
     )
