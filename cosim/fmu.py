@@ -53,6 +53,41 @@ def _dispatch(env: int | None, instance: bytes, status: int, category: bytes, me
 
 _LOGGER = fmi2CallbackLoggerTYPE(_dispatch)
 
+# Live instances per loaded FMU library (dlopen handle).  PythonFMU's binary keeps its
+# interpreter state in a namespace-scope ``std::shared_ptr`` (PySlaveInstance.cpp:
+# ``pyState``), created at the first fmi2Instantiate.  At process exit glibc runs the
+# C++ destructors registered with ``__cxa_atexit`` first (the shared_ptr frees its
+# control block) and the library's ELF destructor after them (``onLibraryUnload`` ->
+# ``finalizePythonInterpreter()``, which assigns ``nullptr`` to the destroyed shared_ptr
+# and so releases the freed block a second time).  Valgrind shows that invalid read on
+# every run; with some memory layouts it corrupted the heap and the process aborted at
+# exit (code 134) after a complete run.  The binary exports ``finalizePythonInterpreter``:
+# calling it ourselves once the library's last instance is freed, and before unloading,
+# releases the state while the shared_ptr is still alive, so the exit-time call finds
+# an empty pointer and frees nothing.  It only joins a finished thread here: in a Python
+# host PythonFMU does not own the interpreter (``PyState::Worker`` returns at once when
+# ``Py_IsInitialized()``), and a later instantiation creates a fresh state.
+_LIBRARY_USERS: dict[int, int] = {}
+
+
+def _hold_library(fmu: FMU2Slave) -> None:
+    handle = fmu.dll._handle
+    _LIBRARY_USERS[handle] = _LIBRARY_USERS.get(handle, 0) + 1
+
+
+def _release_library(fmu: FMU2Slave) -> None:
+    """Unload ``fmu``'s library; the last user first releases PythonFMU's interpreter state."""
+    handle = fmu.dll._handle
+    users = _LIBRARY_USERS.pop(handle, 1) - 1
+    if users > 0:
+        _LIBRARY_USERS[handle] = users
+    else:
+        finalize = getattr(fmu.dll, "finalizePythonInterpreter", None)  # absent: not a PythonFMU binary
+        if finalize is not None:
+            finalize.argtypes, finalize.restype = [], None
+            finalize()
+    fmu.freeLibrary()
+
 
 class FmuError(RuntimeError):
     """An FMI call failed; the message is what the FMU logged (or the call and status)."""
@@ -117,6 +152,7 @@ class FmuInstance:
                 modelIdentifier=md.coSimulation.modelIdentifier,
                 instanceName=instance_name,
             )
+            _hold_library(fmu)
             self._fmu = fmu
             try:
                 fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
@@ -180,7 +216,11 @@ class FmuInstance:
             raise FmuError(self.error_message("initialisation logged an error"))
 
     def close(self) -> None:
-        """Terminate, free the instance and unload the library; remove the extracted files."""
+        """Terminate, free the instance and unload the library; remove the extracted files.
+
+        The last instance of a library also releases PythonFMU's interpreter state
+        before the library is unloaded (see ``_release_library``).
+        """
         fmu, self._fmu = self._fmu, None
         if fmu is not None:
             try:
@@ -190,9 +230,9 @@ class FmuInstance:
                 pass  # already failed; freeing is all that is left to do
             finally:
                 if fmu.component is not None:
-                    fmu.freeInstance()
-                else:
-                    fmu.freeLibrary()
+                    fmu.fmi2FreeInstance(fmu.component)
+                    fmu.component = None
+                _release_library(fmu)
         _LIVE.pop(getattr(self, "_key", 0), None)
         # pythonfmu prepends the resources folder to sys.path at each instantiation.
         while getattr(self, "_resources", None) in sys.path:
