@@ -11,10 +11,12 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import sys
+import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn
 
 if TYPE_CHECKING:
     from .config import RunConfig
@@ -36,6 +38,7 @@ def _parse_steps(items: Sequence[str]) -> dict[str, float]:
     steps = {}
     for item in items:
         instance, sep, value = item.partition("=")
+        instance = instance.strip()
         if not sep:
             raise ConfigError(f"--step {item!r} is not of the form INSTANCE=SECONDS (e.g. controller=0.01)")
         if instance not in INSTANCES:
@@ -77,78 +80,99 @@ def cmd_run(args: argparse.Namespace) -> int:
         return _cmd_run(args, caught)
 
 
-def _cmd_run(args: argparse.Namespace, caught: list[int]) -> int:
+def _config(args: argparse.Namespace) -> RunConfig:
     from .config import ConfigError, RunConfig, parse_assignment, parse_number, parse_value
+
+    parameters: dict[str, dict[str, float | int]] = {}
+    if args.trajectory is not None:
+        parameters.setdefault("controller", {})["trajectory"] = parse_value("controller", "trajectory", args.trajectory)
+    for item in args.set:
+        instance, name, value = parse_assignment(item)
+        if name in parameters.get(instance, {}):
+            also = " (or also by --trajectory)" if (instance, name) == ("controller", "trajectory") else ""
+            raise ConfigError(f"--set {item!r}: {instance}.{name} is given twice{also}")
+        parameters.setdefault(instance, {})[name] = value
+    return RunConfig(
+        dt=parse_number("dt", args.dt),
+        stop_time=None if args.stop_time is None else parse_number("stop time", args.stop_time),
+        steps=_parse_steps(args.step),
+        parameters=parameters,
+        exchange=args.exchange,
+    )
+
+
+def _cmd_run(args: argparse.Namespace, caught: list[int]) -> int:
+    from .config import ConfigError
     from .master import Interrupted
     from .results import OutputFolder
 
     try:
-        parameters: dict[str, dict[str, float | int]] = {}
-        if args.trajectory is not None:
-            parameters.setdefault("controller", {})["trajectory"] = parse_value(
-                "controller", "trajectory", args.trajectory
-            )
-        for item in args.set:
-            instance, name, value = parse_assignment(item)
-            if name in parameters.get(instance, {}):
-                also = " (or also by --trajectory)" if (instance, name) == ("controller", "trajectory") else ""
-                raise ConfigError(f"--set {item!r}: {instance}.{name} is given twice{also}")
-            parameters.setdefault(instance, {})[name] = value
-        config = RunConfig(
-            dt=parse_number("dt", args.dt),
-            stop_time=None if args.stop_time is None else parse_number("stop time", args.stop_time),
-            steps=_parse_steps(args.step),
-            parameters=parameters,
-            exchange=args.exchange,
-        )
-        out = OutputFolder(args.out)
+        config = _config(args)
+        if args.out is not None and not str(args.out):
+            raise ConfigError("--out '' is empty; give a folder (. for the current one)")
+        out = OutputFolder(None if args.out is None else Path(args.out))
     except ConfigError as err:
-        print(f"cosim run: error: {err}", file=sys.stderr)
+        _error(f"cosim run: error: {err}")
         return 2
     try:
         if caught:
             raise Interrupted("before the first step")
-        return _run_into(config, out, plot=not args.no_plot, should_stop=lambda: bool(caught))
+        return _run_into(config, out, plot=not args.no_plot, caught=caught)
     except ConfigError as err:
         out.discard()
-        print(f"cosim run: error: {err}", file=sys.stderr)
+        _error(f"cosim run: error: {err}")
         return 2
     except Interrupted as err:
         out.discard()
-        print(f"cosim run: interrupted by signal {caught[0]} ({err}); nothing written", file=sys.stderr)
+        _error(f"cosim run: interrupted by signal {caught[0]} ({err}); nothing written")
         return 128 + caught[0]
+    except OSError as err:  # writing the results: a full disk, a folder removed under us, ...
+        out.discard()
+        _error(f"cosim run: error: cannot write the results to {str(out.target)!r}: {err.strerror}; nothing written")
+        return 2
     except BaseException:
         out.discard()
         raise
 
 
-def _run_into(config: RunConfig, out: OutputFolder, *, plot: bool, should_stop: Callable[[], bool]) -> int:
+def _run_into(config: RunConfig, out: OutputFolder, *, plot: bool, caught: list[int]) -> int:
     from .experiment import run
-    from .results import metrics_document, write_csv, write_json
+    from .master import Interrupted
+    from .metrics import grid_warning
+    from .results import CommitError, metrics_document, write_csv, write_json
 
-    result = run(config, should_stop=should_stop)
-    write_csv(out.path / "results.csv", result)
+    def stop() -> bool:
+        return bool(caught)
+
+    with _Progress(config) as progress:
+        result = run(config, should_stop=stop, progress=progress)
+    assert out.path is not None
+    write_csv(out.path / "results.csv", result, should_stop=stop)
     write_json(out.path / "metrics.json", metrics_document(result))
+    if stop():
+        raise Interrupted("while writing metrics.json")
     if plot:
         from .plots import plot_run
 
         plot_run(result, out.path / "run.png")
+        if stop():
+            raise Interrupted("while drawing run.png")
+    staging = out.path
     try:
-        target = out.commit()
-    except OSError as err:
-        print(
-            f"cosim run: error: {out.target} changed during the run ({err.strerror}); the results are in {out.path}",
-            file=sys.stderr,
+        target = out.commit()  # the last moment a signal discards the run
+    except CommitError as err:
+        _error(
+            f"cosim run: error: cannot move the results into {str(out.target)!r} ({err.strerror}); "
+            f"they are in {staging}"
         )
-        return 1
+        return 2
     m = result.metrics
-    stop = config.resolved_stop_time
-    print(
-        f"cosim run: {config.trajectory}, dt = {config.dt:g} s, stop time = {stop:g} s, "
+    lines = [
+        f"cosim run: {config.trajectory}, dt = {config.dt:g} s, stop time = {config.resolved_stop_time:g} s, "
         f"{config.exchange}: {m['status']}"
-    )
+    ]
     if not result.ok:
-        print(f"  failed at t = {m['final_time']:g} s: {m['message']}")
+        lines.append(f"  failed at t = {m['final_time']:g} s: {m['message']}")
     for key, unit in (
         ("error_rms", "m"),
         ("error_max", "m"),
@@ -158,10 +182,88 @@ def _run_into(config: RunConfig, out: OutputFolder, *, plot: bool, should_stop: 
     ):
         value = m[key]
         shown = "n/a" if value is None else f"{value:.6g} {unit}".rstrip()
-        print(f"  {key:<20}{shown}")
-    files = ", ".join(p.name for p in sorted(target.iterdir()))
-    print(f"  written to {target}/ ({files})")
+        lines.append(f"  {key:<20}{shown}")
+    files = ", ".join(p.name for p in sorted(Path(target).iterdir()))
+    lines.append(f"  written to {target}/ ({files})")
+    _say("\n".join(lines))
+    warning = grid_warning(m)
+    if warning is not None:
+        _error(f"cosim run: warning: {warning}")
+    if caught:
+        _error(f"cosim run: interrupted by signal {caught[0]} after the results were written to {target}/")
+        return 128 + caught[0]
     return 0 if result.ok else 1
+
+
+def _say(text: str) -> None:
+    """Print ``text`` on stdout; a reader that has gone (``| head -1``) is not an error."""
+    if sys.stdout is None:
+        return
+    try:
+        print(text, flush=True)
+    except BrokenPipeError:
+        # Python would complain again when it flushes stdout at exit: point it at /dev/null
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+
+
+def _error(text: str) -> None:
+    """One line on stderr (if there is one)."""
+    if sys.stderr is not None:
+        with contextlib.suppress(OSError):
+            print(text, file=sys.stderr, flush=True)
+
+
+class _Progress:
+    """Simulated time, steps per second and ETA on a terminal, for runs longer than a couple of seconds.
+
+    Nothing at all when stdout is not a terminal.  Redrawn at most five times a
+    second on one line, which is cleared at the end.
+    """
+
+    _QUIET = 2.0  # [s] of wall time before the first report
+    _EVERY = 0.2  # [s] between reports
+
+    def __init__(self, config: RunConfig) -> None:
+        self._dt, self._n = config.dt, config.n_steps
+        self._stop = config.resolved_stop_time
+        self._on = sys.stdout is not None and sys.stdout.isatty()
+        self._start = self._last = time.monotonic()
+        self._shown = False
+
+    def __enter__(self) -> Callable[[int], None] | None:
+        return self if self._on else None
+
+    def __call__(self, k: int) -> None:
+        now = time.monotonic()
+        if now - self._start < self._QUIET or now - self._last < self._EVERY:
+            return
+        self._last = now
+        rate = k / (now - self._start)
+        eta = (self._n - k) / rate
+        text = f"  t = {k * self._dt:.6g} of {self._stop:g} s, {rate:,.0f} steps/s, ETA {eta:.0f} s"
+        sys.stdout.write(f"\r{text:<70}")
+        sys.stdout.flush()
+        self._shown = True
+
+    def __exit__(self, *exc: object) -> None:
+        if self._shown:
+            sys.stdout.write("\r" + " " * 70 + "\r")
+            sys.stdout.flush()
+
+
+class _Once(argparse.Action):
+    """A scalar option: given twice is an error, like a repeated ``--set``."""
+
+    def __call__(
+        self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any, option: str | None = None
+    ) -> None:
+        seen = namespace.__dict__.setdefault("_given", set())
+        if self.dest in seen:
+            parser.error(f"{option} is given twice; give it once")
+        seen.add(self.dest)
+        setattr(namespace, self.dest, True if self.nargs == 0 else values)
 
 
 def _build_parser() -> argparse.ArgumentParser:
@@ -170,7 +272,7 @@ def _build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="cosim", description="Co-simulation of the MK mobile robot and its controller.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     p = sub.add_parser("run", help="run plant and controller FMUs (the paper's simulation by default)")
-    p.add_argument("--dt", default="0.01", help="base step [s] (default 0.01)")
+    p.add_argument("--dt", action=_Once, default="0.01", help="base step [s] (default 0.01)")
     p.add_argument(
         "--step",
         action="append",
@@ -178,7 +280,7 @@ def _build_parser() -> argparse.ArgumentParser:
         metavar="INSTANCE=SECONDS",
         help="communication step of one instance, an integer multiple of --dt (repeatable)",
     )
-    p.add_argument("--stop-time", default=None, help="end time [s] (default: 32 circle, 256 lissajous)")
+    p.add_argument("--stop-time", action=_Once, default=None, help="end time [s] (default: 32 circle, 256 lissajous)")
     p.add_argument(
         "--set",
         action="append",
@@ -186,21 +288,25 @@ def _build_parser() -> argparse.ArgumentParser:
         metavar="INSTANCE.PARAM=VALUE",
         help="set an FMU parameter before initialisation, e.g. plant.mc=7.5 (repeatable)",
     )
-    p.add_argument("--trajectory", default=None, help="circle (12, default) or lissajous (13)")
+    p.add_argument("--trajectory", action=_Once, default=None, help="circle (12, default) or lissajous (13)")
     p.add_argument(
         "--exchange",
+        action=_Once,
         choices=EXCHANGES,
         default="gauss-seidel",
         help="gauss-seidel: controller first, no delay (default); jacobi: one sample of delay",
     )
-    p.add_argument("--out", type=Path, default=None, help="output folder, new or empty (default: results/run-*)")
-    p.add_argument("--no-plot", action="store_true", help="do not write run.png")
+    p.add_argument("--out", action=_Once, default=None, help="output folder, new or empty (default: results/run-*)")
+    p.add_argument("--no-plot", action=_Once, nargs=0, default=False, help="do not write run.png")
     p.set_defaults(func=cmd_run)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``cosim``; returns the exit code."""
+    for stream in (sys.stdout, sys.stderr):  # a path or value that is not valid text is still printed
+        if stream is not None and hasattr(stream, "reconfigure"):
+            stream.reconfigure(errors="backslashreplace")
     args = _build_parser().parse_args(argv)
     return int(args.func(args))
 

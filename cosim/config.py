@@ -75,29 +75,41 @@ def _multiple(name: str, value: float, dt: float) -> int:
     return n
 
 
-def parse_number(name: str, text: str) -> float:
-    """The number in ``text`` (a CLI option called ``name``); its range is :class:`RunConfig`'s business."""
+def _float(text: str) -> float | None:
+    """``text`` as a float: ASCII digits only (``float`` would also take ``'١'`` or ``'１'``), or None."""
+    text = text.strip()
+    if not text.isascii():
+        return None
     try:
         return float(text)
     except ValueError:
-        raise ConfigError(f"{name} = {text!r} is not a number; it must be a finite number > 0") from None
+        return None
+
+
+def parse_number(name: str, text: str) -> float:
+    """The number in ``text`` (a CLI option called ``name``); its range is :class:`RunConfig`'s business."""
+    number = _float(text)
+    if number is None:
+        raise ConfigError(f"{name} = {text!r} is not a number; it must be a finite number > 0")
+    return number
 
 
 def parse_value(instance: str, name: str, text: str) -> float | int:
     """The number in ``text`` for parameter ``instance.name``; named choices map to their codes."""
     table = NAMED_CHOICES.get((instance, name))
     if table is not None:
-        if text in table:
-            return table[text]
-        if text.strip().lstrip("+").isdigit() and int(text) in table.values():
-            return int(text)
+        key = text.strip()
+        if key in table:
+            return table[key]
+        if key.isascii() and key.lstrip("+").isdigit() and int(key) in table.values():
+            return int(key)
         allowed = ", ".join(table)
         what = "trajectory" if name == "trajectory" else f"{name} choice"
         raise ConfigError(f"{instance}.{name} = {text!r} is not a known {what}; choose one of: {allowed}")
-    try:
-        return float(text)
-    except ValueError:
-        raise ConfigError(f"{instance}.{name} = {text!r} is not a number") from None
+    number = _float(text)
+    if number is None:
+        raise ConfigError(f"{instance}.{name} = {text!r} is not a number")
+    return number
 
 
 def parse_assignment(text: str) -> tuple[str, str, float | int]:

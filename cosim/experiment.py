@@ -72,7 +72,10 @@ def _parameters(config: RunConfig, instance: str) -> dict[str, float | int]:
 
 
 def run(
-    config: RunConfig, fmus: Mapping[str, Path] | None = None, should_stop: Callable[[], bool] | None = None
+    config: RunConfig,
+    fmus: Mapping[str, Path] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+    progress: Callable[[int], None] | None = None,
 ) -> RunResult:
     """Co-simulate plant and controller as ``config`` says.
 
@@ -86,6 +89,8 @@ def run(
     should_stop : callable, optional
         Asked before every communication step; ``True`` raises
         :class:`cosim.master.Interrupted` (for signal handlers and cancellation).
+    progress : callable, optional
+        Called with the number of base steps done, now and then (see :func:`cosim.master.simulate`).
 
     Raises
     ------
@@ -110,6 +115,7 @@ def run(
             order=INSTANCES,
             exchange=config.exchange,
             should_stop=should_stop,
+            progress=progress,
         )
         used = {
             name: {

@@ -38,7 +38,10 @@ import numpy as np
 
 from .fmu import FmuError, FmuInstance, RealPort
 
-__all__ = ["Connection", "Interrupted", "SimulationResult", "simulate"]
+__all__ = ["PROGRESS_EVERY", "Connection", "Interrupted", "SimulationResult", "simulate"]
+
+#: Base steps between two calls of :func:`simulate`'s ``progress`` callback.
+PROGRESS_EVERY = 1000
 
 
 class Interrupted(Exception):
@@ -90,6 +93,7 @@ def simulate(
     exchange: str = "gauss-seidel",
     t0: float = 0.0,
     should_stop: Callable[[], bool] | None = None,
+    progress: Callable[[int], None] | None = None,
 ) -> SimulationResult:
     """Run initialised ``instances`` for ``n_steps`` base steps of ``dt`` [s].
 
@@ -115,6 +119,8 @@ def simulate(
         Asked before every communication step; ``True`` raises :class:`Interrupted`
         (a signal handler sets it: an exception raised inside an FMU's Python would
         make the FMU fail fatally instead).
+    progress : callable, optional
+        Called with the number of base steps done, every :data:`PROGRESS_EVERY` base steps.
     """
     if exchange not in ("gauss-seidel", "jacobi"):
         raise ValueError(f"exchange = {exchange!r}; choose 'gauss-seidel' or 'jacobi'")
@@ -233,6 +239,8 @@ def simulate(
                 n_rows += 1
                 k += 1
                 next_row = t0 + k * dt
+                if progress is not None and not k % PROGRESS_EVERY:
+                    progress(k)
             t = min(next_row, *end.values())
         data[n_rows] = row(t, seen)
         n_rows += 1

@@ -11,7 +11,18 @@ from fmu_src import mk_model
 
 from .master import SimulationResult
 
-__all__ = ["number", "reference", "run_metrics", "tracking_error", "true_control_point"]
+__all__ = [
+    "GRID_TOLERANCE",
+    "grid_warning",
+    "number",
+    "reference",
+    "run_metrics",
+    "tracking_error",
+    "true_control_point",
+]
+
+#: Largest relative gap between ``error_rms`` (rows) and ``error_rms_integral`` before the CLI warns.
+GRID_TOLERANCE = 0.01
 
 
 def reference(times: np.ndarray, trajectory: str) -> np.ndarray:
@@ -50,12 +61,15 @@ def _metrics(sim: SimulationResult, trajectory: str, e: float, delta: float) -> 
     saturated = sim.integers.get("controller.n_saturated")
     finite = err[np.isfinite(err)]
 
+    times = sim.column("time")
     return {
         "status": sim.status,
         "message": sim.message,
         "final_time": float(sim.data[-1, 0]),
         "rows": len(sim.data),
+        "grid_step": float(times[1] - times[0]) if len(times) > 1 else None,  # the rows' spacing: dt
         "error_rms": number(_rms(finite)) if finite.size else None,
+        "error_rms_integral": number(_rms_integral(times, err)),
         "error_max": number(float(np.max(finite))) if finite.size else None,
         "error_final": number(float(err[-1])),
         "saturation_fraction": (saturated / samples) if samples and saturated is not None else None,
@@ -77,6 +91,40 @@ def _rms(values: np.ndarray) -> float:
     """Root mean square, scaled so that huge values (a failed run) do not overflow."""
     scale = float(np.max(np.abs(values)))
     return scale * float(np.sqrt(np.mean((values / scale) ** 2))) if scale > 0 else 0.0
+
+
+def _rms_integral(times: np.ndarray, values: np.ndarray) -> float:
+    """``sqrt(1/T ∫ v² dt)`` by the trapezoidal rule: nearly independent of the recording grid."""
+    if len(values) < 2 or not np.all(np.isfinite(values)):
+        return math.nan
+    scale = float(np.max(np.abs(values)))
+    if scale == 0.0:
+        return 0.0
+    squares = (values / scale) ** 2
+    mean = float(np.sum(np.diff(times) * (squares[1:] + squares[:-1]) / 2.0)) / float(times[-1] - times[0])
+    return scale * math.sqrt(mean)
+
+
+def grid_warning(metrics: dict[str, Any]) -> str | None:
+    """Why the rows' ``error_rms`` misrepresents the run, if its grid is too coarse for the transient.
+
+    ``error_rms`` averages the rows, one per base step: a rectangle rule whose
+    error is of first order in the grid step, and largest where the error changes
+    fast (the circle's start, 0.9 m off).  The trapezoidal ``error_rms_integral``
+    is of second order; where the two differ by more than :data:`GRID_TOLERANCE`,
+    the base step is coarser than the transient the metric is meant to measure.
+    """
+    rms, integral, step = metrics.get("error_rms"), metrics.get("error_rms_integral"), metrics.get("grid_step")
+    if not rms or not integral or step is None:
+        return None
+    gap = abs(rms / integral - 1.0)
+    if gap <= GRID_TOLERANCE:
+        return None
+    return (
+        f"error_rms is sampled every dt = {step:g} s, coarser than the transient it measures: it differs by "
+        f"{100 * gap:.1f} % from the time integral (error_rms_integral); for a finer grid give a smaller --dt "
+        "(the controller keeps its period with --step controller=SECONDS)"
+    )
 
 
 def _onboard(sim: SimulationResult) -> dict[str, Any]:

@@ -1,19 +1,25 @@
 """Writing a run to disk: ``results.csv``, ``metrics.json`` and ``run.png``, all or nothing.
 
-Files go into a hidden staging folder next to the target and are moved into
-place with one ``rename`` at the end, so an interrupted or rejected run leaves
-no half-written folder and never touches results already on disk.
+The output folder is claimed at the start by creating a hidden staging folder
+``.cosim-partial`` inside it (an exclusive ``mkdir``: of two runs given the same
+folder, exactly one gets it, at once).  Files are written there and moved into
+the folder at the end, each with a link that never replaces an existing file,
+``metrics.json`` last; an interrupted or rejected run removes the staging folder
+and whatever folders it created.  The folder itself is never replaced: its inode,
+mode and owner stay (a user's shell may be standing in it), and ``--out .``, a
+symlink to a folder or a mount point work like any empty folder.
 """
 
 from __future__ import annotations
 
 import datetime
+import errno
 import itertools
 import json
 import os
 import platform
 import shutil
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -21,8 +27,19 @@ import numpy as np
 
 from .config import ConfigError
 from .experiment import RunResult
+from .master import Interrupted
 
-__all__ = ["OutputFolder", "metrics_document", "write_csv", "write_json"]
+__all__ = ["STAGING", "CommitError", "OutputFolder", "metrics_document", "write_csv", "write_json"]
+
+#: Name of the staging folder inside the output folder while a run writes it.
+STAGING = ".cosim-partial"
+_CSV_BLOCK = 20_000  # rows per block of results.csv (about 0.3 s of writing)
+#: Files are moved into place in this order; ``metrics.json`` last says the run is complete.
+_COMMIT_ORDER = {"results.csv": 0, "run.png": 1, "metrics.json": 2}
+
+
+class CommitError(OSError):
+    """The staged files could not be moved into the output folder; they stay in :attr:`OutputFolder.path`."""
 
 
 def _default_names(base: Path) -> Iterator[Path]:
@@ -33,71 +50,91 @@ def _default_names(base: Path) -> Iterator[Path]:
 
 
 class OutputFolder:
-    """A staging folder that becomes ``target`` on :meth:`commit` and vanishes on :meth:`discard`.
-
-    The target is claimed at once (created empty, or an existing empty folder),
-    so two runs never pick the same one; the files are written into a hidden
-    sibling folder that replaces the empty target in one ``rename``.
+    """An output folder claimed for one run: files go to :attr:`path` until :meth:`commit`.
 
     Parameters
     ----------
     target : Path, optional
-        Folder for the results; default: a new ``results/run-YYYYmmdd-HHMMSS[-n]``.
+        Folder for the results, new or empty (``.`` and symlinks to folders
+        included); default: a new ``results/run-YYYYmmdd-HHMMSS[-n]``.
 
     Raises
     ------
     ConfigError
-        ``target`` exists and is not an empty folder, or cannot be created.
+        ``target`` is a file, a folder that is not empty, a folder another run is
+        writing, or cannot be created or written (one line, nothing left behind).
     """
 
     def __init__(self, target: Path | None = None) -> None:
-        self._created: list[Path] = []
+        self._created: list[Path] = []  # folders this run made, outermost first
+        self.path: Path | None = None
+        shown = "results" if target is None else str(target)
         try:
             if target is None:
                 self.target = self._claim_default(Path("results"))
             else:
                 self.target = Path(target)
                 self._claim(self.target)
-            self.path = self.target.absolute().parent / f".{self.target.name}.partial-{os.getpid()}"
-            self.path.mkdir()
         except OSError as err:
             self._remove_created()
-            shown = str(target if target is not None else "results")
-            raise ConfigError(f"--out {shown!r} cannot be written: {err.strerror}") from None
+            raise ConfigError(f"--out {shown!r} cannot be written: {err.strerror or err}") from None
         except BaseException:  # ConfigError, or a signal in the middle: leave nothing behind
             self._remove_created()
             raise
 
     def _mkdirs(self, folder: Path) -> None:
         missing = []
-        while not folder.exists():
+        while not folder.is_dir():
+            if folder.exists() or folder.is_symlink():  # a file, or a broken link, on the way
+                raise NotADirectoryError(errno.ENOTDIR, f"{str(folder)!r} is not a folder")
             missing.append(folder)
             folder = folder.parent
         for f in reversed(missing):
-            f.mkdir()
+            try:
+                f.mkdir()
+            except FileExistsError:
+                if not f.is_dir():
+                    raise
+                continue  # another run made it in between: theirs, not ours to remove
             self._created.append(f)
 
     def _claim(self, target: Path) -> None:
-        if target.exists():
-            if not target.is_dir():
-                raise ConfigError(f"--out {str(target)!r} is a file; give a new or empty folder")
-            if any(target.iterdir()):
-                raise ConfigError(
-                    f"--out {str(target)!r} is a folder that exists and is not empty; give a new or empty folder"
-                )
-            return
-        self._mkdirs(target.absolute().parent)
-        target.mkdir()  # exclusive: FileExistsError if another run took it first
-        self._created.append(target)
+        if target.is_symlink() and not target.exists():
+            raise ConfigError(
+                f"--out {str(target)!r} is a symbolic link to a missing folder; give a new or empty folder"
+            )
+        if target.exists() and not target.is_dir():
+            raise ConfigError(f"--out {str(target)!r} is a file; give a new or empty folder")
+        # ``..`` is resolved as the kernel does (physically), after the existing part of the path
+        folder = Path(os.path.realpath(target))
+        if not folder.is_dir():
+            self._mkdirs(folder)
+        staging = folder / STAGING
+        try:
+            staging.mkdir()  # exclusive: the claim
+        except FileExistsError:
+            raise ConfigError(
+                f"--out {str(target)!r} is being written by another run (or one that was killed: "
+                f"then remove {str(staging)!r})"
+            ) from None
+        self.path = staging
+        if any(p.name != STAGING for p in folder.iterdir()):
+            staging.rmdir()
+            self.path = None
+            raise ConfigError(
+                f"--out {str(target)!r} is a folder that exists and is not empty; give a new or empty folder"
+            )
+        self._folder = folder
 
     def _claim_default(self, base: Path) -> Path:
-        self._mkdirs(base.absolute())
+        self._mkdirs(Path(os.path.realpath(base)))
         for candidate in _default_names(base):
             try:
                 candidate.mkdir()
             except FileExistsError:
                 continue
             self._created.append(candidate)
+            self._claim(candidate)
             return candidate
         raise AssertionError("unreachable")
 
@@ -107,22 +144,65 @@ class OutputFolder:
                 folder.rmdir()
             except OSError:
                 break
+        self._created = []
 
     def commit(self) -> Path:
-        """Move the staged files to ``target``, which must still be empty (it is replaced)."""
-        os.replace(self.path, self.target)
+        """Move the staged files into the folder, ``metrics.json`` last; returns the folder.
+
+        No file already in the folder is replaced: if one appeared during the run,
+        nothing is moved and :class:`CommitError` says so (the files stay in :attr:`path`).
+        """
+        assert self.path is not None
+        staging = self.path
+        staged = sorted(staging.iterdir(), key=lambda p: (_COMMIT_ORDER.get(p.name, -1), p.name))
+        moved: list[tuple[Path, bool]] = []  # (destination, hard link: the staged copy is still there)
+        try:
+            for p in staged:
+                dest = self._folder / p.name
+                try:
+                    os.link(p, dest)  # never replaces: EEXIST if dest appeared during the run
+                    moved.append((dest, True))
+                except OSError as err:
+                    if err.errno not in (errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP, errno.EMLINK):
+                        raise
+                    if dest.exists() or dest.is_symlink():  # a file system without hard links
+                        raise FileExistsError(errno.EEXIST, os.strerror(errno.EEXIST), str(dest)) from None
+                    os.rename(p, dest)
+                    moved.append((dest, False))
+        except OSError as err:
+            for dest, linked in reversed(moved):  # put everything back as it was
+                if linked:
+                    dest.unlink()
+                else:
+                    os.rename(dest, staging / dest.name)
+            what = f"{Path(err.filename).name} " if err.filename else ""
+            raise CommitError(err.errno, f"{what}{err.strerror or err}") from None
+        shutil.rmtree(staging, ignore_errors=True)
+        self.path = None
+        self._created = []
         return self.target
 
     def discard(self) -> None:
         """Remove the staging folder and the folders this object created."""
-        shutil.rmtree(self.path, ignore_errors=True)
+        if self.path is not None:
+            shutil.rmtree(self.path, ignore_errors=True)
+            self.path = None
         self._remove_created()
 
 
-def write_csv(path: Path, result: RunResult) -> None:
-    """``results.csv``: column ``time``, then ``instance.variable``; 17 significant digits."""
+def write_csv(path: Path, result: RunResult, should_stop: Callable[[], bool] | None = None) -> None:
+    """``results.csv``: column ``time``, then ``instance.variable``; 17 significant digits.
+
+    Written in blocks of rows; ``should_stop`` is asked between blocks and ``True``
+    raises :class:`cosim.master.Interrupted` (a long run's CSV takes seconds).
+    """
     sim = result.simulation
-    np.savetxt(path, sim.data, delimiter=",", header=",".join(sim.columns), comments="", fmt="%.17g")
+    with path.open("w") as f:
+        f.write(",".join(sim.columns) + "\n")
+        for start in range(0, len(sim.data), _CSV_BLOCK):
+            if should_stop is not None and should_stop():
+                raise Interrupted("while writing results.csv")
+            np.savetxt(f, sim.data[start : start + _CSV_BLOCK], delimiter=",", fmt="%.17g")
 
 
 def metrics_document(result: RunResult) -> dict[str, Any]:

@@ -232,7 +232,7 @@ def test_sigterm_leaves_no_folder_behind(tmp_path: Path, fmus: dict[str, Path]) 
     cmd = [sys.executable, "-m", "cosim.cli", "run", "--trajectory", "lissajous", "--dt", "0.0005", "--out", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 60
-    while not any(p.name.startswith(".long.partial") for p in tmp_path.iterdir()):
+    while not (out / ".cosim-partial").exists():
         assert time.monotonic() < deadline
         assert proc.poll() is None
         time.sleep(0.05)
