@@ -105,7 +105,8 @@ class OutputFolder:
             )
         if target.exists() and not target.is_dir():
             raise ConfigError(f"--out {str(target)!r} is a file; give a new or empty folder")
-        # ``..`` is resolved as the kernel does (physically), after the existing part of the path
+        # the folder's real path: symlinks followed, ``..`` after a missing folder read as a path
+        # (``missing/../run`` is ``run``, and ``missing`` is not made)
         folder = Path(os.path.realpath(target))
         if not folder.is_dir():
             self._mkdirs(folder)
@@ -147,7 +148,7 @@ class OutputFolder:
         self._created = []
 
     def commit(self) -> Path:
-        """Move the staged files into the folder, ``metrics.json`` last; returns the folder.
+        """Move the staged files into the folder, ``metrics.json`` last; returns its real path.
 
         No file already in the folder is replaced: if one appeared during the run,
         nothing is moved and :class:`CommitError` says so (the files stay in :attr:`path`).
@@ -180,7 +181,7 @@ class OutputFolder:
         shutil.rmtree(staging, ignore_errors=True)
         self.path = None
         self._created = []
-        return self.target
+        return self._folder
 
     def discard(self) -> None:
         """Remove the staging folder and the folders this object created."""

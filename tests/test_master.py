@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import os
 import sys
 import tempfile
 from pathlib import Path
@@ -193,12 +192,19 @@ def test_non_finite_state_fails_the_run_and_keeps_the_rows(fmus: dict[str, Path]
     assert np.isfinite(sim.column("plant.x")).all()  # rows up to the failure are the valid ones
 
 
-def test_runs_leave_nothing_behind(fmus: dict[str, Path]) -> None:
+def test_runs_leave_nothing_behind(fmus: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """A run is a function a worker can call many times: no sys.path growth, files or live loggers."""
+    # a temporary folder of its own: other processes on the machine use the global one meanwhile
+    private = tmp_path / "tmp"
+    private.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(private))
+    with FmuInstance(fmus["plant"], "plant") as inst:
+        assert [p.name for p in private.iterdir()] == [Path(inst._unzipdir).name]  # it does extract there
     run(RunConfig(stop_time=0.1), fmus)
-    path_before, tmp_before = list(sys.path), set(os.listdir(tempfile.gettempdir()))
+    path_before = list(sys.path)
     for _ in range(5):
         assert run(RunConfig(stop_time=0.5, exchange="jacobi"), fmus).ok
     assert sys.path == path_before
-    assert set(os.listdir(tempfile.gettempdir())) == tmp_before
+    assert list(private.iterdir()) == []  # the extracted FMUs went to the private folder and are gone
     assert fmu_module._LIVE == {}
+    assert fmu_module._LIBRARY_USERS == {}  # every library released (and its PythonFMU state with it)

@@ -1,0 +1,347 @@
+"""Tier (c): ``cosim run`` against a hostile user and machine — the output folder, signals, pipes, odd values.
+
+Every case runs the real CLI in a subprocess (as a user does) with the real FMUs,
+and checks the documented outcome: exit 0 with complete results, or one line on
+stderr with exit 2 (bad input, or a folder that cannot hold the results) or
+128 + signal, and nothing half-written or left behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from cosim.results import STAGING
+
+SHORT = ("--stop-time", "0.5", "--no-plot")
+#: A run long enough to be caught while writing: 60,001 rows (3 blocks of CSV, about 0.9 s at 15 µs a row).
+LONG = ("--trajectory", "lissajous", "--dt", "0.001", "--stop-time", "60")
+
+
+def _cosim(*args: str, cwd: Path | None = None, **kw: object) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "cosim.cli", "run", *args],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=cwd,
+        **kw,  # type: ignore[arg-type]
+    )
+
+
+def _one_line(proc: subprocess.CompletedProcess[str], code: int, words: str) -> None:
+    assert proc.returncode == code, (proc.returncode, proc.stderr)
+    assert proc.stderr.count("\n") == 1, proc.stderr
+    assert words in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def _complete(folder: Path, plot: bool = False) -> None:
+    names = sorted(p.name for p in folder.iterdir())
+    assert names == (["metrics.json", "results.csv", "run.png"] if plot else ["metrics.json", "results.csv"])
+    assert json.loads((folder / "metrics.json").read_text())["status"] == "ok"
+
+
+def _wait_for(path: Path, proc: subprocess.Popen[bytes], timeout: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not path.exists():
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, f"{path} never appeared"
+        time.sleep(0.005)
+
+
+# -- 2. the output folder is really claimed -----------------------------------------------------------
+
+
+def test_an_existing_empty_folder_is_kept_itself(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    out = tmp_path / "mine"
+    out.mkdir()
+    out.chmod(0o751)
+    before = out.stat()
+    _cosim(*SHORT, "--out", str(out)).check_returncode()
+    after = out.stat()
+    # the same folder: a shell standing in it still sees the results
+    assert (after.st_ino, after.st_dev, after.st_mode, after.st_uid) == (
+        before.st_ino,
+        before.st_dev,
+        before.st_mode,
+        before.st_uid,
+    )
+    _complete(out)
+
+
+def test_out_dot_writes_into_the_current_folder(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    here = tmp_path / "here"
+    here.mkdir()
+    inode = here.stat().st_ino
+    proc = _cosim(*SHORT, "--out", ".", cwd=here)
+    assert proc.returncode == 0, proc.stderr
+    assert here.stat().st_ino == inode
+    _complete(here)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["here"]  # nothing beside it
+
+
+def test_a_symlink_to_an_empty_folder_stays_a_symlink(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    real = tmp_path / "real"
+    real.mkdir()
+    link = tmp_path / "link"
+    link.symlink_to(real)
+    _cosim(*SHORT, "--out", str(link)).check_returncode()
+    assert link.is_symlink()
+    assert link.resolve() == real
+    _complete(real)
+
+
+def test_a_broken_symlink_is_refused(tmp_path: Path) -> None:
+    link = tmp_path / "link"
+    link.symlink_to(tmp_path / "nowhere")
+    _one_line(_cosim(*SHORT, "--out", str(link)), 2, "symbolic link to a missing folder")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link"]
+
+
+@contextlib.contextmanager
+def _tmpfs(where: Path, size: str) -> Iterator[Path]:
+    """A real, small file system mounted at ``where`` (needs root; the test skips without it)."""
+    where.mkdir()
+    proc = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)], capture_output=True)
+    if proc.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {proc.stderr.decode().strip() or proc.returncode}")
+    try:
+        yield where
+    finally:
+        subprocess.run(["umount", str(where)], check=True)
+
+
+def test_a_mount_point_is_used_as_a_folder(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    with _tmpfs(tmp_path / "mnt", "64m") as mnt:
+        dev = mnt.stat().st_dev
+        _cosim(*SHORT, "--out", str(mnt)).check_returncode()
+        assert mnt.stat().st_dev == dev
+        assert os.path.ismount(mnt)
+        _complete(mnt)
+
+
+def test_a_full_disk_is_one_line_and_nothing_half_written(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    # results.csv of the 32 s circle is about 2.4 MB: it cannot fit in 256 KiB
+    with _tmpfs(tmp_path / "small", "256k") as mnt:
+        out = mnt / "run"
+        proc = _cosim("--no-plot", "--out", str(out))
+        _one_line(proc, 2, "No space left on device")
+        assert list(mnt.iterdir()) == []  # neither the folder nor its staging folder
+
+
+@pytest.mark.parametrize("length", [200, 255])
+def test_a_name_at_the_file_name_limit_works(tmp_path: Path, fmus: dict[str, Path], length: int) -> None:
+    out = tmp_path / ("n" * length)  # NAME_MAX is 255 bytes on Linux file systems
+    _cosim(*SHORT, "--out", str(out)).check_returncode()
+    _complete(out)
+
+
+def test_a_name_over_the_limit_is_one_line(tmp_path: Path) -> None:
+    _one_line(_cosim(*SHORT, "--out", str(tmp_path / ("n" * 256))), 2, "File name too long")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_path_with_dotdot(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    # read as a path: missing/../run is run, and no folder 'missing' is made
+    proc = _cosim(*SHORT, "--out", "missing/../run", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+    _complete(tmp_path / "run")
+
+
+def test_two_runs_on_one_folder_the_second_is_refused_at_once(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    out = tmp_path / "shared"
+    first = subprocess.Popen(
+        [sys.executable, "-m", "cosim.cli", "run", "--no-plot", *LONG, "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    try:
+        _wait_for(out / STAGING, first)
+        second = _cosim(*SHORT, "--out", str(out))
+        assert first.poll() is None  # refused while the first is still running, not after a whole run
+        _one_line(second, 2, "is being written by another run")
+        assert first.wait(timeout=300) == 0
+    finally:
+        if first.poll() is None:
+            first.kill()
+    _complete(out)
+
+
+def test_a_folder_left_by_a_killed_run_is_refused_with_the_way_out(tmp_path: Path) -> None:
+    out = tmp_path / "old"
+    (out / STAGING).mkdir(parents=True)
+    _one_line(_cosim(*SHORT, "--out", str(out)), 2, f"then remove {str(out / STAGING)!r}")
+
+
+def test_empty_out_is_refused(tmp_path: Path) -> None:
+    _one_line(_cosim(*SHORT, "--out", "", cwd=tmp_path), 2, "--out '' is empty")
+    assert list(tmp_path.iterdir()) == []
+
+
+# -- 3. signals until the end; a closed stdout ----------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("sig", "plot", "moment", "wait_for"),
+    [
+        (signal.SIGTERM, False, "while writing results.csv", "results.csv"),
+        (signal.SIGINT, False, "while writing results.csv", "results.csv"),
+        (signal.SIGTERM, True, "while drawing run.png", "metrics.json"),
+    ],
+    ids=["sigterm-csv", "sigint-csv", "sigterm-figure"],
+)
+def test_a_signal_while_writing_discards_the_run(
+    tmp_path: Path, fmus: dict[str, Path], sig: int, plot: bool, moment: str, wait_for: str
+) -> None:
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "cosim.cli", "run", *LONG, "--out", str(out)] + ([] if plot else ["--no-plot"])
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    _wait_for(out / STAGING / wait_for, proc)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 128 + sig, err
+    assert f"interrupted by signal {sig} ({moment}); nothing written" in err.decode()
+    assert list(tmp_path.iterdir()) == []  # nothing committed, nothing left behind
+
+
+def _closed_early(tmp_path: Path, lines_read: int) -> tuple[int, str, Path]:
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cosim.cli", "run", *SHORT, "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stdout is not None
+    assert proc.stderr is not None
+    for _ in range(lines_read):
+        proc.stdout.readline()
+    proc.stdout.close()  # the reader goes away, like `| head -1`
+    err = proc.stderr.read()
+    return proc.wait(timeout=300), err, out
+
+
+@pytest.mark.parametrize("lines_read", [0, 1])
+def test_a_reader_that_exits_early_does_not_break_a_finished_run(
+    tmp_path: Path, fmus: dict[str, Path], lines_read: int
+) -> None:
+    code, err, out = _closed_early(tmp_path, lines_read)
+    assert code == 0, err
+    assert err == ""  # no traceback, no "Exception ignored ... BrokenPipeError"
+    _complete(out)
+
+
+# -- 5, 6. odd values, repeated options -----------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("args", "code", "words"),
+    [
+        (["--set", "controller.feedback=²"], 2, "is not a known feedback choice"),
+        (["--set", "controller.seed=³"], 2, "is not a number"),
+        (["--set", "controller.feedback=١"], 2, "is not a known feedback choice"),  # an Arabic-Indic one
+        (["--dt", "０.０１"], 2, "is not a number"),  # full-width digits
+        (["--set", "plant.mc=١٫٥"], 2, "is not a number"),
+        (["--step", "controller=0.01\u00a0"], 0, ""),  # a no-break space around a value is whitespace
+        (["--set", "plant.mc=\t7.5\u2003"], 0, ""),
+        (["--step", "\u2009controller=0.01"], 0, ""),
+        (["--set", "controller.feedback=\u00a0odometry"], 0, ""),
+        (["--trajectory", "circle\u200b"], 2, "is not a known trajectory"),  # a zero-width space is not
+        (["--set", "plant.mc=7.5\x00"], None, ""),  # argv cannot hold a NUL: the OS refuses it
+    ],
+)
+def test_odd_characters_in_values(
+    tmp_path: Path, fmus: dict[str, Path], args: list[str], code: int | None, words: str
+) -> None:
+    out = tmp_path / "run"
+    if code is None:
+        with pytest.raises(ValueError, match="null byte"):
+            _cosim(*SHORT, *args, "--out", str(out))
+        return
+    proc = _cosim(*SHORT, *args, "--out", str(out))
+    if code == 0:
+        assert proc.returncode == 0, proc.stderr
+        _complete(out)
+    else:
+        _one_line(proc, code, words)
+        assert list(tmp_path.iterdir()) == []
+
+
+def test_a_path_that_is_not_text_is_printed(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    out = os.fsencode(tmp_path) + b"/\xff\xfe"  # not UTF-8: Python sees surrogates
+    proc = subprocess.run(
+        [sys.executable, "-m", "cosim.cli", "run", *SHORT, "--out", out], capture_output=True, timeout=600
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert b"written to" in proc.stdout
+    _complete(Path(os.fsdecode(out)))
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--dt", "0.01", "--dt", "0.02"],
+        ["--stop-time", "1", "--stop-time", "2"],
+        ["--trajectory", "circle", "--trajectory", "lissajous"],
+        ["--exchange", "jacobi", "--exchange", "gauss-seidel"],
+        ["--out", "a", "--out", "b"],
+        ["--no-plot", "--no-plot"],
+    ],
+    ids=lambda a: a[0],
+)
+def test_a_scalar_option_given_twice_is_an_error(tmp_path: Path, args: list[str]) -> None:
+    proc = _cosim(*args, cwd=tmp_path)
+    _one_line(proc, 2, f"{args[0]} is given twice")
+    assert list(tmp_path.iterdir()) == []
+
+
+# -- what a run says about itself ----------------------------------------------------------------------
+
+
+def test_a_coarse_grid_is_warned_about_and_stated(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    coarse = _cosim("--no-plot", "--dt", "0.1", "--out", str(tmp_path / "coarse"))
+    assert coarse.returncode == 0, coarse.stderr
+    assert coarse.stderr.count("\n") == 1
+    assert "warning: error_rms is sampled every dt = 0.1 s, coarser than the transient" in coarse.stderr
+    fine = _cosim("--no-plot", "--dt", "0.01", "--out", str(tmp_path / "fine"))
+    assert fine.returncode == 0
+    assert fine.stderr == ""
+    m_coarse = json.loads((tmp_path / "coarse" / "metrics.json").read_text())
+    m_fine = json.loads((tmp_path / "fine" / "metrics.json").read_text())
+    assert (m_coarse["grid_step"], m_fine["grid_step"]) == (0.1, 0.01)
+
+
+def test_progress_on_a_terminal_only(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    import pty
+
+    # 80,000 steps: about 3 s, past the 2 s of quiet (for both runs: the piped one would show it by then)
+    args = [sys.executable, "-m", "cosim.cli", "run", "--no-plot", "--trajectory", "lissajous", "--dt", "0.0005"]
+    args += ["--stop-time", "40"]
+    leader, follower = pty.openpty()
+    proc = subprocess.Popen([*args, "--out", str(tmp_path / "tty")], stdout=follower, stderr=subprocess.PIPE)
+    os.close(follower)
+    seen = b""
+    with contextlib.suppress(OSError):  # EIO once the child has closed the terminal
+        while chunk := os.read(leader, 4096):
+            seen += chunk
+    os.close(leader)
+    assert proc.wait(timeout=300) == 0
+    text = seen.decode()
+    assert "steps/s, ETA" in text
+    assert "t = " in text
+    assert "written to" in text
+    piped = subprocess.run([*args, "--out", str(tmp_path / "pipe")], capture_output=True, text=True, timeout=300)
+    assert piped.returncode == 0
+    assert "ETA" not in piped.stdout
+    assert "\r" not in piped.stdout
