@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from fmpy import read_model_description
 from fmpy.validation import validate_fmu
+from other_hosts import release_pythonfmu_state
 
 from cosim.build import FMUS, built_module, ensure_fmus, source_digest, source_dir
 from cosim.config import RunConfig
@@ -164,6 +165,11 @@ def test_libcosim_runs_the_fmus_like_our_jacobi_master(fmus: dict[str, Path]) ->
     ours = np.column_stack([sim.column(f"plant.{v}") for v in ("x", "y", "theta")])[1:]
     # libcosim's time is integer ns turned into a double: the reference sees t to ~1e-16 s, not bit-equal
     np.testing.assert_allclose(theirs, ours, rtol=0, atol=1e-12)
+    # libcosim loaded the FMU binaries itself: release PythonFMU's state as cosim.fmu does, before
+    # libcosim unloads them, or they touch freed memory then or when pytest exits
+    assert release_pythonfmu_state() >= 2  # its plant and controller (and any left by earlier tests)
+    del execution, observer
+    gc.collect()
 
 
 def test_rejected_parameters_leave_the_process_usable(fmus: dict[str, Path]) -> None:
