@@ -78,6 +78,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace, caught: list[int]) -> int:
+    from .build import BuildError
     from .config import ConfigError, RunConfig, parse_assignment, parse_number, parse_value
     from .master import Interrupted
     from .results import OutputFolder
@@ -113,6 +114,10 @@ def _cmd_run(args: argparse.Namespace, caught: list[int]) -> int:
         out.discard()
         print(f"cosim run: error: {err}", file=sys.stderr)
         return 2
+    except BuildError as err:  # 2: the machine (an FMU folder that cannot be written), 1: the build itself
+        out.discard()
+        print(f"cosim run: error: {err}", file=sys.stderr)
+        return 2 if err.environment else 1
     except Interrupted as err:
         out.discard()
         print(f"cosim run: interrupted by signal {caught[0]} ({err}); nothing written", file=sys.stderr)
