@@ -234,9 +234,13 @@ def _default_place() -> _Place:
                 Path("~"),
                 environment=True,
             ) from None
+        given = os.environ.get("HOME")
+        if given is not None and not os.path.isabs(given):  # Python would make "" the root folder
+            shown = "is empty" if not given else f"{given} is not an absolute path"
+            raise BuildError(f"cannot find a folder for the FMU cache: HOME {shown}{advice}", Path("~"), True)
         base = home / ".cache"
-        if not home.is_absolute() or not home.is_dir():  # never create a home folder
-            source = "HOME" if "HOME" in os.environ else "the home folder"
+        if not home.is_dir():  # never create a home folder
+            source = "HOME" if given is not None else "the home folder"
             raise BuildError(
                 f"cannot write the FMU cache {base / 'mk-cosim' / 'fmu'}: {source} {home} is not a folder{advice}",
                 base / "mk-cosim" / "fmu",

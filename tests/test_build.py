@@ -19,6 +19,7 @@ import xml.etree.ElementTree as ET
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 import pytest
 
@@ -27,6 +28,8 @@ from cosim.build import FMUS, ensure_fmus, source_digest, source_dir
 PLANT = FMUS["plant"]
 STEM = PLANT.stem(source_digest())
 ENV_VARS = ("HOME", "XDG_CACHE_HOME", "MK_COSIM_FMU_DIR", "TMPDIR", "PYTHONPATH")
+T = TypeVar("T")
+needs_proc = pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="finds processes in /proc (Linux)")
 
 
 @pytest.fixture(scope="module")
@@ -274,7 +277,8 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
-def _wait_for(condition: Callable[[], object], proc: subprocess.Popen[bytes], what: str) -> object:
+def _wait_for(condition: Callable[[], T | None], proc: subprocess.Popen[bytes], what: str) -> T:
+    """Poll ``condition`` every millisecond until it returns something (the build takes ~0.3 s)."""
     deadline = time.monotonic() + 120
     while not (found := condition()):
         assert proc.poll() is None, f"exited ({proc.returncode}) before {what}"
@@ -293,7 +297,7 @@ def _build_child(proc: subprocess.Popen[bytes]) -> int:
                 pass
         return None
 
-    return int(str(_wait_for(child, proc, "build process")))
+    return _wait_for(child, proc, "build process")
 
 
 def _building(tmp: Path) -> Callable[[], bool]:
@@ -307,6 +311,7 @@ def _no_leftovers(tmp_path: Path, fmus: Path) -> None:
         assert [p.name for p in fmus.iterdir() if not p.name.endswith(".fmu")] == []
 
 
+@needs_proc
 @pytest.mark.parametrize("when", ["the build process starts", "the build is under way"])
 def test_ctrl_c_during_the_first_build(tmp_path: Path, when: str) -> None:
     """Ctrl-C at a terminal: SIGINT to the whole process group, cosim run and its build process."""
@@ -338,6 +343,7 @@ def test_ctrl_c_during_the_first_build(tmp_path: Path, when: str) -> None:
     assert _fmu_folder_used(out) == {fmus}
 
 
+@needs_proc
 def test_sigterm_to_cosim_run_alone_ends_its_build(tmp_path: Path) -> None:
     """``kill PID`` of cosim run: its build process must not go on building into the folder."""
     env = _env(tmp_path, HOME=str(tmp_path / "home"))
@@ -362,6 +368,7 @@ def test_sigterm_to_cosim_run_alone_ends_its_build(tmp_path: Path) -> None:
     assert not (fmus / "MKRobotController.fmu").exists()
 
 
+@needs_proc
 def test_the_build_stops_when_cosim_run_is_killed(tmp_path: Path) -> None:
     """SIGKILL cannot be caught: the build process notices that its parent is gone."""
     env = _env(tmp_path, HOME=str(tmp_path / "home"))
@@ -386,6 +393,7 @@ def test_the_build_stops_when_cosim_run_is_killed(tmp_path: Path) -> None:
     shutil.rmtree(tmp_path / "out", ignore_errors=True)  # claimed by the killed run: not ours to test
 
 
+@needs_proc
 def test_ctrl_c_during_build_fmu_py(tmp_path: Path) -> None:
     env = _env(tmp_path)
     out = tmp_path / "fmu"
@@ -435,6 +443,13 @@ def test_home_that_does_not_exist(tmp_path: Path) -> None:
     cache = home / ".cache" / "mk-cosim" / "fmu"
     _one_line_exit_2(proc, f"cannot write the FMU cache {cache}: HOME {home} is not a folder; {HINT}", tmp_path / "out")
     assert not home.exists()  # not created
+
+
+@pytest.mark.parametrize(("home", "problem"), [("", "is empty"), ("rel", "rel is not an absolute path")])
+def test_home_that_is_empty_or_relative(tmp_path: Path, home: str, problem: str) -> None:
+    proc = _cosim_run(tmp_path, _env(tmp_path, HOME=home), tmp_path / "out")
+    _one_line_exit_2(proc, f"cannot find a folder for the FMU cache: HOME {problem}; {HINT}", tmp_path / "out")
+    assert not (tmp_path / "rel").exists()
 
 
 def test_xdg_cache_home_that_cannot_be_written(tmp_path: Path) -> None:
