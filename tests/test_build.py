@@ -311,10 +311,28 @@ def _no_leftovers(tmp_path: Path, fmus: Path) -> None:
         assert [p.name for p in fmus.iterdir() if not p.name.endswith(".fmu")] == []
 
 
+def _catches_sigint(pid: int) -> bool:
+    """Whether ``pid`` has a handler for SIGINT: once Python has started, before the build's own one."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return False
+    caught = next(line for line in status.splitlines() if line.startswith("SigCgt:")).split()[1]
+    return bool(int(caught, 16) & (1 << (signal.SIGINT - 1)))
+
+
+WHEN = ["the build process has just started", "the build process is importing", "the build is under way"]
+
+
 @needs_proc
-@pytest.mark.parametrize("when", ["the build process starts", "the build is under way"])
+@pytest.mark.parametrize("when", WHEN)
 def test_ctrl_c_during_the_first_build(tmp_path: Path, when: str) -> None:
-    """Ctrl-C at a terminal: SIGINT to the whole process group, cosim run and its build process."""
+    """Ctrl-C at a terminal: SIGINT to the whole process group, cosim run and its build process.
+
+    Just started, the build process has SIGINT's default action (it would end
+    silently); importing, Python's KeyboardInterrupt handler (a traceback, unless
+    the signal waits for the build's own handler); under way, that handler.
+    """
     env = _env(tmp_path, HOME=str(tmp_path / "home"))
     (tmp_path / "home").mkdir()
     fmus = tmp_path / "home" / ".cache" / "mk-cosim" / "fmu"
@@ -323,9 +341,10 @@ def test_ctrl_c_during_the_first_build(tmp_path: Path, when: str) -> None:
         _run_cmd(out), cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
     )
     try:
-        if when == "the build process starts":
-            _build_child(proc)
-        else:
+        child = _build_child(proc)
+        if when == WHEN[1]:
+            _wait_for(lambda: _catches_sigint(child), proc, "SIGINT handler")
+        elif when == WHEN[2]:
             _wait_for(_building(tmp_path / "tmp"), proc, "build folder")
         os.killpg(proc.pid, signal.SIGINT)
         _, err = proc.communicate(timeout=120)
@@ -393,6 +412,61 @@ def test_the_build_stops_when_cosim_run_is_killed(tmp_path: Path) -> None:
     shutil.rmtree(tmp_path / "out", ignore_errors=True)  # claimed by the killed run: not ours to test
 
 
+# ensure_fmus under a SIGTERM handler of the caller's: a flag (as cosim run's), or the default.
+_LIBRARY = """
+import signal, sys
+from pathlib import Path
+from cosim.build import BuildInterrupted, ensure_fmus
+if sys.argv[2] == "flag":
+    signal.signal(signal.SIGTERM, lambda signum, frame: print("handler saw", signum))
+try:
+    ensure_fmus(Path(sys.argv[1]))
+except BuildInterrupted as err:
+    print(type(err).__name__, err.signum)
+"""
+
+
+@needs_proc
+@pytest.mark.parametrize("handler", ["flag", "default"])
+def test_sigterm_during_ensure_fmus_reaches_the_callers_handler(tmp_path: Path, handler: str) -> None:
+    """The build process stops first; then the signal goes to the handler the caller had."""
+    env = _env(tmp_path)
+    fmus = tmp_path / "fmu"
+    cmd = [sys.executable, "-c", _LIBRARY, str(fmus), handler]
+    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        child = _build_child(proc)
+        _wait_for(_building(tmp_path / "tmp"), proc, "build folder")
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert err.decode() == ""
+    if handler == "flag":
+        assert out.decode() == "handler saw 15\nBuildInterrupted 15\n"
+        assert proc.returncode == 0
+    else:
+        assert proc.returncode == -signal.SIGTERM  # ended by the signal, as without a build
+    assert not _alive(child)
+    _no_leftovers(tmp_path, fmus)
+    assert not (fmus / "MKRobotController.fmu").exists()
+
+
+def test_a_failed_build_exits_1_in_one_line(tmp_path: Path) -> None:
+    """Sources pythonfmu cannot build (here: a syntax error in the installed copy) are not bad input: exit 1."""
+    env = _env(tmp_path, HOME=str(tmp_path / "home"))
+    (tmp_path / "home").mkdir()
+    with (tmp_path / "site" / "fmu_src" / "mk_controller.py").open("a") as f:
+        f.write("\ndef broken(:\n")
+    proc = _cosim_run(tmp_path, env, tmp_path / "out")
+    assert proc.stderr.startswith("cosim run: error: pythonfmu could not build MKRobotController.fmu: SyntaxError: ")
+    assert proc.stderr.count("\n") == 1
+    assert proc.returncode == 1
+    assert not (tmp_path / "out").exists()
+    _no_leftovers(tmp_path, tmp_path / "home" / ".cache" / "mk-cosim" / "fmu")
+
+
 @needs_proc
 def test_ctrl_c_during_build_fmu_py(tmp_path: Path) -> None:
     env = _env(tmp_path)
@@ -447,9 +521,13 @@ def test_home_that_does_not_exist(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(("home", "problem"), [("", "is empty"), ("rel", "rel is not an absolute path")])
 def test_home_that_is_empty_or_relative(tmp_path: Path, home: str, problem: str) -> None:
-    proc = _cosim_run(tmp_path, _env(tmp_path, HOME=home), tmp_path / "out")
-    _one_line_exit_2(proc, f"cannot find a folder for the FMU cache: HOME {problem}; {HINT}", tmp_path / "out")
-    assert not (tmp_path / "rel").exists()
+    """Only asks for the folder: with HOME empty, Python's home is the root folder, not to be written to."""
+    script = (
+        "from cosim import build\ntry:\n    print(build.default_fmu_dir())\nexcept build.BuildError as e:\n    print(e)"
+    )
+    env = _env(tmp_path, HOME=home)
+    proc = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, env=env, capture_output=True, text=True)
+    assert proc.stdout == f"cannot find a folder for the FMU cache: HOME {problem}; {HINT}\n"
 
 
 def test_xdg_cache_home_that_cannot_be_written(tmp_path: Path) -> None:
