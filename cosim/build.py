@@ -47,7 +47,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from .master import Interrupted
+from .master import Interrupted  # numpy and fmpy: ~0.15 s more for the build process, once per source change
 
 __all__ = [
     "FMUS",
@@ -491,21 +491,27 @@ def build_fmus(
     BuildInterrupted
         ``should_stop`` returned True.
     """
+    return _build_fmus(_given_place(Path(out_dir)), src, force, should_stop)
+
+
+def _build_fmus(
+    place: _Place, src: Path | None, force: bool, should_stop: Callable[[], bool] | None
+) -> dict[str, Path]:
     src = source_dir() if src is None else Path(src)
-    out_dir = Path(out_dir)
-    _make_folder(_given_place(out_dir))
 
     def stop() -> None:
         if should_stop is not None and should_stop():
             raise BuildInterrupted()
 
     digest = source_digest(src)
-    statuses = _statuses(out_dir, src)
-    for key, spec in FMUS.items():
-        if force or statuses[key].state != "ok":
-            stop()
-            _build_one(spec, src, digest, out_dir, stop)
-    return {key: out_dir / spec.filename for key, spec in FMUS.items()}
+    statuses = _statuses(place.path, src)
+    todo = [key for key in FMUS if force or statuses[key].state != "ok"]
+    if todo:  # an up-to-date folder that cannot be written is fine
+        _make_folder(place)
+    for key in todo:
+        stop()
+        _build_one(FMUS[key], src, digest, place.path, stop)
+    return {key: place.path / spec.filename for key, spec in FMUS.items()}
 
 
 @contextlib.contextmanager
@@ -707,10 +713,9 @@ def main(argv: list[str] | None = None) -> int:
     with _stop_requests(args.watch_stdin) as caught:
         try:
             place = _default_place() if args.out is None else _given_place(args.out)
-            _make_folder(place)
             src = source_dir() if args.src is None else args.src
             before = {key for key, status in _statuses(place.path, src).items() if status.state != "ok"}
-            paths = build_fmus(place.path, src, force=args.force, should_stop=lambda: bool(caught))
+            paths = _build_fmus(place, src, args.force, lambda: bool(caught))
         except BuildInterrupted:
             return 128 + caught[0]
         except BuildError as err:
