@@ -102,6 +102,7 @@ def _config(args: argparse.Namespace) -> RunConfig:
 
 
 def _cmd_run(args: argparse.Namespace, caught: list[int]) -> int:
+    from .build import BuildError
     from .config import ConfigError
     from .master import Interrupted
     from .results import OutputFolder
@@ -122,10 +123,15 @@ def _cmd_run(args: argparse.Namespace, caught: list[int]) -> int:
         out.discard()
         _error(f"cosim run: error: {err}")
         return 2
+    except BuildError as err:  # 2: the machine (an FMU folder that cannot be written), 1: the build itself
+        out.discard()
+        _error(f"cosim run: error: {err}")
+        return 2 if err.environment else 1
     except Interrupted as err:
         out.discard()
-        _error(f"cosim run: interrupted by signal {caught[0]} ({err}); nothing written")
-        return 128 + caught[0]
+        signum = caught[0] if caught else (getattr(err, "signum", None) or 2)  # 2: SIGINT
+        _error(f"cosim run: interrupted by signal {signum} ({err}); nothing written")
+        return 128 + signum
     except OSError as err:  # writing the results: a full disk, a folder removed under us, ...
         out.discard()
         _error(f"cosim run: error: cannot write the results to {str(out.target)!r}: {err.strerror}; nothing written")
