@@ -255,10 +255,10 @@ def build_figure(result: RunResult) -> Figure:
 
 
 def _legend_above(ax: Axes) -> None:
-    """The legend of ``ax`` in one row above it, where it hides no data."""
+    """The legend of ``ax`` in a row above its right end: it hides no data, nor the axis' offset text on the left."""
     ax.legend(
-        loc="lower left",
-        bbox_to_anchor=(0, 1),
+        loc="lower right",
+        bbox_to_anchor=(1, 1),
         ncol=3,
         frameon=False,
         borderaxespad=0.1,
@@ -292,11 +292,11 @@ def _build(result: RunResult) -> Figure:
     nice = {"steps": [1, 2, 2.5, 5, 10]}
 
     ax_path = fig.add_subplot(grid[:, 0])
-    ax_path.plot(zeta[:, 0], zeta[:, 1], color="C0", lw=2.4, label="control point ζ")
+    # the reference wide and pale underneath: a track that lies on it runs inside the band, both visible
+    ax_path.plot(ref[:, 0], ref[:, 1], color="0.78", lw=5.0, solid_capstyle="butt", label="reference ζ_d", zorder=1)
+    ax_path.plot(zeta[:, 0], zeta[:, 1], color="C0", lw=1.3, label="control point ζ")
     ax_path.plot(sim.column("plant.x"), sim.column("plant.y"), color="C1", lw=0.8, label="axle centre")
-    # the reference on top, thin and dashed: it stays visible where a good track lies on it
-    ax_path.plot(ref[:, 0], ref[:, 1], color="black", lw=0.9, dashes=(4, 3), label="reference ζ_d", zorder=3)
-    ax_path.set(xlabel="x [m]", ylabel="y [m]", aspect="equal")
+    ax_path.set(xlabel="x [m]", ylabel="y [m]", aspect="equal", anchor="N")  # level with the top panel
     ax_path.xaxis.set_major_locator(MaxNLocator(5, **nice))
     ax_path.yaxis.set_major_locator(MaxNLocator(5, **nice))
     _legend_above(ax_path)
@@ -313,7 +313,7 @@ def _build(result: RunResult) -> Figure:
     ax_err.set_xlim(t[0], t[-1] if t[-1] > t[0] else t[0] + 1.0)
 
     clipped = int(np.count_nonzero(err < ERROR_FLOOR))
-    below = f" ({clipped} rows below {ERROR_FLOOR:g} m drawn at it)" if clipped else ""
+    below = f" ({clipped} {'row' if clipped == 1 else 'rows'} below {ERROR_FLOOR:g} m drawn at it)" if clipped else ""
     ax_log.plot(*decimate(t, np.maximum(err, ERROR_FLOOR), columns), color="black", lw=0.8, label=f"|ζ − ζ_d|{below}")
     ax_log.set_yscale("log")
     finite = err[np.isfinite(err)]
@@ -329,11 +329,11 @@ def _build(result: RunResult) -> Figure:
     u_max = float(_settings(result, declared)["plant"]["u_max"])
     for name, label in (("plant.u1", "u₁"), ("plant.u2", "u₂")):
         ax_u.plot(*decimate(t, sim.column(name), columns), lw=1.0, drawstyle="steps-post", label=label)
-    ax_u.axhline(u_max, color="0.35", lw=0.8, dashes=(5, 3), label=f"±u_max = {u_max:g} N·m (plant)")
-    ax_u.axhline(-u_max, color="0.35", lw=0.8, dashes=(5, 3))
     share, samples = result.metrics.get("saturation_fraction"), result.metrics.get("controller_samples")
     saturated = "n/a" if share is None else f"{100 * share:.3g} % of {samples} samples"
-    ax_u.text(1, 1.01, f"clipped: {saturated}", transform=ax_u.transAxes, ha="right", va="bottom")
+    limit = f"±u_max = {u_max:g} N·m (plant), clipped in {saturated}"
+    ax_u.axhline(u_max, color="0.35", lw=0.8, dashes=(5, 3), label=limit)
+    ax_u.axhline(-u_max, color="0.35", lw=0.8, dashes=(5, 3))
     ax_u.set(xlabel="t [s]", ylabel="torque [N·m]")
     ax_u.yaxis.set_major_locator(MaxNLocator(5, **nice))
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 from pathlib import Path
@@ -151,13 +152,25 @@ def test_title_names_trajectory_and_exchange(fmus: dict[str, Path], trajectory: 
     assert "controller.trajectory" not in _title(build_figure(result))  # said once, by name
 
 
-def test_reference_is_drawn_on_top_of_the_track_thin_and_dashed(circle: RunResult) -> None:
+def test_a_message_with_dollars_stays_plain_text(fmus: dict[str, Path]) -> None:
+    """A pair of ``$`` in a failure message would start mathtext (and may not parse): it is escaped."""
+    result = _run(
+        fmus, parameters={"controller": {"K1_1": 1e4, "K1_2": 1e4, "u_max": 1e300}, "plant": {"u_max": 1e300}}
+    )
+    assert not result.ok
+    result.simulation = dataclasses.replace(result.simulation, message="step of $x$ refused at $t")
+    lines = title_lines(result)
+    assert lines[0].endswith(r"step of \$x\$ refused at \$t")
+    assert not [line for line in lines if cbook.is_math_text(line)]
+
+
+def test_reference_is_a_band_under_the_track(circle: RunResult) -> None:
+    """Where a good track lies on the reference, both stay visible: the track runs inside a wider, paler band."""
     ax = _panels(build_figure(circle))["y [m]"]
-    lines = {label: line for line in ax.get_lines() if not (label := str(line.get_label())).startswith("_")}
+    lines = {str(line.get_label()): line for line in ax.get_lines()}
     ref, track = lines["reference ζ_d"], lines["control point ζ"]
-    assert ref.get_zorder() > track.get_zorder()
-    assert ref.get_linewidth() < track.get_linewidth() / 2
-    assert ref.get_linestyle() != "-"
+    assert ref.get_zorder() < track.get_zorder()
+    assert ref.get_linewidth() > 3 * track.get_linewidth()
     assert ref.get_color() != track.get_color()
     assert set(_legend(ax)) == {"reference ζ_d", "control point ζ", "axle centre"}
 
@@ -175,9 +188,8 @@ def test_error_panel_has_a_finite_log_view_clipped_at_the_floor(fmus: dict[str, 
     assert 0 < low <= ERROR_FLOOR
     assert np.isfinite(high)
     err = tracking_error(result.simulation, "lissajous", 0.1, 0.0)
-    clipped = int(np.count_nonzero(err < ERROR_FLOOR))
-    assert clipped > 0
-    assert _legend(ax) == [f"|ζ − ζ_d| ({clipped} rows below {ERROR_FLOOR:g} m drawn at it)"]
+    assert np.flatnonzero(err < ERROR_FLOOR).tolist() == [0]  # only the first row
+    assert _legend(ax) == ["|ζ − ζ_d| (1 row below 1e-15 m drawn at it)"]
     assert ax.yaxis.get_major_formatter()(1e-6, 0) == "10⁻⁶"
 
 
@@ -198,11 +210,14 @@ def test_torque_panel_marks_the_plant_limit_and_the_saturated_share(
         float(line.get_ydata()[0]) for line in ax.get_lines() if np.ptp(np.asarray(line.get_ydata(), dtype=float)) == 0
     )
     assert marks == [-u_max, u_max]
-    assert f"±u_max = {u_max:g} N·m (plant)" in _legend(ax)
     share = result.metrics["saturation_fraction"]
     assert share > 0.1  # the circle starts 0.9 m off: the commands saturate at first
-    texts = [t.get_text() for t in ax.texts]
-    assert texts == [f"clipped: {100 * share:.3g} % of {result.metrics['controller_samples']} samples"]
+    samples = result.metrics["controller_samples"]
+    assert _legend(ax) == [
+        "u₁",
+        "u₂",
+        f"±u_max = {u_max:g} N·m (plant), clipped in {100 * share:.3g} % of {samples} samples",
+    ]
 
 
 def test_failed_run_still_plots_and_says_failed(fmus: dict[str, Path], tmp_path: Path) -> None:
