@@ -194,7 +194,9 @@ def test_error_panel_has_a_finite_log_view_clipped_at_the_floor(fmus: dict[str, 
 
 
 def test_log_view_says_nothing_of_a_floor_it_does_not_use(circle: RunResult) -> None:
-    ax = _panels(build_figure(circle))["|ζ − ζ_d| [m]"]
+    fig = build_figure(circle)
+    assert fig.texts[-1].get_text() == "time panels: all 401 rows"  # 401 rows, 555 pixel columns
+    ax = _panels(fig)["|ζ − ζ_d| [m]"]
     assert _legend(ax) == ["|ζ − ζ_d|"]
     (line,) = ax.get_lines()
     assert np.min(line.get_ydata()) > ERROR_FLOOR
@@ -254,7 +256,10 @@ def test_long_runs_are_decimated_without_losing_extremes(fmus: dict[str, Path]) 
     y = np.asarray(log_line.get_ydata(), dtype=float)
     assert len(y) < rows / 2
     assert (y.min(), y.max()) == (err.min(), err.max())
-    assert f"({rows} rows)" in fig.texts[-1].get_text()  # and the figure says so
+    assert fig.texts[-1].get_text() == (  # and the figure says so
+        f"time panels: smallest and largest value in each of {_panels(fig)['torque [N·m]'].bbox.width:.0f} pixel "
+        f"columns, of {rows} rows"
+    )
 
 
 def _column_extremes(t: np.ndarray, y: np.ndarray, columns: int) -> dict[int, tuple[float, float]]:
