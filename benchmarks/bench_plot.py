@@ -27,7 +27,7 @@ from pathlib import Path
 
 
 def old_plot_run(result, path) -> None:
-    """``cosim.plots.plot_run`` as of commit 1679bf9 (before this benchmark), verbatim."""
+    """``cosim.plots.plot_run`` as of commit 1679bf9: its body verbatim, its module's imports moved in."""
     import matplotlib
 
     matplotlib.use("Agg")
