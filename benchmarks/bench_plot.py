@@ -7,7 +7,8 @@ run (the 32 s circle at dt = 0.01, and the same at dt = 0.001 for a long one,
 simulated once up front), then times the plotting imports and the drawing of
 the first figure (build, draw, PNG).  ``old`` is the ``plot_run`` of commit
 1679bf9, copied below; ``new`` is :func:`cosim.plots.plot_run`.  Then ``cosim run
---dt 0.01`` end to end, with the old plot, the new one and ``--no-plot``.
+--dt 0.01`` end to end: with the old plot, the new one drawn in-process after the run and by
+the forked painter (:mod:`cosim.painter`, which imports matplotlib while the run simulates), and ``--no-plot``.
 Everything interleaved; minimum of ``--repeat`` runs each (the machine is
 noisy, the minimum is the stablest figure).  ``--profile`` prints where the new
 figure's first drawing spends its time.
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import pickle
 import subprocess
 import sys
@@ -99,7 +101,9 @@ def _child_plot(way: str, data: Path, out: Path, profile: bool) -> None:
 
 
 def _child_cli(way: str, out: Path) -> None:
-    """``cosim run --dt 0.01`` with the old plot in place of ``cosim.plots``."""
+    """``cosim run --dt 0.01``: with the old plot in place of ``cosim.plots``, or the new one without the painter."""
+    if way == "in-process":  # no fork: the CLI draws in its own process, after the run
+        del os.fork
     if way == "old":
         module = types.ModuleType("cosim.plots")
         module.plot_run = old_plot_run  # type: ignore[attr-defined]
@@ -156,7 +160,8 @@ def main() -> None:
             _fresh("--child-plot", "new", str(data["dt = 0.01 (3201 rows)"]), str(tmp / "p.png"), "--profile")
         cli = {  # each gets "--out DIR" appended
             "old plot": [sys.executable, __file__, "--child-cli", "old"],
-            "new plot": [sys.executable, __file__, "--child-cli", "new"],
+            "new plot, in-process": [sys.executable, __file__, "--child-cli", "in-process"],
+            "new plot, forked painter": [sys.executable, __file__, "--child-cli", "new"],
             "--no-plot": [sys.executable, "-m", "cosim.cli", "run", "--dt", "0.01", "--no-plot", "--out"],
         }
         times: dict[tuple[str, ...], list[float]] = {}

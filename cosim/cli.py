@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any, NoReturn
 
 if TYPE_CHECKING:
     from .config import RunConfig
+    from .painter import Painter
     from .results import OutputFolder
 
 __all__ = ["main"]
@@ -76,8 +77,18 @@ def _signals_as_flag() -> Iterator[list[int]]:
 
 def cmd_run(args: argparse.Namespace) -> int:
     """``cosim run``: one co-simulation, written to ``--out``."""
-    with _signals_as_flag() as caught:
-        return _cmd_run(args, caught)
+    painter = None
+    if not args.no_plot and hasattr(os, "fork"):
+        # first, before anything heavy is imported: the child imports matplotlib while we simulate
+        from .painter import Painter
+
+        painter = Painter()
+    try:
+        with _signals_as_flag() as caught:
+            return _cmd_run(args, caught, painter)
+    finally:
+        if painter is not None:
+            painter.cancel()
 
 
 def _config(args: argparse.Namespace) -> RunConfig:
@@ -101,7 +112,7 @@ def _config(args: argparse.Namespace) -> RunConfig:
     )
 
 
-def _cmd_run(args: argparse.Namespace, caught: list[int]) -> int:
+def _cmd_run(args: argparse.Namespace, caught: list[int], painter: Painter | None) -> int:
     from .build import BuildError
     from .config import ConfigError
     from .master import Interrupted
@@ -118,7 +129,7 @@ def _cmd_run(args: argparse.Namespace, caught: list[int]) -> int:
     try:
         if caught:
             raise Interrupted("before the first step")
-        return _run_into(config, out, plot=not args.no_plot, caught=caught)
+        return _run_into(config, out, plot=not args.no_plot, painter=painter, caught=caught)
     except ConfigError as err:
         out.discard()
         _error(f"cosim run: error: {err}")
@@ -141,10 +152,11 @@ def _cmd_run(args: argparse.Namespace, caught: list[int]) -> int:
         raise
 
 
-def _run_into(config: RunConfig, out: OutputFolder, *, plot: bool, caught: list[int]) -> int:
+def _run_into(config: RunConfig, out: OutputFolder, *, plot: bool, painter: Painter | None, caught: list[int]) -> int:
     from .experiment import run
     from .master import Interrupted
     from .metrics import grid_warning
+    from .painter import PlotError
     from .results import CommitError, metrics_document, write_csv, write_json
 
     def stop() -> bool:
@@ -157,10 +169,17 @@ def _run_into(config: RunConfig, out: OutputFolder, *, plot: bool, caught: list[
     write_json(out.path / "metrics.json", metrics_document(result))
     if stop():
         raise Interrupted("while writing metrics.json")
+    figure_problem = None
     if plot:
-        from .plots import plot_run
+        try:
+            if painter is not None:
+                painter.draw(result, out.path / "run.png")
+            else:
+                from .plots import plot_run
 
-        plot_run(result, out.path / "run.png")
+                plot_run(result, out.path / "run.png")
+        except PlotError as err:  # the results stand without their figure
+            figure_problem = str(err)
         if stop():
             raise Interrupted("while drawing run.png")
     staging = out.path
@@ -192,9 +211,9 @@ def _run_into(config: RunConfig, out: OutputFolder, *, plot: bool, caught: list[
     files = ", ".join(p.name for p in sorted(Path(target).iterdir()))
     lines.append(f"  written to {target}/ ({files})")
     _say("\n".join(lines))
-    warning = grid_warning(m)
-    if warning is not None:
-        _error(f"cosim run: warning: {warning}")
+    for warning in (figure_problem, grid_warning(m)):
+        if warning is not None:
+            _error(f"cosim run: warning: {warning}")
     if caught:
         _error(f"cosim run: interrupted by signal {caught[0]} after the results were written to {target}/")
         return 128 + caught[0]
