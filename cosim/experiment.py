@@ -8,6 +8,7 @@ a sweep or a Dask worker can call it many times in one process.
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Callable, Mapping
 from contextlib import ExitStack
 from dataclasses import dataclass
@@ -43,16 +44,50 @@ class RunResult:
         return self.simulation.status == "ok"
 
 
+def _shown(value: object) -> str:
+    """``repr(value)``, but a huge integer by its size (``repr(10**5000)`` raises ValueError)."""
+    if isinstance(value, int) and abs(value).bit_length() > 128:
+        digits = int(abs(value).bit_length() * math.log10(2)) + 1
+        return f"{'-' if value < 0 else ''}(an integer of about {digits} digits)"
+    return repr(value)
+
+
+def _as_integer(value: object) -> int | None:
+    """``value`` as an int if it is an integer (``8`` or ``8.0``), else None (``8.5``, nan, inf, text)."""
+    if isinstance(value, float):
+        return int(value) if value.is_integer() else None
+    try:
+        return operator.index(value)  # type: ignore[arg-type]
+    except TypeError:
+        return None
+
+
+def _check_value(inst: FmuInstance, name: str, type_: str, value: object) -> None:
+    """ConfigError unless ``value`` is a number the FMI type can carry (what the FMU then checks is its own)."""
+    if type_ == "Integer":
+        number = _as_integer(value)
+        if number is None:
+            raise ConfigError(f"{inst.name}.{name} = {_shown(value)} is not allowed: it must be an integer")
+        if not -(2**31) <= number < 2**31:
+            raise ConfigError(f"{inst.name}.{name} = {_shown(value)} is not allowed: it must fit a 32-bit integer")
+        return
+    try:
+        if isinstance(value, (str, bytes)):
+            raise TypeError
+        float(value)  # type: ignore[arg-type]
+    except (OverflowError, TypeError, ValueError):  # 10**400 has no float
+        raise ConfigError(
+            f"{inst.name}.{name} = {_shown(value)} is not allowed: it must be a number in the float range"
+        ) from None
+
+
 def _initialize(inst: FmuInstance, values: Mapping[str, float | int], stop_time: float) -> None:
     params = {v.name: v for v in inst.variables.values() if v.causality == "parameter"}
     for name, value in values.items():
         var = params.get(name)
         if var is None:
             raise ConfigError(f"{inst.name}.{name} is not a parameter of {inst.model_name}; valid: {', '.join(params)}")
-        if var.type == "Integer" and not (math.isfinite(value) and float(value) == int(value)):
-            raise ConfigError(f"{inst.name}.{name} = {value!r} is not allowed: it must be an integer")
-        if var.type == "Integer" and not -(2**31) <= int(value) < 2**31:
-            raise ConfigError(f"{inst.name}.{name} = {value!r} is not allowed: it must fit a 32-bit integer")
+        _check_value(inst, name, var.type, value)
     try:
         inst.initialize(values, 0.0, stop_time)
     except FmuError as err:

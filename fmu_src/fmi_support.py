@@ -1,21 +1,119 @@
-"""What both MK FMU classes share: variable declaration with units, and a complete model description.
+"""What both MK FMU classes share: variable declaration with units, a complete model description,
+and callbacks that never raise.
 
 A default pythonfmu build writes no units, no output dependencies and no
 ``InitialUnknowns``; ``fmpy validate`` rejects it, and tools such as OMSimulator
 then assume every output depends on every input (an algebraic loop between the
 plant and the controller).  :meth:`MKSlave.to_xml` adds all three.
+
+**No exception ever reaches pythonfmu.**  PythonFMU 0.7.0's C++
+(``PySlaveInstance.cpp``) turns a Python exception escaping any method it calls
+into ``fmi2Fatal`` and then frees the instance's Python objects twice: the
+process crashes then or at a later garbage collection (measured: ``plant.R =
+1e200`` segfaulted at exit).  So :class:`MKSlave` defines every method that C++
+calls (:data:`CALLBACKS`) as a guard around a hook of the subclass: an
+unexpected exception becomes an error-level log message, and the instance then
+refuses every step (``fmi2Discard``) with that reason.  Expected failures have
+their own paths: a rejected parameter (:meth:`MKSlave.reject`, at
+initialisation) and a failed step (``do_step`` returns ``False``).
 """
 
 from __future__ import annotations
 
+import functools
+import json
+import math
+from collections.abc import Callable
 from operator import attrgetter
-from typing import Any
+from typing import Any, TypeVar
 from xml.etree.ElementTree import Element, SubElement
 
-from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Status
 
-__all__ = ["UNITS", "MKSlave"]
+__all__ = ["CALLBACKS", "UNITS", "MKSlave", "one_line"]
+
+#: The methods of the slave object that PythonFMU 0.7.0's C++ calls (``PySlaveInstance.cpp``):
+#: the constructor (at fmi2Instantiate and fmi2Reset), the FMI functions, the log queue and the
+#: FMU-state functions (``_fmu_state_to_bytes``/``_from_bytes`` on the class).  Each is guarded here.
+CALLBACKS = (
+    "__init__",
+    "_get_log_queue",
+    "setup_experiment",
+    "enter_initialization_mode",
+    "exit_initialization_mode",
+    "do_step",
+    "terminate",
+    "get_real",
+    "get_integer",
+    "get_boolean",
+    "get_string",
+    "set_real",
+    "set_integer",
+    "set_boolean",
+    "set_string",
+    "_get_fmu_state",
+    "_set_fmu_state",
+    "_fmu_state_to_bytes",
+    "_fmu_state_from_bytes",
+)
+
+_INT32 = (-(2**31), 2**31 - 1)
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def one_line(text: str) -> str:
+    """``text`` on one line (newlines and runs of spaces become one space), ASCII-safe for C hosts."""
+    return " ".join(text.split()).encode("utf-8", "replace").decode("utf-8")
+
+
+def _guard(fallback: Callable[..., Any]) -> Callable[[F], F]:
+    """Run the callback; on any exception log it, refuse later steps and return ``fallback(self, *args)``."""
+
+    def wrap(method: F) -> F:
+        @functools.wraps(method)
+        def guarded(self: MKSlave, *args: Any) -> Any:
+            try:
+                return method(self, *args)
+            except BaseException as err:  # nothing may reach pythonfmu (module docstring)
+                self.internal_error(method.__name__, err)
+                try:
+                    return fallback(self, *args)
+                except BaseException:  # e.g. vrs that has no len()
+                    return None
+
+        return guarded  # type: ignore[return-value]
+
+    return wrap
+
+
+def _nans(self: MKSlave, vrs: Any, *rest: Any) -> list[float]:
+    return [math.nan] * len(vrs)
+
+
+def _zeros(self: MKSlave, vrs: Any, *rest: Any) -> list[int]:
+    return [0] * len(vrs)
+
+
+def _falses(self: MKSlave, vrs: Any, *rest: Any) -> list[bool]:
+    return [False] * len(vrs)
+
+
+def _empties(self: MKSlave, vrs: Any, *rest: Any) -> list[str]:
+    return [""] * len(vrs)
+
+
+def _none(self: MKSlave, *args: Any) -> None:
+    return None
+
+
+def _false(self: MKSlave, *args: Any) -> bool:
+    return False
+
+
+def _empty_dict(self: MKSlave, *args: Any) -> dict[str, Any]:
+    return {}
+
 
 #: Every unit the FMUs use, with its SI base-unit exponents (FMI 2.0 ``BaseUnit``).
 UNITS: dict[str, dict[str, int]] = {
@@ -50,14 +148,53 @@ def _single(names: list[str]) -> Any:
 
 
 class MKSlave(Fmi2Slave):
-    """Base of the MK FMUs: declares variables with units and completes the XML."""
+    """Base of the MK FMUs: declares variables with units, completes the XML, guards every callback.
+
+    A subclass implements hooks, never the callbacks themselves (checked when it is defined):
+    ``_declare`` (register the variables, from ``__init__``), ``_initialize`` (check the
+    parameters and start, from ``exit_initialization_mode``; :meth:`reject` bad ones) and
+    ``_step`` (``do_step`` of an instance whose parameters were accepted).
+    """
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        # __init__ is allowed: the build's entry module wraps the class (cosim/build.py) and calls ours.
+        own = [name for name in CALLBACKS if name != "__init__" and name in vars(cls)]
+        if own:
+            raise TypeError(f"{cls.__name__} overrides {own}: implement the hooks, MKSlave guards these")
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__(**kwargs)
+        # First, so that they exist whatever fails below: pythonfmu reads the log queue next.
+        self.log_queue: list[Any] = []
+        self.rejection: str | None = None  # why the instance refuses to step, if it does
+        self._init_error: str | None = None
         self._units: dict[str, str] = {}
-        self.rejection: str | None = None  # why the parameters were refused, if they were
         self._names: dict[tuple[int, ...], list[str]] = {}
         self._getters: dict[tuple[int, ...], Any] = {}
+        self._start_time = 0.0
+        self._stop_time: float | None = None  # from setup_experiment, if the host gives one
+        try:
+            super().__init__(**kwargs)
+            self._declare()
+        except BaseException as err:  # see the module docstring
+            self.internal_error("__init__", err)
+            self._init_error = self.rejection
+
+    # -- hooks of the subclasses ---------------------------------------------------------------------
+
+    def _declare(self) -> None:
+        """Register the variables with their start values."""
+        raise NotImplementedError
+
+    def _initialize(self) -> None:
+        """Check the parameters (:meth:`reject` bad ones) and set the initial state."""
+        raise NotImplementedError
+
+    def _step(self, current_time: float, step_size: float) -> bool:
+        """Advance from ``current_time`` by ``step_size`` [s]; ``False`` (logged) if the step fails."""
+        raise NotImplementedError
+
+    # -- declaring --------------------------------------------------------------------------------------
 
     def declare(self, name: str, value: float, kind: str, unit: str | None, description: str) -> None:
         """Set attribute ``name`` to ``value`` and register it as a Real of ``kind`` (see ``_CAUSALITY``)."""
@@ -75,6 +212,12 @@ class MKSlave(Fmi2Slave):
         setattr(self, name, int(value))
         self.register_variable(Integer(name, causality=causality, variability=variability, description=description))
 
+    # -- errors -----------------------------------------------------------------------------------------
+
+    def log(self, msg: str, status: Fmi2Status = Fmi2Status.ok, category: str | None = None, debug: Any = None) -> None:
+        """pythonfmu's ``log``, the message on one line (pythonfmu hands it to the host's C logger)."""
+        super().log(one_line(str(msg)), status, category)
+
     def reject(self, message: str) -> None:
         """Refuse the parameters: log ``message`` with error status; every later step is refused.
 
@@ -83,18 +226,70 @@ class MKSlave(Fmi2Slave):
         process crashed), so the error travels as a logged message plus a
         refused step (fmi2Discard).
         """
+        message = one_line(message)
         self.log(message, Fmi2Status.error)
         self.rejection = message
+
+    def internal_error(self, where: str, err: BaseException) -> None:
+        """Log an unexpected exception of callback ``where``; the instance then refuses every step."""
+        try:
+            message = one_line(f"internal error in {where}: {type(err).__name__}: {err}")
+        except BaseException:  # an exception whose str() fails
+            message = f"internal error in {where}: {type(err).__name__}"
+        if getattr(self, "rejection", None) is None:
+            self.rejection = message
+        try:
+            self.log(message, Fmi2Status.error)
+        except BaseException:  # __init__ failed before the log queue existed
+            pass
 
     def refuse_step(self, current_time: float) -> bool:
         """Log why a rejected instance cannot step; returns ``False`` for ``do_step``."""
         self.log_error(f"cannot step at t = {current_time!r} s: {self.rejection}")
         return False
 
+    def log_error(self, message: str) -> None:
+        """Log ``message`` with error status (the step then returns ``False``: fmi2Discard)."""
+        self.log(message, Fmi2Status.error)
+
+    # -- the callbacks pythonfmu's C++ calls (CALLBACKS), each guarded -----------------------------------
+
+    @_guard(lambda self: self.log_queue)
+    def _get_log_queue(self) -> list[Any]:
+        return self.log_queue
+
+    @_guard(_none)
+    def setup_experiment(self, start_time: float, stop_time: float | None, tolerance: float | None) -> None:
+        """Keep the start and stop time [s] (the plant bounds its internal steps with them)."""
+        self._start_time = float(start_time)
+        self._stop_time = None if stop_time is None else float(stop_time)
+
+    @_guard(_none)
+    def enter_initialization_mode(self) -> None:
+        """Nothing to do: parameters are checked when initialisation ends."""
+
+    @_guard(_none)
+    def exit_initialization_mode(self) -> None:
+        """Check the parameters and start; an instance already refused keeps its first reason."""
+        if self.rejection is None:
+            self._initialize()
+
+    @_guard(_false)
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        """Advance by ``step_size`` [s]; ``False`` (fmi2Discard, reason logged) if refused or failed."""
+        if self.rejection is not None:
+            return self.refuse_step(current_time)
+        return bool(self._step(current_time, step_size))
+
+    @_guard(_none)
+    def terminate(self) -> None:
+        """Nothing to free."""
+
     # pythonfmu's get_real/set_real check every variable's type and call a lambda per value;
     # the master calls them twice per instance and step, so the names are looked up once per list.
+    @_guard(_nans)
     def get_real(self, vrs: list[int]) -> list[float]:
-        """Values of the Real variables ``vrs`` (``TypeError`` for any other type)."""
+        """Values of the Real variables ``vrs``."""
         key = tuple(vrs)
         getter = self._getters.get(key)
         if getter is None:
@@ -102,10 +297,79 @@ class MKSlave(Fmi2Slave):
             getter = self._getters[key] = attrgetter(*names) if len(names) > 1 else _single(names)
         return list(getter(self))
 
+    @_guard(_none)
     def set_real(self, vrs: list[int], values: list[float]) -> None:
-        """Set the Real variables ``vrs`` (``TypeError`` for any other type)."""
-        for name, value in zip(self._real_names(vrs), values, strict=False):
+        """Set the Real variables ``vrs``."""
+        for name, value in zip(self._real_names(vrs), values, strict=True):
             setattr(self, name, value)
+
+    @_guard(_zeros)
+    def get_integer(self, vrs: list[int]) -> list[int]:
+        """Values of the Integer variables ``vrs``, kept in the int32 range pythonfmu casts them to."""
+        lo, hi = _INT32
+        return [min(max(int(v), lo), hi) for v in super().get_integer(vrs)]
+
+    @_guard(_none)
+    def set_integer(self, vrs: list[int], values: list[int]) -> None:
+        """Set the Integer variables ``vrs``."""
+        self._check_type(vrs, Integer)
+        super().set_integer(vrs, values)
+
+    @_guard(_falses)
+    def get_boolean(self, vrs: list[int]) -> list[bool]:
+        """The MK FMUs have no Boolean variable: an error for any ``vrs``."""
+        return super().get_boolean(vrs)
+
+    @_guard(_none)
+    def set_boolean(self, vrs: list[int], values: list[bool]) -> None:
+        """The MK FMUs have no Boolean variable: an error for any ``vrs``."""
+        self._check_type(vrs, Boolean)
+        super().set_boolean(vrs, values)
+
+    @_guard(_empties)
+    def get_string(self, vrs: list[int]) -> list[str]:
+        """The MK FMUs have no String variable: an error for any ``vrs``."""
+        return super().get_string(vrs)
+
+    @_guard(_none)
+    def set_string(self, vrs: list[int], values: list[str]) -> None:
+        """The MK FMUs have no String variable: an error for any ``vrs``."""
+        self._check_type(vrs, String)
+        super().set_string(vrs, values)
+
+    @_guard(_empty_dict)
+    def _get_fmu_state(self) -> dict[str, Any]:
+        """Not supported (``canGetAndSetFMUstate = false``): logged as an error, an empty state returned."""
+        self.log_error("fmi2GetFMUstate is not supported by this FMU (canGetAndSetFMUstate = false)")
+        return {}
+
+    @_guard(_none)
+    def _set_fmu_state(self, state: dict[str, Any]) -> None:
+        """Not supported: the instance cannot return to a saved state, so it refuses every later step."""
+        self.reject("fmi2SetFMUstate is not supported by this FMU (canGetAndSetFMUstate = false)")
+
+    @staticmethod
+    def _fmu_state_to_bytes(state: Any) -> bytes:
+        """pythonfmu's serialisation (called on the class), never raising."""
+        try:
+            return json.dumps(state).encode("utf-8")
+        except BaseException:  # see the module docstring
+            return b"{}"
+
+    @staticmethod
+    def _fmu_state_from_bytes(state: Any) -> dict[str, Any]:
+        """pythonfmu's deserialisation (called on the class), never raising."""
+        try:
+            value = json.loads(bytes(state).decode("utf-8"))
+        except BaseException:  # see the module docstring
+            return {}
+        return value if isinstance(value, dict) else {}
+
+    def _check_type(self, vrs: list[int], kind: type) -> None:
+        """``TypeError`` unless every one of ``vrs`` is a variable of ``kind`` (before setting any)."""
+        for vr in vrs:
+            if not isinstance(self.vars[vr], kind):
+                raise TypeError(f"variable with valueReference={vr} is not of type {kind.__name__}")
 
     def _real_names(self, vrs: list[int]) -> list[str]:
         key = tuple(vrs)
@@ -115,17 +379,19 @@ class MKSlave(Fmi2Slave):
             for vr in vrs:
                 var = self.vars[vr]
                 if not isinstance(var, Real):
-                    raise TypeError(f"Variable with valueReference={vr} is not of type Real!")
+                    raise TypeError(f"variable with valueReference={vr} is not of type Real")
                 names.append(var.local_name)
             self._names[key] = names
         return names
 
-    def log_error(self, message: str) -> None:
-        """Log ``message`` with error status (the step then returns ``False``: fmi2Discard)."""
-        self.log(message, Fmi2Status.error)
-
     def to_xml(self, model_options: dict[str, str] | None = None) -> Element:
-        """The pythonfmu model description plus units, output dependencies and InitialUnknowns."""
+        """The pythonfmu model description plus units, output dependencies and InitialUnknowns.
+
+        Called by the builder only (never by pythonfmu's C++), so it raises: a class whose
+        ``__init__`` failed must not become an FMU.
+        """
+        if self._init_error is not None:
+            raise RuntimeError(self._init_error)
         root = super().to_xml(model_options or {})
         used = sorted(set(self._units.values()))
         unit_defs = Element("UnitDefinitions")

@@ -140,10 +140,11 @@ class Fixed(Float64):
         return v
 
     def const(self, v: float) -> int:  # type: ignore[override]
-        if not math.isfinite(v):
+        scaled = v * (1 << self.frac)  # inf for |v| near the float range: round() would raise
+        if not math.isfinite(scaled):
             self.overflows += 1
             return self.hi if v > 0 else self.lo
-        return self._sat(round(v * (1 << self.frac)))
+        return self._sat(round(scaled))
 
     def value(self, a: int) -> float:  # type: ignore[override]
         return a / (1 << self.frac)

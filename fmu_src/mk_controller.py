@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import math
 import random
+import sys
 from collections import deque
-from typing import Any
 
 from pythonfmu import DefaultExperiment
 
@@ -116,8 +116,7 @@ class MKRobotController(MKSlave):
     description = "Simplified static linearising controller of the MK robot (Muszynski & Wronka 2003, eqs. 8-10)"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=32.0, step_size=0.01)
 
-    def __init__(self, **kwargs: Any) -> None:
-        super().__init__(**kwargs)
+    def _declare(self) -> None:
         for name, value in zip(mk_model.Robot._fields, mk_model.PAPER_ROBOT, strict=True):
             unit, text = ROBOT_UNITS[name]
             self.declare(name, value, "parameter", unit, f"controller's model: {text}")
@@ -147,7 +146,10 @@ class MKRobotController(MKSlave):
         self._start()
 
     def _make_law(self) -> mk_model.ControlLaw | None:
-        """The control law of the current parameters, or ``None`` after rejecting them."""
+        """The control law of the current parameters, or ``None`` after rejecting them.
+
+        Also its reciprocals, operation counts and execution-time estimate, each checked finite.
+        """
         robot = mk_model.Robot(*(float(getattr(self, n)) for n in mk_model.Robot._fields))
         gains = mk_model.Controller(*(float(getattr(self, n)) for n in mk_model.Controller._fields))
         try:
@@ -155,10 +157,33 @@ class MKRobotController(MKSlave):
             mk_model.check_controller(gains)
             self._reference = mk_model.trajectory(int(self.trajectory))
             self._check_settings()
+            single = self.arithmetic == mk_arith.ARITHMETIC["float32"]
+            mk_model.check_model(robot, gains, mk_model.FLOAT32_MAX if single else math.inf)
+            law = mk_model.ControlLaw(mk_model.coefficients(robot), *gains)
+            self._inverses = mk_arith.reciprocals(law)  # finite: check_model checked 1/d, e/d, 1/det H, 1/g_b
+            # the law is straight-line code: the same operations at every sample
+            counter = mk_arith.Float64()
+            mk_arith.control_in(counter, law, self._inverses, 0.0, 0.0, 0.0, 0.0, 0.0, mk_model.circle(0.0))
+            self.ops_add, self.ops_mul, self.ops_trig = counter.adds, counter.muls, counter.trigs
+            self.exec_time = self._execution_time(counter)
         except ValueError as err:
             self.reject(str(err))
             return None
-        return mk_model.ControlLaw(mk_model.coefficients(robot), *gains)
+        return law
+
+    def _execution_time(self, counter: mk_arith.Float64) -> float:
+        """The execution-time estimate [s]; ``ValueError`` if ``clock_hz`` makes it overflow."""
+        cycles = counter.adds * self.cycles_add + counter.muls * self.cycles_mul + counter.trigs * self.cycles_trig
+        estimate = mk_arith.execution_time(counter, self.clock_hz, self.cycles_add, self.cycles_mul, self.cycles_trig)
+        if math.isfinite(estimate):
+            return estimate
+        least = cycles / sys.float_info.max
+        if not math.isfinite(cycles / least):
+            least = math.nextafter(least, math.inf)
+        raise ValueError(
+            f"clock_hz = {self.clock_hz!r} is not allowed: the execution-time estimate {cycles} cycles / clock_hz "
+            f"= {estimate!r} s must be finite; clock_hz must be at least {least!r}"
+        )
 
     def _check_settings(self) -> None:
         if not (math.isfinite(self.u_max) and self.u_max > 0.0):
@@ -183,12 +208,27 @@ class MKRobotController(MKSlave):
             raise ValueError(f"encoder_counts = {self.encoder_counts!r} is not allowed: it must be >= 0 (0: ideal)")
         if not (self.dac_bits == 0 or 2 <= self.dac_bits <= 32):
             raise ValueError(f"dac_bits = {self.dac_bits!r} is not allowed: it must be 0 (ideal) or lie in 2..32")
+        if self.dac_bits and not self.u_max / (2 ** (self.dac_bits - 1) - 1) > 0.0:
+            # u/LSB is computed at every sample: the LSB must not underflow to 0.  The smallest u_max
+            # with u_max/(2^(bits-1) - 1) > 0 is 2^(bits-2) subnormal units (the quotient then exceeds half of one).
+            least = math.ldexp(1.0, self.dac_bits - 2 - 1074)
+            raise ValueError(
+                f"u_max = {self.u_max!r} is not allowed with dac_bits = {self.dac_bits}: the DAC step "
+                f"LSB = u_max/(2^{self.dac_bits - 1} - 1) underflows to 0; u_max must be at least {least!r}"
+            )
         if self.velocity_window < 2:
             raise ValueError(f"velocity_window = {self.velocity_window!r} is not allowed: it must be >= 2")
         if self.arithmetic not in mk_arith.ARITHMETIC.values():
             raise ValueError(f"arithmetic = {self.arithmetic!r} is not allowed: choose {_codes(mk_arith.ARITHMETIC)}")
         if not 3 <= self.word_length <= 64:
             raise ValueError(f"word_length = {self.word_length!r} is not allowed: it must lie in 3..64")
+        default_fraction = next(v for n, v, _ in _INTEGER_SETTINGS if n == "fraction_length")
+        if self.fraction_length == default_fraction and self.fraction_length > self.word_length - 3:
+            raise ValueError(  # the word set too short for the default fraction: name the word
+                f"word_length = {self.word_length!r} is not allowed with fraction_length = {self.fraction_length!r}: "
+                f"it must be at least fraction_length + 3 = {self.fraction_length + 3} (a sign bit and two integer "
+                "bits, so that pi fits)"
+            )
         if not 0 <= self.fraction_length <= self.word_length - 3:
             raise ValueError(
                 f"fraction_length = {self.fraction_length!r} is not allowed: it must lie in 0..word_length-3 "
@@ -221,16 +261,8 @@ class MKRobotController(MKSlave):
             self._arith = mk_arith.Float32()
         else:
             self._arith = mk_arith.Float64()
-        if self._law is not None:  # the law is straight-line code: the same operations at every sample
-            self._inverses = mk_arith.reciprocals(self._law)
-            counter = mk_arith.Float64()
-            mk_arith.control_in(counter, self._law, self._inverses, 0.0, 0.0, 0.0, 0.0, 0.0, mk_model.circle(0.0))
-            self.ops_add, self.ops_mul, self.ops_trig = counter.adds, counter.muls, counter.trigs
-            self.exec_time = mk_arith.execution_time(
-                counter, self.clock_hz, self.cycles_add, self.cycles_mul, self.cycles_trig
-            )
 
-    def exit_initialization_mode(self) -> None:
+    def _initialize(self) -> None:
         self._law = self._make_law()
         if self._law is not None:
             self._start()
@@ -325,10 +357,8 @@ class MKRobotController(MKSlave):
             self.u1, self.u2 = command
         return True
 
-    def do_step(self, current_time: float, step_size: float) -> bool:
+    def _step(self, current_time: float, step_size: float) -> bool:
         """Process the releases and the sample due at ``current_time``; hold the torque over the step."""
-        if self._law is None:
-            return self.refuse_step(current_time)
         due = current_time + self._tol
         while self._pending and self._pending[0][0] <= due:
             _, self.u1, self.u2 = self._pending.popleft()
@@ -338,4 +368,7 @@ class MKRobotController(MKSlave):
             self._k += 1
             self._next_sample = self._sample_time(self._k)
         self.t_next = self._next_event_after(current_time + step_size)
+        if not math.isfinite(self.t_next):  # a master would step to it: never hand one inf or nan
+            self.log_error(f"next event time t_next = {self.t_next!r} s after the step from t = {current_time!r} s")
+            return False
         return True

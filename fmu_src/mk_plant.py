@@ -3,19 +3,30 @@
 The class only declares variables and calls :mod:`mk_model`.  Inside one
 ``do_step`` it integrates with classical RK4 on ``n = ceil(h / h_max)`` equal
 internal steps, the wheel torques held (clipped to the actuator limit ``u_max``).
+
+**The bound on h_max.**  A run must end in finite time, so the plant takes at most
+:data:`MAX_INTERNAL_STEPS` (10^7, the master's cap on base steps,
+``cosim.config.MAX_STEPS``) internal steps for the time it integrates:
+
+* at initialisation, if the host gave a stop time (``setup_experiment``), an
+  ``h_max < (stop - start) / 10^7`` is a rejected parameter: the run would take
+  more steps than that (the whole run then takes at most 10^7 internal steps
+  plus one per communication step, each at least one);
+* at every step, one that would need more than 10^7 internal steps fails
+  (``fmi2Discard``): the guard for a host that gives no stop time or steps past it.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any
+import sys
 
 from pythonfmu import DefaultExperiment
 
 from . import mk_model
 from .fmi_support import MKSlave
 
-__all__ = ["ROBOT_UNITS", "MKRobotPlant"]
+__all__ = ["MAX_INTERNAL_STEPS", "ROBOT_UNITS", "MKRobotPlant"]
 
 #: Units and descriptions of the model parameters of :class:`mk_model.Robot`.
 ROBOT_UNITS: dict[str, tuple[str, str]] = {
@@ -45,7 +56,9 @@ _OUTPUTS = (
 )
 
 
-_MAX_INTERNAL_STEPS = 1_000_000  # per communication step: a guard against h_max = 1e-300
+#: Most internal RK4 steps for the time a plant integrates: the master's cap on base steps
+#: (``cosim.config.MAX_STEPS``; fmu_src cannot import cosim, a test keeps the two equal).
+MAX_INTERNAL_STEPS = 10_000_000
 
 
 class MKRobotPlant(MKSlave):
@@ -55,8 +68,7 @@ class MKRobotPlant(MKSlave):
     description = "MK mobile robot, simplified 6-state model (Muszynski & Wronka 2003, eqs. 3-4)"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=32.0, step_size=0.01)
 
-    def __init__(self, **kwargs: Any) -> None:
-        super().__init__(**kwargs)
+    def _declare(self) -> None:
         for name, value in zip(mk_model.Robot._fields, mk_model.PAPER_ROBOT, strict=False):
             unit, text = ROBOT_UNITS[name]
             self.declare(name, value, "parameter", unit, text)
@@ -92,6 +104,7 @@ class MKRobotPlant(MKSlave):
     def _check(self, robot: mk_model.Robot) -> str | None:
         try:
             mk_model.check_robot(robot)
+            mk_model.check_model(robot)
         except ValueError as err:
             return str(err)
         for name in ("u_max", "h_max"):
@@ -101,9 +114,33 @@ class MKRobotPlant(MKSlave):
         for name in ("x0", "y0", "theta0"):
             if not math.isfinite(getattr(self, name)):
                 return f"{name} = {getattr(self, name)!r} is not allowed: it must be finite"
-        return None
+        half = self.theta0 * robot.d / robot.R
+        if not math.isfinite(half):
+            return (
+                f"theta0 = {self.theta0!r} is not allowed: the initial wheel angles -+theta0*d/R = -+{half!r} must be "
+                f"finite; with d = {robot.d!r} and R = {robot.R!r}, |theta0| must be at most "
+                f"{sys.float_info.max / (robot.d / robot.R)!r}"
+            )
+        return self._check_h_max()
 
-    def exit_initialization_mode(self) -> None:
+    def _check_h_max(self) -> str | None:
+        """The bound on h_max (module docstring), if the host gave a stop time."""
+        start, stop = self._start_time, self._stop_time
+        if stop is None or not (math.isfinite(start) and math.isfinite(stop) and stop > start):
+            return None
+        span = stop - start
+        if span / self.h_max <= MAX_INTERNAL_STEPS:
+            return None
+        least = span / MAX_INTERNAL_STEPS
+        if span / least > MAX_INTERNAL_STEPS:  # round-off: the bound printed must itself be allowed
+            least = math.nextafter(least, math.inf)
+        return (
+            f"h_max = {self.h_max!r} is not allowed: the run from {start!r} to {stop!r} s would take "
+            f"{span / self.h_max:.4g} internal RK4 steps, more than the cap of {MAX_INTERNAL_STEPS:,}; "
+            f"h_max must be at least (stop - start)/{MAX_INTERNAL_STEPS:,} = {least!r} s"
+        )
+
+    def _initialize(self) -> None:
         robot = self._robot()
         problem = self._check(robot)
         if problem is not None:
@@ -114,16 +151,18 @@ class MKRobotPlant(MKSlave):
         self.effort = 0.0
         self._publish()
 
-    def do_step(self, current_time: float, step_size: float) -> bool:
-        if self.rejection is not None:
-            return self.refuse_step(current_time)
-        n = max(1, math.ceil(step_size / self.h_max - 1e-9))
-        if n > _MAX_INTERNAL_STEPS:
+    def _step(self, current_time: float, step_size: float) -> bool:
+        if not (math.isfinite(step_size) and step_size >= 0.0):
+            self.log_error(f"step size h = {step_size!r} s at t = {current_time!r} s: it must be finite and >= 0")
+            return False
+        ratio = step_size / self.h_max
+        if not ratio <= MAX_INTERNAL_STEPS:  # the per-step guard (module docstring)
             self.log_error(
-                f"a step of {step_size!r} s needs {n} internal steps of h_max = {self.h_max!r} s; "
-                f"at most {_MAX_INTERNAL_STEPS} are allowed: raise h_max"
+                f"a step of {step_size!r} s needs {ratio:.4g} internal steps of h_max = {self.h_max!r} s; "
+                f"at most {MAX_INTERNAL_STEPS:,} are allowed: raise h_max"
             )
             return False
+        n = max(1, math.ceil(ratio - 1e-9))
         h = step_size / n
         lim = self.u_max
         u1 = min(max(self.u1, -lim), lim)
@@ -135,13 +174,15 @@ class MKRobotPlant(MKSlave):
                 s = mk_model.rk4_step(mk_model.derivatives, s, u1, u2, coef, h)
         except (ValueError, OverflowError, ZeroDivisionError):  # e.g. cos(inf): "math domain error"
             s = (math.nan,) * len(s)
-        if not all(math.isfinite(v) for v in s):
-            self.log_error(
-                f"state became non-finite in the step from t = {current_time!r} s "
-                f"(h = {step_size!r} s, u = ({self.u1!r}, {self.u2!r}) N.m): {s!r}"
+        effort = self.effort + (u1 * u1 + u2 * u2) * step_size  # exact: the torques are held over the step
+        if not (all(math.isfinite(v) for v in s) and math.isfinite(effort)):
+            what = (
+                f"state became non-finite: {s!r}" if math.isfinite(effort) else f"effort became non-finite: {effort!r}"
             )
+            u = f"({self.u1!r}, {self.u2!r})"
+            self.log_error(f"{what} in the step from t = {current_time!r} s (h = {step_size!r} s, u = {u} N.m)")
             return False
         self._state = s
-        self.effort += (u1 * u1 + u2 * u2) * step_size  # exact: the torques are held over the step
+        self.effort = effort
         self._publish()
         return True

@@ -112,6 +112,8 @@ MODES: tuple[dict[str, dict[str, float | int]], ...] = (
     {"controller": {"arithmetic": 2, "word_length": 64, "fraction_length": 61}},
     {"controller": {"dac_bits": 32}},
     {"controller": {"delay": 0.004, "jitter": 0.003, "jitter_distribution": 1}},
+    # discrete-time unstable at 10 ms (as in test_master): the state overflows at t = 0.07 s, a failed run
+    {"controller": {"K1_1": 1e4, "K1_2": 1e4, "u_max": 1e300}, "plant": {"u_max": 1e300}},
 )
 
 
@@ -147,6 +149,10 @@ def test_the_limits_name_parameters_of_the_fmus(fmus: dict[str, Path]) -> None:
     assert {n for mode in MODES for values in mode.values() for n in values} <= names
 
 
+def _one_line(message: str | None) -> bool:
+    return bool(message) and "\n" not in message and "\r" not in message  # type: ignore[operator]
+
+
 _NAMED = re.compile(r"^(plant|controller)\.(\w+)( = | is )")
 
 
@@ -157,7 +163,7 @@ def _check_outcome(config_kw: dict[str, Any], fmus: dict[str, Path]) -> str:
         result = run(RunConfig(**config_kw), fmus)
     except ConfigError as err:
         message = str(err)
-        assert message and "\n" not in message and "\r" not in message, message
+        assert _one_line(message), message
         named = _NAMED.match(message)
         assert named is not None, f"the rejection names no parameter: {message}"
         assert (named[1], named[2]) in given_names, f"it names a parameter not set: {message}"
@@ -169,9 +175,10 @@ def _check_outcome(config_kw: dict[str, Any], fmus: dict[str, Path]) -> str:
         assert len(sim.data) == round(STOP / DT) + 1
         return "ok"
     message = sim.message
-    assert message and "\n" not in message and "\r" not in message, message
+    assert _one_line(message), message
     assert re.match(r"^(plant|controller): ", message), message
-    assert "Fatal" not in message and "internal error" not in message, message
+    assert "Fatal" not in message, message  # pythonfmu's message for an exception that escaped
+    assert "internal error" not in message, message  # MKSlave's for one it caught: an unforeseen path
     return "failed"
 
 
@@ -204,8 +211,9 @@ def test_any_parameter_value_runs_or_is_rejected_and_nothing_crashes(fmus: dict[
         gc.collect()  # a double free shows at a collection: make it show here, at its example
 
     one_example()
-    # every outcome occurred: the draws reach both the rejections and the runs
+    # every outcome occurred: the draws reach the rejections, the runs and the failed runs
     assert set(outcomes) == {"ok", "failed", "rejected"}, outcomes
+    print(f"outcomes of {EXAMPLES} examples: {outcomes}")  # shown with pytest -s
 
     # After all that, in the same process: a normal run still gives the reference result.
     result = run(RunConfig(dt=DT, stop_time=4.0), fmus)
@@ -241,7 +249,8 @@ def test_cli_hostile_values_exit_with_one_line(tmp_path: Path, settings_: list[s
         timeout=600,
     )
     assert proc.returncode == code, (proc.returncode, proc.stderr)  # a signal is negative (or 128 + n)
-    assert "Traceback" not in proc.stderr and "Fatal" not in proc.stderr + proc.stdout
+    assert "Traceback" not in proc.stderr
+    assert "Fatal" not in proc.stderr + proc.stdout
     if code == 2:
         (line,) = proc.stderr.splitlines()  # one line naming the value and what is allowed
         assert line.startswith("cosim run: error: ")
