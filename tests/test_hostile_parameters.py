@@ -456,6 +456,54 @@ def test_an_instance_whose_init_failed_refuses_and_is_never_built() -> None:
         plant.to_xml()  # only the builder calls it: a broken class must not become an FMU
 
 
+def _controller_rejection(**params: float) -> str | None:
+    controller = MKRobotController(instance_name="c")
+    for name, value in params.items():
+        setattr(controller, name, value)
+    controller.exit_initialization_mode()
+    return controller.rejection
+
+
+@pytest.mark.parametrize("bits", [3, 12, 32])  # with 2 bits (LSB = u_max) every u_max > 0 works
+def test_dac_lsb_bound_is_exact(bits: int) -> None:
+    """u_max/(2^(bits-1) - 1) divides every sample's torque: an LSB that underflows to 0 is rejected."""
+    message = _controller_rejection(dac_bits=bits, u_max=5e-324)
+    assert message is not None
+    found = re.search(r"u_max must be at least (\S+)$", message)
+    assert found is not None, message
+    least = float(found[1])
+    assert _controller_rejection(dac_bits=bits, u_max=least) is None
+    assert _controller_rejection(dac_bits=bits, u_max=math.nextafter(least, 0.0)) is not None
+
+
+def test_execution_time_bound_is_exact() -> None:
+    message = _controller_rejection(clock_hz=5e-324)
+    assert message is not None
+    assert message.startswith("clock_hz = 5e-324 is not allowed: the execution-time estimate")
+    found = re.search(r"clock_hz must be at least (\S+)$", message)
+    assert found is not None, message
+    least = float(found[1])
+    assert _controller_rejection(clock_hz=least) is None
+    assert _controller_rejection(clock_hz=math.nextafter(least, 0.0)) is not None
+
+
+def test_float32_law_rejects_constants_beyond_single_precision() -> None:
+    message = _controller_rejection(arithmetic=1, K0_1=1e39)
+    assert message == (
+        "K0_1 = 1e+39 is not allowed: the control law's constant K0_1 = 1e+39 must not exceed "
+        "3.4028234663852886e+38 in magnitude; with the other parameters as given, K0_1 must be at most "
+        "3.4028234663852886e+38"
+    )
+    assert _controller_rejection(arithmetic=0, K0_1=1e39) is None  # float64 holds it
+
+
+def test_word_too_short_for_the_default_fraction_names_the_word() -> None:
+    assert _controller_rejection(word_length=3) == (
+        "word_length = 3 is not allowed with fraction_length = 16: it must be at least fraction_length + 3 = 19 "
+        "(a sign bit and two integer bits, so that pi fits)"
+    )
+
+
 def _plant(start: float | None, stop: float | None, h_max: float) -> MKRobotPlant:
     plant = MKRobotPlant(instance_name="p")
     if start is not None:
