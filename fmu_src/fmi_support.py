@@ -63,7 +63,10 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 
 def one_line(text: str) -> str:
-    """``text`` on one line (newlines and runs of spaces become one space), ASCII-safe for C hosts."""
+    """``text`` on one line (newlines and runs of spaces become one space), encodable as UTF-8.
+
+    PythonFMU's C++ encodes each message strictly: a lone surrogate would fail there.
+    """
     return " ".join(text.split()).encode("utf-8", "replace").decode("utf-8")
 
 
@@ -72,10 +75,11 @@ def _guard(fallback: Callable[..., Any]) -> Callable[[F], F]:
 
     def wrap(method: F) -> F:
         @functools.wraps(method)
-        def guarded(self: MKSlave, *args: Any) -> Any:
+        def guarded(self: MKSlave, *args: Any, **kwargs: Any) -> Any:
             try:
-                return method(self, *args)
-            except BaseException as err:  # nothing may reach pythonfmu (module docstring)
+                return method(self, *args, **kwargs)
+            except BaseException as err:  # nothing may reach pythonfmu (module docstring); Ctrl-C too
+                # (cosim's CLI turns signals into a flag checked between steps, see cosim/cli.py)
                 self.internal_error(method.__name__, err)
                 try:
                     return fallback(self, *args)
