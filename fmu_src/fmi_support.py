@@ -278,12 +278,16 @@ class MKSlave(Fmi2Slave):
         if self.rejection is None:
             self._initialize()
 
-    @_guard(_false)
+    # do_step, get_real and set_real run at every step: guarded inline (a decorator's frame costs 0.1 us).
     def do_step(self, current_time: float, step_size: float) -> bool:
         """Advance by ``step_size`` [s]; ``False`` (fmi2Discard, reason logged) if refused or failed."""
-        if self.rejection is not None:
-            return self.refuse_step(current_time)
-        return bool(self._step(current_time, step_size))
+        try:
+            if self.rejection is not None:
+                return self.refuse_step(current_time)
+            return bool(self._step(current_time, step_size))
+        except BaseException as err:  # see _guard
+            self.internal_error("do_step", err)
+            return False
 
     @_guard(_none)
     def terminate(self) -> None:
@@ -291,21 +295,29 @@ class MKSlave(Fmi2Slave):
 
     # pythonfmu's get_real/set_real check every variable's type and call a lambda per value;
     # the master calls them twice per instance and step, so the names are looked up once per list.
-    @_guard(_nans)
     def get_real(self, vrs: list[int]) -> list[float]:
-        """Values of the Real variables ``vrs``."""
-        key = tuple(vrs)
-        getter = self._getters.get(key)
-        if getter is None:
-            names = self._real_names(vrs)
-            getter = self._getters[key] = attrgetter(*names) if len(names) > 1 else _single(names)
-        return list(getter(self))
+        """Values of the Real variables ``vrs`` (nan for each, and an error logged, if one is not a Real)."""
+        try:
+            key = tuple(vrs)
+            getter = self._getters.get(key)
+            if getter is None:
+                names = self._real_names(vrs)
+                getter = self._getters[key] = attrgetter(*names) if len(names) > 1 else _single(names)
+            return list(getter(self))
+        except BaseException as err:  # see _guard
+            self.internal_error("get_real", err)
+            try:
+                return _nans(self, vrs)
+            except BaseException:  # vrs has no len(): pythonfmu always passes a list
+                return []
 
-    @_guard(_none)
     def set_real(self, vrs: list[int], values: list[float]) -> None:
-        """Set the Real variables ``vrs``."""
-        for name, value in zip(self._real_names(vrs), values, strict=True):
-            setattr(self, name, value)
+        """Set the Real variables ``vrs`` (an error logged, and every later step refused, if one is not)."""
+        try:
+            for name, value in zip(self._real_names(vrs), values, strict=True):
+                setattr(self, name, value)
+        except BaseException as err:  # see _guard
+            self.internal_error("set_real", err)
 
     @_guard(_zeros)
     def get_integer(self, vrs: list[int]) -> list[int]:
