@@ -244,7 +244,7 @@ class MKSlave(Fmi2Slave):
             self.rejection = message
         try:
             self.log(message, Fmi2Status.error)
-        except BaseException:  # __init__ failed before the log queue existed
+        except BaseException:  # nothing left to report it with (a log queue that is no list)
             pass
 
     def refuse_step(self, current_time: float) -> bool:
