@@ -61,6 +61,16 @@ _OUTPUTS = (
 MAX_INTERNAL_STEPS = 10_000_000
 
 
+def _largest_theta0(d: float, R: float) -> float:
+    """The largest theta0 with theta0*d/R finite: max/(d/R), moved to the last float that works."""
+    theta0 = sys.float_info.max / (d / R)
+    while theta0 > 0.0 and not math.isfinite(theta0 * d / R):
+        theta0 = math.nextafter(theta0, 0.0)
+    while math.isfinite(math.nextafter(theta0, math.inf) * d / R):
+        theta0 = math.nextafter(theta0, math.inf)
+    return theta0
+
+
 class MKRobotPlant(MKSlave):
     """The robot: torques ``u1, u2`` [N·m] in, pose and wheel states out."""
 
@@ -114,12 +124,12 @@ class MKRobotPlant(MKSlave):
         for name in ("x0", "y0", "theta0"):
             if not math.isfinite(getattr(self, name)):
                 return f"{name} = {getattr(self, name)!r} is not allowed: it must be finite"
-        half = self.theta0 * robot.d / robot.R
+        half = self.theta0 * robot.d / robot.R  # as mk_model.initial_state computes it
         if not math.isfinite(half):
             return (
                 f"theta0 = {self.theta0!r} is not allowed: the initial wheel angles -+theta0*d/R = -+{half!r} must be "
                 f"finite; with d = {robot.d!r} and R = {robot.R!r}, |theta0| must be at most "
-                f"{sys.float_info.max / (robot.d / robot.R)!r}"
+                f"{_largest_theta0(robot.d, robot.R)!r}"
             )
         return self._check_h_max()
 

@@ -526,6 +526,26 @@ def test_h_max_bound_below_is_rejected_at_and_above_accepted() -> None:
     assert _plant(0.0, None, 5e-324).rejection is None  # no stop time: only the per-step guard
 
 
+@pytest.mark.parametrize(("d", "R"), [(0.225, 1e-10), (1e6, 0.254), (0.5, 0.25)])  # d > R: else no finite theta0 fails
+def test_theta0_bound_is_exact(d: float, R: float) -> None:
+    """theta0*d/R are the initial wheel angles: the bound given passes, the next float fails."""
+    rejection = _plant_with(theta0=sys.float_info.max, d=d, R=R)
+    assert rejection is not None
+    found = re.search(r"\|theta0\| must be at most (\S+)$", rejection)
+    assert found is not None, rejection
+    least = float(found[1])
+    assert _plant_with(theta0=least, d=d, R=R) is None
+    assert _plant_with(theta0=math.nextafter(least, math.inf), d=d, R=R) is not None
+
+
+def _plant_with(**params: float) -> str | None:
+    plant = MKRobotPlant(instance_name="p")
+    for name, value in params.items():
+        setattr(plant, name, value)
+    plant.exit_initialization_mode()
+    return plant.rejection
+
+
 def test_h_max_per_step_guard_fails_the_step_fast() -> None:
     plant = _plant(0.0, None, 1e-12)  # no stop time given: no bound at initialisation
     assert plant.do_step(0.0, 0.01) is False  # 1e10 internal steps would take a day
