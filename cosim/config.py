@@ -101,7 +101,8 @@ def parse_value(instance: str, name: str, text: str) -> float | int:
         key = text.strip()
         if key in table:
             return table[key]
-        if key.isascii() and key.lstrip("+").isdigit() and int(key) in table.values():
+        digits = key.lstrip("+")
+        if key.isascii() and digits.isdigit() and len(digits) <= 9 and int(digits) in table.values():
             return int(key)
         allowed = ", ".join(table)
         what = "trajectory" if name == "trajectory" else f"{name} choice"

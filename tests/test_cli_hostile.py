@@ -258,6 +258,7 @@ def test_a_reader_that_exits_early_does_not_break_a_finished_run(
         (["--step", "\u2009controller=0.01"], 0, ""),
         (["--set", "controller.feedback=\u00a0odometry"], 0, ""),
         (["--trajectory", "circle\u200b"], 2, "is not a known trajectory"),  # a zero-width space is not
+        (["--trajectory", "1" * 5000], 2, "is not a known trajectory"),  # past int()'s 4300-digit limit
         (["--set", "plant.mc=7.5\x00"], None, ""),  # argv cannot hold a NUL: the OS refuses it
     ],
 )
