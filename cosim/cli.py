@@ -115,6 +115,7 @@ def _config(args: argparse.Namespace) -> RunConfig:
 def _cmd_run(args: argparse.Namespace, caught: list[int], painter: Painter | None) -> int:
     from .build import BuildError
     from .config import ConfigError
+    from .fmu import FmuError
     from .master import Interrupted
     from .results import OutputFolder
 
@@ -138,14 +139,19 @@ def _cmd_run(args: argparse.Namespace, caught: list[int], painter: Painter | Non
         out.discard()
         _error(f"cosim run: error: {err}")
         return 2 if err.environment else 1
+    except FmuError as err:  # an FMU that passed its check but will not instantiate or initialise
+        out.discard()
+        _error(f"cosim run: error: {err}")
+        return 1
     except Interrupted as err:
         out.discard()
         signum = caught[0] if caught else (getattr(err, "signum", None) or 2)  # 2: SIGINT
         _error(f"cosim run: interrupted by signal {signum} ({err}); nothing written")
         return 128 + signum
-    except OSError as err:  # writing the results: a full disk, a folder removed under us, ...
+    except OSError as err:  # the machine: no room or no permission for the FMUs' extracted files, ...
         out.discard()
-        _error(f"cosim run: error: cannot write the results to {str(out.target)!r}: {err.strerror}; nothing written")
+        where = f" ({err.filename})" if err.filename else ""
+        _error(f"cosim run: error: {err.strerror or err}{where}; nothing written")
         return 2
     except BaseException:
         out.discard()
@@ -153,6 +159,7 @@ def _cmd_run(args: argparse.Namespace, caught: list[int], painter: Painter | Non
 
 
 def _run_into(config: RunConfig, out: OutputFolder, *, plot: bool, painter: Painter | None, caught: list[int]) -> int:
+    from .config import ConfigError
     from .experiment import run
     from .master import Interrupted
     from .metrics import grid_warning
@@ -165,8 +172,11 @@ def _run_into(config: RunConfig, out: OutputFolder, *, plot: bool, painter: Pain
     with _Progress(config) as progress:
         result = run(config, should_stop=stop, progress=progress)
     assert out.path is not None
-    write_csv(out.path / "results.csv", result, should_stop=stop)
-    write_json(out.path / "metrics.json", metrics_document(result))
+    try:
+        write_csv(out.path / "results.csv", result, should_stop=stop)
+        write_json(out.path / "metrics.json", metrics_document(result))
+    except OSError as err:  # a full disk, a folder removed under us, ...
+        raise ConfigError(f"cannot write the results to {str(out.target)!r}: {err.strerror}; nothing written") from None
     if stop():
         raise Interrupted("while writing metrics.json")
     figure_problem = None

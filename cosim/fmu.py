@@ -135,7 +135,11 @@ class FmuInstance:
         self._unzipdir = tempfile.mkdtemp(prefix=f"mk-{instance_name}-")
         self._fmu: FMU2Slave | None = None
         try:
-            extract(str(self.path), self._unzipdir)
+            try:
+                extract(str(self.path), self._unzipdir)
+            except OSError as err:  # a full or unwritable temporary folder: say what was being done
+                what = f"cannot extract {self.path.name} into {self._unzipdir} ({err.strerror or err})"
+                raise OSError(err.errno, what) from None
             self._resources = str(Path(self._unzipdir, "resources"))
             self._key = next(_KEYS)
             _LIVE[self._key] = self.messages

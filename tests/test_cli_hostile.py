@@ -139,6 +139,16 @@ def test_a_full_disk_is_one_line_and_nothing_half_written(tmp_path: Path, fmus: 
         assert list(mnt.iterdir()) == []  # neither the folder nor its staging folder
 
 
+def test_a_full_temporary_folder_is_one_line(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    # the FMUs are extracted into TMPDIR at every run: 64 KiB does not hold one
+    with _tmpfs(tmp_path / "tmp", "64k") as tmp:
+        proc = _cosim(*SHORT, "--out", str(tmp_path / "run"), env={**os.environ, "TMPDIR": str(tmp)})
+        _one_line(proc, 2, "cannot extract MKRobotPlant.fmu into")
+        assert "No space left on device" in proc.stderr
+        assert list(tmp.iterdir()) == []
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["tmp"]
+
+
 @pytest.mark.parametrize("length", [200, 255])
 def test_a_name_at_the_file_name_limit_works(tmp_path: Path, fmus: dict[str, Path], length: int) -> None:
     out = tmp_path / ("n" * length)  # NAME_MAX is 255 bytes on Linux file systems
