@@ -102,7 +102,7 @@ def _child_plot(way: str, data: Path, out: Path, profile: bool) -> None:
 
 def _child_cli(way: str, out: Path) -> None:
     """``cosim run --dt 0.01``: with the old plot in place of ``cosim.plots``, or the new one without the painter."""
-    if way == "in-process":  # no fork: the CLI draws in its own process, after the run
+    if way in ("old", "in-process"):  # no fork: the CLI draws in its own process, after the run, as it did
         del os.fork
     if way == "old":
         module = types.ModuleType("cosim.plots")
