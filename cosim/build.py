@@ -377,6 +377,8 @@ def _status(fmu: Path, spec: FmuSpec, digest: str, sources: list[Path]) -> FmuSt
         return FmuStatus(fmu, "missing")
     if fmu.is_dir():
         return FmuStatus(fmu, "damaged", "a folder, not a file")
+    if not fmu.is_file():  # a FIFO would block the reader forever, a device is no archive
+        return FmuStatus(fmu, "damaged", "not a regular file")
     try:
         with zipfile.ZipFile(fmu) as zf:
             stale = _check_members(zf, spec, digest, sources)

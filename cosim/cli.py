@@ -50,13 +50,20 @@ def _parse_steps(items: Sequence[str]) -> dict[str, float]:
     return steps
 
 
+#: Signals that stop a run: they only set a flag (:func:`_signals_as_flag`).
+_STOP_SIGNALS = ("SIGTERM", "SIGINT", "SIGHUP")
+
+
 @contextlib.contextmanager
-def _signals_as_flag() -> Iterator[list[int]]:
-    """While running, SIGTERM and SIGINT only append to a list the master checks before every step.
+def _signals_as_flag(*, restore: bool = True) -> Iterator[list[int]]:
+    """While running, SIGTERM, SIGINT and SIGHUP only append to a list the master checks before every step.
 
     Raising from the handler would raise inside whatever Python runs at that
     moment, often an FMU's ``do_step``, which PythonFMU turns into a fatal FMU
-    error.  The previous handlers come back afterwards.
+    error.  A signal the parent process set to be ignored stays ignored.  The
+    previous handlers come back afterwards, unless ``restore`` is False (the
+    program itself: a signal while the interpreter exits must not kill a
+    process whose results are complete).
     """
     import signal
     import threading
@@ -65,18 +72,21 @@ def _signals_as_flag() -> Iterator[list[int]]:
     if threading.current_thread() is not threading.main_thread():
         yield caught
         return
-    previous = {
-        s: signal.signal(s, lambda number, frame: caught.append(number)) for s in (signal.SIGTERM, signal.SIGINT)
-    }
+    previous = {}
+    for name in _STOP_SIGNALS:
+        signum = getattr(signal, name, None)
+        if signum is not None and signal.getsignal(signum) is not signal.SIG_IGN:
+            previous[signum] = signal.signal(signum, lambda number, frame: caught.append(number))
     try:
         yield caught
     finally:
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
+        if restore:
+            for signum, handler in previous.items():
+                signal.signal(signum, handler)
 
 
-def cmd_run(args: argparse.Namespace) -> int:
-    """``cosim run``: one co-simulation, written to ``--out``."""
+def cmd_run(args: argparse.Namespace, caught: list[int]) -> int:
+    """``cosim run``: one co-simulation, written to ``--out``; ``caught`` fills with stop signals."""
     painter = None
     if not args.no_plot and hasattr(os, "fork"):
         # first, before anything heavy is imported: the child imports matplotlib while we simulate
@@ -84,8 +94,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         painter = Painter()
     try:
-        with _signals_as_flag() as caught:
-            return _cmd_run(args, caught, painter)
+        return _cmd_run(args, caught, painter)
     finally:
         if painter is not None:
             painter.cancel()
@@ -148,6 +157,10 @@ def _cmd_run(args: argparse.Namespace, caught: list[int], painter: Painter | Non
         signum = caught[0] if caught else (getattr(err, "signum", None) or 2)  # 2: SIGINT
         _error(f"cosim run: interrupted by signal {signum} ({err}); nothing written")
         return 128 + signum
+    except MemoryError:  # the rows are kept in memory: 8 bytes per column and row
+        out.discard()
+        _error(f"cosim run: error: not enough memory for the {config.n_steps + 1:,} rows of this run; nothing written")
+        return 2
     except OSError as err:  # the machine: no room or no permission for the FMUs' extracted files, ...
         out.discard()
         where = f" ({err.filename})" if err.filename else ""
@@ -192,15 +205,12 @@ def _run_into(config: RunConfig, out: OutputFolder, *, plot: bool, painter: Pain
             figure_problem = str(err)
         if stop():
             raise Interrupted("while drawing run.png")
-    staging = out.path
     try:
         target = out.commit()  # the last moment a signal discards the run
-    except CommitError as err:
-        _error(
-            f"cosim run: error: cannot move the results into {str(out.target)!r} ({err.strerror}); "
-            f"they are in {staging}"
-        )
-        return 2
+    except CommitError as err:  # a file appeared in the folder during the run: it is kept, the run is not
+        raise ConfigError(
+            f"cannot move the results into {str(out.target)!r}: {err.strerror}; nothing written"
+        ) from None
     m = result.metrics
     lines = [
         f"cosim run: {config.trajectory}, dt = {config.dt:g} s, stop time = {config.resolved_stop_time:g} s, "
@@ -218,7 +228,10 @@ def _run_into(config: RunConfig, out: OutputFolder, *, plot: bool, painter: Pain
         value = m[key]
         shown = "n/a" if value is None else f"{value:.6g} {unit}".rstrip()
         lines.append(f"  {key:<20}{shown}")
-    files = ", ".join(p.name for p in sorted(Path(target).iterdir()))
+    try:
+        files = ", ".join(p.name for p in sorted(Path(target).iterdir()))
+    except OSError as err:  # the folder went away after the commit: the run itself is complete
+        files = f"not listed: {err.strerror}"
     lines.append(f"  written to {target}/ ({files})")
     _say("\n".join(lines))
     for warning in (figure_problem, grid_warning(m)):
@@ -231,16 +244,17 @@ def _run_into(config: RunConfig, out: OutputFolder, *, plot: bool, painter: Pain
 
 
 def _say(text: str) -> None:
-    """Print ``text`` on stdout; a reader that has gone (``| head -1``) is not an error."""
+    """Print ``text`` on stdout; a reader that has gone (``| head -1``) or a full stdout is not an error."""
     if sys.stdout is None:
         return
     try:
         print(text, flush=True)
-    except BrokenPipeError:
+    except (OSError, ValueError):  # EPIPE, ENOSPC (>/dev/full), EIO; a closed file: the results stand
         # Python would complain again when it flushes stdout at exit: point it at /dev/null
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
-        os.close(devnull)
+        with contextlib.suppress(OSError, ValueError):
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            os.close(devnull)
 
 
 def _error(text: str) -> None:
@@ -337,13 +351,31 @@ def _build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _standard_fds() -> None:
+    """Give a closed stdin, stdout or stderr ``/dev/null``, so that no file or pipe opened later lands on it."""
+    for fd in (0, 1, 2):
+        try:
+            os.fstat(fd)
+        except OSError:
+            null = os.open(os.devnull, os.O_RDWR)  # the lowest free descriptor: this one
+            if null != fd:
+                os.dup2(null, fd)
+                os.close(null)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``cosim``; returns the exit code."""
-    for stream in (sys.stdout, sys.stderr):  # a path or value that is not valid text is still printed
-        if stream is not None and hasattr(stream, "reconfigure"):
-            stream.reconfigure(errors="backslashreplace")
-    args = _build_parser().parse_args(argv)
-    return int(args.func(args))
+    """Entry point of ``cosim``; returns the exit code.
+
+    Stop signals only set a flag from here on (see :func:`_signals_as_flag`); as
+    the program (``argv`` None) the handlers stay until the process exits.
+    """
+    with _signals_as_flag(restore=argv is not None) as caught:
+        _standard_fds()
+        for stream in (sys.stdout, sys.stderr):  # a path or value that is not valid text is still printed
+            if stream is not None and hasattr(stream, "reconfigure"):
+                stream.reconfigure(errors="backslashreplace")
+        args = _build_parser().parse_args(argv)
+        return int(args.func(args, caught))
 
 
 if __name__ == "__main__":

@@ -76,9 +76,9 @@ def _multiple(name: str, value: float, dt: float) -> int:
 
 
 def _float(text: str) -> float | None:
-    """``text`` as a float: ASCII digits only (``float`` would also take ``'١'`` or ``'１'``), or None."""
+    """``text`` as a float, or None: ASCII, no ``_`` (``float`` would take ``'١'``, ``'１'`` and ``'7_5'``)."""
     text = text.strip()
-    if not text.isascii():
+    if not text.isascii() or "_" in text:
         return None
     try:
         return float(text)

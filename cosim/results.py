@@ -39,7 +39,12 @@ _COMMIT_ORDER = {"results.csv": 0, "run.png": 1, "metrics.json": 2}
 
 
 class CommitError(OSError):
-    """The staged files could not be moved into the output folder; they stay in :attr:`OutputFolder.path`."""
+    """The staged files could not be moved into the output folder; none of them was (``discard`` them)."""
+
+
+def _identity(folder: Path) -> tuple[int, int]:
+    st = folder.stat()
+    return st.st_dev, st.st_ino
 
 
 def _default_names(base: Path) -> Iterator[Path]:
@@ -67,7 +72,9 @@ class OutputFolder:
 
     def __init__(self, target: Path | None = None) -> None:
         self._created: list[Path] = []  # folders this run made, outermost first
+        self._identity: dict[Path, tuple[int, int]] = {}  # and which ones they were (device, inode)
         self.path: Path | None = None
+        self._fd: int | None = None
         shown = "results" if target is None else str(target)
         try:
             if target is None:
@@ -85,7 +92,7 @@ class OutputFolder:
     def _mkdirs(self, folder: Path) -> None:
         missing = []
         while not folder.is_dir():
-            if folder.exists() or folder.is_symlink():  # a file, or a broken link, on the way
+            if folder.is_symlink() or (folder.exists() and not folder.is_dir()):  # a file or broken link on the way
                 raise NotADirectoryError(errno.ENOTDIR, f"{str(folder)!r} is not a folder")
             missing.append(folder)
             folder = folder.parent
@@ -97,6 +104,7 @@ class OutputFolder:
                     raise
                 continue  # another run made it in between: theirs, not ours to remove
             self._created.append(f)
+            self._identity[f] = _identity(f)
 
     def _claim(self, target: Path) -> None:
         if target.is_symlink() and not target.exists():
@@ -105,6 +113,9 @@ class OutputFolder:
             )
         if target.exists() and not target.is_dir():
             raise ConfigError(f"--out {str(target)!r} is a file; give a new or empty folder")
+        for above in Path(os.path.abspath(target)).parents:  # realpath would make a broken link's target
+            if above.is_symlink() and not above.exists():
+                raise NotADirectoryError(errno.ENOTDIR, f"{str(above)!r} is a symbolic link to a missing folder")
         # the folder's real path: symlinks followed, ``..`` after a missing folder read as a path
         # (``missing/../run`` is ``run``, and ``missing`` is not made)
         folder = Path(os.path.realpath(target))
@@ -119,9 +130,9 @@ class OutputFolder:
                 f"then remove {str(staging)!r})"
             ) from None
         self.path = staging
+        self._fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)  # follows the folder if it is renamed
         if any(p.name != STAGING for p in folder.iterdir()):
-            staging.rmdir()
-            self.path = None
+            self._remove_staging()
             raise ConfigError(
                 f"--out {str(target)!r} is a folder that exists and is not empty; give a new or empty folder"
             )
@@ -135,13 +146,24 @@ class OutputFolder:
             except FileExistsError:
                 continue
             self._created.append(candidate)
+            self._identity[candidate] = _identity(candidate)
             self._claim(candidate)
             return candidate
         raise AssertionError("unreachable")
 
+    def _remove_staging(self) -> None:
+        """Remove the staging folder, wherever the output folder is now (it may have been renamed)."""
+        if self.path is not None and self._fd is not None:
+            shutil.rmtree(STAGING, dir_fd=self._fd, ignore_errors=True)
+        if self._fd is not None:
+            os.close(self._fd)
+        self.path, self._fd = None, None
+
     def _remove_created(self) -> None:
         for folder in reversed(self._created):
             try:
+                if _identity(folder) != self._identity[folder]:
+                    break  # not the folder this run made: someone replaced it, it is theirs
                 folder.rmdir()
             except OSError:
                 break
@@ -151,7 +173,8 @@ class OutputFolder:
         """Move the staged files into the folder, ``metrics.json`` last; returns its real path.
 
         No file already in the folder is replaced: if one appeared during the run,
-        nothing is moved and :class:`CommitError` says so (the files stay in :attr:`path`).
+        nothing is moved and :class:`CommitError` says so (the files stay in :attr:`path` until
+        :meth:`discard`).
         """
         assert self.path is not None
         staging = self.path
@@ -164,7 +187,7 @@ class OutputFolder:
                     os.link(p, dest)  # never replaces: EEXIST if dest appeared during the run
                     moved.append((dest, True))
                 except OSError as err:
-                    if err.errno not in (errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP, errno.EMLINK):
+                    if err.errno not in (errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP, errno.EMLINK, errno.ENOSPC):
                         raise
                     if dest.exists() or dest.is_symlink():  # a file system without hard links
                         raise FileExistsError(errno.EEXIST, os.strerror(errno.EEXIST), str(dest)) from None
@@ -178,16 +201,13 @@ class OutputFolder:
                     os.rename(dest, staging / dest.name)
             what = f"{Path(err.filename).name} " if err.filename else ""
             raise CommitError(err.errno, f"{what}{err.strerror or err}") from None
-        shutil.rmtree(staging, ignore_errors=True)
-        self.path = None
+        self._remove_staging()
         self._created = []
         return self._folder
 
     def discard(self) -> None:
         """Remove the staging folder and the folders this object created."""
-        if self.path is not None:
-            shutil.rmtree(self.path, ignore_errors=True)
-            self.path = None
+        self._remove_staging()
         self._remove_created()
 
 

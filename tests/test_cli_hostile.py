@@ -265,6 +265,8 @@ def test_a_reader_that_exits_early_does_not_break_a_finished_run(
         (["--set", "plant.mc=١٫٥"], 2, "is not a number"),
         (["--step", "controller=0.01\u00a0"], 0, ""),  # a no-break space around a value is whitespace
         (["--set", "plant.mc=\t7.5\u2003"], 0, ""),
+        (["--set", "plant.mc=7_5"], 2, "is not a number"),  # float() reads it as 75: a typo
+        (["--dt", "1_0"], 2, "is not a number"),
         (["--step", "\u2009controller=0.01"], 0, ""),
         (["--set", "controller.feedback=\u00a0odometry"], 0, ""),
         (["--trajectory", "circle\u200b"], 2, "is not a known trajectory"),  # a zero-width space is not
@@ -356,3 +358,147 @@ def test_progress_on_a_terminal_only(tmp_path: Path, fmus: dict[str, Path]) -> N
     assert piped.returncode == 0
     assert "ETA" not in piped.stdout
     assert "\r" not in piped.stdout
+
+
+# -- what a hostile tester found after the first fixes (each reproduced first, then fixed) ---------------
+
+
+def test_a_full_stdout_does_not_undo_a_committed_run(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    out = tmp_path / "run"
+    with open("/dev/full", "w") as full:
+        proc = subprocess.run(
+            [sys.executable, "-m", "cosim.cli", "run", *SHORT, "--out", str(out)],
+            stdout=full,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=300,
+        )
+    assert proc.returncode == 0, proc.stderr  # was 2, "No space left on device; nothing written"
+    assert proc.stderr == ""
+    _complete(out)
+
+
+@pytest.mark.parametrize("closed", [1, 2], ids=["stdout", "stderr"])
+def test_a_closed_standard_stream_still_gets_the_figure(tmp_path: Path, fmus: dict[str, Path], closed: int) -> None:
+    # a pipe opened later must not land on the closed descriptor (the painter's did, and run.png was lost)
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [sys.executable, "-m", "cosim.cli", "run", "--stop-time", "0.5", "--out", str(out)],
+        pass_fds=(),
+        preexec_fn=lambda: os.close(closed),
+        timeout=300,
+    )
+    assert proc.returncode == 0
+    _complete(out, plot=True)
+
+
+def test_a_fifo_in_place_of_an_fmu_is_rebuilt(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    folder = tmp_path / "fmus"
+    folder.mkdir()
+    (folder / "MKRobotController.fmu").write_bytes(fmus["controller"].read_bytes())
+    os.mkfifo(folder / "MKRobotPlant.fmu")  # opening it for reading would wait for a writer forever
+    env = {**os.environ, "MK_COSIM_FMU_DIR": str(folder)}
+    proc = _cosim(*SHORT, "--out", str(tmp_path / "run"), env=env)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr == f"cosim: {folder / 'MKRobotPlant.fmu'} is damaged (not a regular file); rebuilding\n"
+    assert (folder / "MKRobotPlant.fmu").is_file()
+
+
+def test_rows_that_do_not_fit_in_memory_are_one_line(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    import resource
+
+    def limit() -> None:  # 1.2 GB of address space: enough to start, not for 10^7 rows of 41 columns (3.3 GB)
+        resource.setrlimit(resource.RLIMIT_AS, (1_200_000_000, 1_200_000_000))
+
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [sys.executable, "-m", "cosim.cli", "run", "--no-plot", "--stop-time", "100000", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        preexec_fn=limit,
+        timeout=300,
+    )
+    _one_line(proc, 2, "not enough memory for the 10,000,001 rows of this run; nothing written")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_user_file_that_appears_during_the_run_is_kept(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cosim.cli", "run", "--no-plot", *LONG, "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    _wait_for(out / STAGING, proc)
+    (out / "results.csv").write_text("mine\n")
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 2, err
+    assert "results.csv" in err
+    assert "nothing written" in err
+    assert sorted(p.name for p in out.iterdir()) == ["results.csv"]  # no staging folder left
+    assert (out / "results.csv").read_text() == "mine\n"
+
+
+@pytest.mark.parametrize("how", ["renamed", "replaced"])
+def test_the_folder_renamed_or_replaced_during_the_run(tmp_path: Path, fmus: dict[str, Path], how: str) -> None:
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cosim.cli", "run", "--no-plot", *LONG, "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    _wait_for(out / STAGING, proc)
+    if how == "renamed":
+        out.rename(tmp_path / "moved")
+    else:  # deleted and made again, empty, by the user: it is theirs now
+        (out / STAGING).rmdir()
+        out.rmdir()
+        out.mkdir()
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 2, err
+    kept = tmp_path / ("moved" if how == "renamed" else "run")
+    assert kept.is_dir()  # the user's folder is not removed
+    assert list(kept.iterdir()) == []  # and the run left nothing in it
+
+
+def test_a_broken_symlink_on_the_way_is_refused(tmp_path: Path) -> None:
+    (tmp_path / "link").symlink_to(tmp_path / "nowhere")
+    _one_line(_cosim(*SHORT, "--out", str(tmp_path / "link" / "sub")), 2, "is a symbolic link to a missing folder")
+    assert not (tmp_path / "nowhere").exists()  # its target was made before
+
+
+def test_sighup_stops_the_run_like_sigterm(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", "run", "--no-plot", *LONG, "--out", str(out)])
+    _wait_for(out / STAGING, proc)
+    proc.send_signal(signal.SIGHUP)  # the terminal closed
+    assert proc.wait(timeout=300) == 128 + signal.SIGHUP
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_signal_after_the_commit_never_kills_the_process(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", "run", *SHORT, "--out", str(out)])
+    deadline = time.monotonic() + 120
+    while not (out / "metrics.json").exists() and proc.poll() is None:
+        assert time.monotonic() < deadline
+        time.sleep(0.001)
+    with contextlib.suppress(ProcessLookupError):
+        proc.send_signal(signal.SIGTERM)
+    # 128 + 15 if it came before main() returned; 0 if it came while the interpreter exits
+    assert proc.wait(timeout=300) in (0, 128 + signal.SIGTERM)
+    _complete(out)
+
+
+def test_an_ignored_sigint_stays_ignored(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cosim.cli", "run", "--no-plot", *LONG, "--out", str(out)],
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),  # as nohup-like parents do
+    )
+    _wait_for(out / STAGING, proc)
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=300) == 0
+    _complete(out)
