@@ -661,10 +661,16 @@ def ensure_fmus(out_dir: Path | None = None, src: Path | None = None) -> dict[st
     src_dir = source_dir() if src is None else Path(src)
     todo = [status for status in _statuses(place.path, src_dir).values() if status.state != "ok"]
     if todo:
-        for status in todo:
-            if status.state == "damaged":
-                print(f"cosim: {status.path} is damaged ({status.reason}); rebuilding", file=sys.stderr)
-        _make_folder(place)
+        damaged = [status for status in todo if status.state == "damaged"]
+        try:
+            _make_folder(place)  # first: a folder that cannot be written is one line, the damage in it
+        except BuildError as err:
+            if not damaged:
+                raise
+            what = "; ".join(f"{status.path} is damaged ({status.reason})" for status in damaged)
+            raise BuildError(f"{what} and cannot be rebuilt: {err}", err.path, environment=True) from None
+        for status in damaged:
+            print(f"cosim: {status.path} is damaged ({status.reason}); rebuilding", file=sys.stderr)
         _build_in_subprocess(place, src)
         for status in _statuses(place.path, src_dir).values():
             if status.state != "ok":

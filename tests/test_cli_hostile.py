@@ -502,3 +502,17 @@ def test_an_ignored_sigint_stays_ignored(tmp_path: Path, fmus: dict[str, Path]) 
     proc.send_signal(signal.SIGINT)
     assert proc.wait(timeout=300) == 0
     _complete(out)
+
+
+def test_a_damaged_fmu_in_a_read_only_folder_is_one_line(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    with _tmpfs(tmp_path / "ro", "8m") as folder:
+        for name in ("plant", "controller"):
+            (folder / fmus[name].name).write_bytes(fmus[name].read_bytes())
+        damaged = bytearray((folder / "MKRobotPlant.fmu").read_bytes())
+        damaged[5000] ^= 0xFF  # inside a member's data: its CRC no longer matches
+        (folder / "MKRobotPlant.fmu").write_bytes(bytes(damaged))
+        subprocess.run(["mount", "-o", "remount,ro", str(folder)], check=True)
+        proc = _cosim(*SHORT, "--out", str(tmp_path / "run"), env={**os.environ, "MK_COSIM_FMU_DIR": str(folder)})
+        _one_line(proc, 2, "MKRobotPlant.fmu is damaged (bad CRC in ")  # was two lines: "rebuilding", then the error
+        assert "and cannot be rebuilt: cannot write the FMU folder" in proc.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ro"]
