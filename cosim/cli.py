@@ -370,12 +370,33 @@ def main(argv: Sequence[str] | None = None) -> int:
     the program (``argv`` None) the handlers stay until the process exits.
     """
     with _signals_as_flag(restore=argv is not None) as caught:
-        _standard_fds()
-        for stream in (sys.stdout, sys.stderr):  # a path or value that is not valid text is still printed
-            if stream is not None and hasattr(stream, "reconfigure"):
-                stream.reconfigure(errors="backslashreplace")
-        args = _build_parser().parse_args(argv)
-        return int(args.func(args, caught))
+        try:
+            _standard_fds()
+            for stream in (sys.stdout, sys.stderr):  # a path or value that is not valid text is still printed
+                if stream is not None and hasattr(stream, "reconfigure"):
+                    stream.reconfigure(errors="backslashreplace")
+            args = _build_parser().parse_args(argv)
+            return int(args.func(args, caught))
+        finally:
+            if argv is None:  # the program: Python resets the handlers as it shuts down
+                _ignore_stop_signals()
+
+
+def _ignore_stop_signals() -> None:
+    """Ignore stop signals from now on: a finished process exits with its own code, never killed on the way out.
+
+    Python's shutdown sets every signal with a Python handler back to its default
+    (``_PySignal_Fini``), so the flag handler would stop protecting the last
+    milliseconds; an ignored signal it leaves alone.  (Blocking would hold only
+    this thread: a library's worker thread would take the signal.)
+    """
+    import signal
+
+    for name in _STOP_SIGNALS:
+        signum = getattr(signal, name, None)
+        if signum is not None:
+            with contextlib.suppress(OSError, ValueError):
+                signal.signal(signum, signal.SIG_IGN)
 
 
 if __name__ == "__main__":
