@@ -192,17 +192,16 @@ def _run_into(config: RunConfig, out: OutputFolder, *, plot: bool, painter: Pain
         raise ConfigError(f"cannot write the results to {str(out.target)!r}: {err.strerror}; nothing written") from None
     if stop():
         raise Interrupted("while writing metrics.json")
-    figure_problem = None
     if plot:
         try:
             if painter is not None:
-                painter.draw(result, out.path / "run.png")
+                painter.draw(result, out.path / "run.png", should_stop=stop)
             else:
                 from .plots import plot_run
 
                 plot_run(result, out.path / "run.png")
-        except PlotError as err:  # the results stand without their figure
-            figure_problem = str(err)
+        except PlotError as err:  # all or nothing: the figure was asked for
+            raise ConfigError(f"{err}; nothing written (--no-plot runs without the figure)") from None
         if stop():
             raise Interrupted("while drawing run.png")
     try:
@@ -234,9 +233,9 @@ def _run_into(config: RunConfig, out: OutputFolder, *, plot: bool, painter: Pain
         files = f"not listed: {err.strerror}"
     lines.append(f"  written to {target}/ ({files})")
     _say("\n".join(lines))
-    for warning in (figure_problem, grid_warning(m)):
-        if warning is not None:
-            _error(f"cosim run: warning: {warning}")
+    warning = grid_warning(m)
+    if warning is not None:
+        _error(f"cosim run: warning: {warning}")
     if caught:
         _error(f"cosim run: interrupted by signal {caught[0]} after the results were written to {target}/")
         return 128 + caught[0]

@@ -18,7 +18,9 @@ from __future__ import annotations
 import contextlib
 import os
 import pickle
+import select
 import signal
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -60,27 +62,58 @@ class Painter:
         os.close(job_read)
         os.close(answer_write)
 
-    def draw(self, result: RunResult, path: Path) -> None:
-        """Have the child draw ``result`` into ``path``; returns when the file is written.
+    def draw(self, result: RunResult, path: Path, should_stop: Callable[[], bool] | None = None) -> None:
+        """Have the child draw ``result`` into ``path``; returns when the file is complete.
+
+        The child writes a hidden file beside ``path`` and renames it when the
+        figure is whole, so ``path`` never holds half a PNG.  ``should_stop`` is
+        asked while waiting (every 0.1 s): ``True`` kills the child and raises
+        :class:`cosim.master.Interrupted` — a stopped or stuck child cannot hold
+        the run.
 
         Raises
         ------
         PlotError
-            The child failed or died (its reason in one line).
+            The child failed or died (its reason in one line); nothing is left at ``path``.
         """
+        from .master import Interrupted
+
+        job = pickle.dumps((plot_input(result), Path(path)), protocol=pickle.HIGHEST_PROTOCOL)
+        reply = b""
         try:
-            with os.fdopen(self._job, "wb") as job:
-                pickle.dump((plot_input(result), Path(path)), job, protocol=pickle.HIGHEST_PROTOCOL)
-        except BrokenPipeError:
-            pass  # the child died before reading: its exit status says why
-        finally:
+            os.set_blocking(self._job, False)
+            sent = 0
+            while sent < len(job):  # a pipe holds 64 KiB: write as the child reads
+                if should_stop is not None and should_stop():
+                    raise Interrupted("while drawing run.png")
+                _, ready, _ = select.select([], [self._job], [], 0.1)
+                if ready:
+                    try:
+                        sent += os.write(self._job, job[sent : sent + 65536])
+                    except BrokenPipeError:
+                        break  # the child died: its exit status says why
+            os.close(self._job)
             self._job = -1
-        with os.fdopen(self._answer, "rb") as answer:
-            reply = answer.read().decode("utf-8", "replace")
+            while True:
+                if should_stop is not None and should_stop():
+                    raise Interrupted("while drawing run.png")
+                ready, _, _ = select.select([self._answer], [], [], 0.1)
+                if ready:
+                    chunk = os.read(self._answer, 4096)
+                    if not chunk:
+                        break
+                    reply += chunk
+        except BaseException:
+            self.cancel()
+            _remove(_partial(Path(path)))
+            raise
+        os.close(self._answer)
         self._answer = -1
         status = self._reap()
-        if reply != "ok":
-            raise PlotError(reply or f"the drawing process ended with status {status}")
+        text = reply.decode("utf-8", "replace")
+        if text != "ok":
+            _remove(_partial(Path(path)))
+            raise PlotError(text or f"run.png could not be drawn: the drawing process {_ended(status)}")
 
     def cancel(self) -> None:
         """Stop the child (if it is still there) without a figure."""
@@ -91,20 +124,32 @@ class Painter:
         self._job = self._answer = -1
         if self._pid is not None:
             with contextlib.suppress(ProcessLookupError):
-                os.kill(self._pid, signal.SIGTERM)
+                os.kill(self._pid, signal.SIGKILL)  # SIGKILL: a stopped child takes no other signal
             self._reap()
 
     def _reap(self) -> int:
         pid, self._pid = self._pid, None
         if pid is None:
             return 0
-        while True:
-            try:
-                return os.waitpid(pid, 0)[1]
-            except ChildProcessError:
-                return 0
-            except InterruptedError:  # pragma: no cover - PEP 475 retries; kept for clarity
-                continue
+        try:
+            return os.waitpid(pid, 0)[1]
+        except ChildProcessError:
+            return 0
+
+
+def _partial(path: Path) -> Path:
+    """Where the child writes the figure before it is complete."""
+    return path.with_name(f".{path.name}.partial")
+
+
+def _remove(path: Path) -> None:
+    with contextlib.suppress(OSError):
+        path.unlink()
+
+
+def _ended(status: int) -> str:
+    code = os.waitstatus_to_exitcode(status)
+    return f"was killed by signal {-code}" if code < 0 else f"ended with exit code {code}"
 
 
 def _child(job_read: int, answer_write: int) -> None:
@@ -119,6 +164,7 @@ def _child(job_read: int, answer_write: int) -> None:
         import warnings
 
         warnings.simplefilter("ignore")
+        os.environ.pop("MPLBACKEND", None)  # the figure uses the Agg canvas itself: no backend is chosen
         from .plots import plot_run
 
         with os.fdopen(job_read, "rb") as job:
@@ -126,7 +172,8 @@ def _child(job_read: int, answer_write: int) -> None:
         if data:  # no job: the run ended without a figure
             result, path = pickle.loads(data)
             try:
-                plot_run(result, path)
+                plot_run(result, _partial(path))
+                os.replace(_partial(path), path)  # whole, or not there at all
                 reply = "ok"
             except Exception as err:  # the parent words it in one line
                 reply = f"run.png could not be drawn: {type(err).__name__}: {err}".replace("\n", " ")[:500]

@@ -516,3 +516,20 @@ def test_a_damaged_fmu_in_a_read_only_folder_is_one_line(tmp_path: Path, fmus: d
         _one_line(proc, 2, "MKRobotPlant.fmu is damaged (bad CRC in ")  # was two lines: "rebuilding", then the error
         assert "and cannot be rebuilt: cannot write the FMU folder" in proc.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ro"]
+
+
+def test_a_figure_that_does_not_fit_on_the_disk_is_one_line(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    # the CSV and JSON of 0.5 s fit in 64 KiB, the 90 kB figure does not: all or nothing
+    with _tmpfs(tmp_path / "small", "64k") as mnt:
+        proc = _cosim("--stop-time", "0.5", "--out", str(mnt / "run"))
+        _one_line(proc, 2, "run.png could not be drawn")
+        assert "No space left on device" in proc.stderr
+        assert list(mnt.iterdir()) == []
+
+
+def test_a_backend_setting_does_not_stop_the_figure(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    out = tmp_path / "run"
+    proc = _cosim("--stop-time", "0.5", "--out", str(out), env={**os.environ, "MPLBACKEND": "nonexistent"})
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr == ""
+    _complete(out, plot=True)

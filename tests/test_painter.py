@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import signal
+import time
 from pathlib import Path
 
 import pytest
@@ -59,10 +60,24 @@ def test_a_painter_that_died_is_one_line(result: RunResult, tmp_path: Path) -> N
     painter = Painter()
     assert painter._pid is not None
     os.kill(painter._pid, signal.SIGKILL)
-    with pytest.raises(PlotError, match="the drawing process ended with status"):
+    with pytest.raises(PlotError, match="the drawing process was killed by signal 9"):
         painter.draw(result, tmp_path / "run.png")
-    assert not (tmp_path / "run.png").exists()
+    assert list(tmp_path.iterdir()) == []  # neither the figure nor the child's partial file
     assert _no_children_left()
+
+
+def test_a_stopped_painter_cannot_hold_the_run(result: RunResult, tmp_path: Path) -> None:
+    # SIGSTOP: it reads no job and answers nothing; a stop request must still end the wait
+    from cosim.master import Interrupted
+
+    painter = Painter()
+    assert painter._pid is not None
+    os.kill(painter._pid, signal.SIGSTOP)
+    asked = time.monotonic()
+    with pytest.raises(Interrupted, match=r"while drawing run\.png"):
+        painter.draw(result, tmp_path / "run.png", should_stop=lambda: time.monotonic() > asked + 0.3)
+    assert _no_children_left()  # killed (SIGKILL reaches a stopped process) and reaped
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_a_rejected_run_stops_its_painter(tmp_path: Path, fmus: dict[str, Path]) -> None:
