@@ -59,6 +59,17 @@ def _wait_for(path: Path, proc: subprocess.Popen[bytes], timeout: float = 120.0)
         time.sleep(0.005)
 
 
+def _start_long(out: Path, **kw: object) -> subprocess.Popen[str]:
+    """A :data:`LONG` run without the figure into ``out``, started in the background (text pipes)."""
+    return subprocess.Popen(  # type: ignore[call-overload]
+        [sys.executable, "-m", "cosim.cli", "run", "--no-plot", *LONG, "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **kw,
+    )
+
+
 # -- 2. the output folder is really claimed -----------------------------------------------------------
 
 
@@ -171,11 +182,7 @@ def test_a_path_with_dotdot(tmp_path: Path, fmus: dict[str, Path]) -> None:
 
 def test_two_runs_on_one_folder_the_second_is_refused_at_once(tmp_path: Path, fmus: dict[str, Path]) -> None:
     out = tmp_path / "shared"
-    first = subprocess.Popen(
-        [sys.executable, "-m", "cosim.cli", "run", "--no-plot", *LONG, "--out", str(out)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-    )
+    first = _start_long(out)
     try:
         _wait_for(out / STAGING, first)
         second = _cosim(*SHORT, "--out", str(out))
@@ -424,12 +431,7 @@ def test_rows_that_do_not_fit_in_memory_are_one_line(tmp_path: Path, fmus: dict[
 
 def test_a_user_file_that_appears_during_the_run_is_kept(tmp_path: Path, fmus: dict[str, Path]) -> None:
     out = tmp_path / "run"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "cosim.cli", "run", "--no-plot", *LONG, "--out", str(out)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    proc = _start_long(out)
     _wait_for(out / STAGING, proc)
     (out / "results.csv").write_text("mine\n")
     _, err = proc.communicate(timeout=300)
@@ -443,12 +445,7 @@ def test_a_user_file_that_appears_during_the_run_is_kept(tmp_path: Path, fmus: d
 @pytest.mark.parametrize("how", ["renamed", "replaced"])
 def test_the_folder_renamed_or_replaced_during_the_run(tmp_path: Path, fmus: dict[str, Path], how: str) -> None:
     out = tmp_path / "run"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "cosim.cli", "run", "--no-plot", *LONG, "--out", str(out)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    proc = _start_long(out)
     _wait_for(out / STAGING, proc)
     if how == "renamed":
         out.rename(tmp_path / "moved")
@@ -471,7 +468,7 @@ def test_a_broken_symlink_on_the_way_is_refused(tmp_path: Path) -> None:
 
 def test_sighup_stops_the_run_like_sigterm(tmp_path: Path, fmus: dict[str, Path]) -> None:
     out = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", "run", "--no-plot", *LONG, "--out", str(out)])
+    proc = _start_long(out)
     _wait_for(out / STAGING, proc)
     proc.send_signal(signal.SIGHUP)  # the terminal closed
     assert proc.wait(timeout=300) == 128 + signal.SIGHUP
@@ -494,10 +491,7 @@ def test_a_signal_after_the_commit_never_kills_the_process(tmp_path: Path, fmus:
 
 def test_an_ignored_sigint_stays_ignored(tmp_path: Path, fmus: dict[str, Path]) -> None:
     out = tmp_path / "run"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "cosim.cli", "run", "--no-plot", *LONG, "--out", str(out)],
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),  # as nohup-like parents do
-    )
+    proc = _start_long(out, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))  # as nohup does
     _wait_for(out / STAGING, proc)
     proc.send_signal(signal.SIGINT)
     assert proc.wait(timeout=300) == 0
