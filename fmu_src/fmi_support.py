@@ -23,13 +23,15 @@ from __future__ import annotations
 import functools
 import json
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from operator import attrgetter
 from typing import Any, TypeVar
 from xml.etree.ElementTree import Element, SubElement
 
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Status
+
+from .mk_variables import Variable, limit_problem
 
 __all__ = ["CALLBACKS", "UNITS", "MKSlave", "one_line"]
 
@@ -215,6 +217,26 @@ class MKSlave(Fmi2Slave):
             variability = Fmi2Variability.discrete
         setattr(self, name, int(value))
         self.register_variable(Integer(name, causality=causality, variability=variability, description=description))
+
+    def declare_all(self, table: Iterable[Variable]) -> None:
+        """Declare every variable of ``table`` (``mk_variables``), with its start value, unit and description."""
+        for v in table:
+            kind = v.causality
+            if kind == "output" and v.discrete:
+                kind = "discrete_output"
+            if v.type == "Integer":
+                self.declare_integer(v.name, int(v.start), kind, v.description)
+            else:
+                self.declare(v.name, float(v.start), kind, v.unit, v.description)
+
+    def limits_problem(self, table: Iterable[Variable]) -> str | None:
+        """Why the first parameter of ``table`` out of its declared limits breaks them, or ``None``."""
+        for v in table:
+            if v.causality == "parameter":
+                problem = limit_problem(v, getattr(self, v.name))
+                if problem is not None:
+                    return problem
+        return None
 
     # -- errors -----------------------------------------------------------------------------------------
 

@@ -28,6 +28,7 @@ import struct
 from typing import NamedTuple
 
 from .mk_model import ControlLaw, Pair
+from .mk_variables import ARITHMETIC
 
 __all__ = [
     "ARITHMETIC",
@@ -39,9 +40,6 @@ __all__ = [
     "execution_time",
     "reciprocals",
 ]
-
-#: The controller FMU's integer parameter ``arithmetic``.
-ARITHMETIC = {"float64": 0, "float32": 1, "fixed": 2}
 
 
 class Float64:

@@ -18,95 +18,11 @@ from pythonfmu import DefaultExperiment
 
 from . import mk_arith, mk_model, mk_sensors
 from .fmi_support import MKSlave
-from .mk_plant import ROBOT_UNITS
+from .mk_variables import CONTROLLER, by_name
 
 __all__ = ["MKRobotController"]
 
 JITTER_DISTRIBUTIONS = mk_sensors.JITTER_DISTRIBUTIONS
-
-_GAINS = (
-    ("e", "m", "distance of the control point from the axle centre, eq. (5)"),
-    ("delta", "rad", "angle of the control point, eq. (5)"),
-    ("K0_1", "1/s2", "position gain K0 of axis 1, eq. (10)"),
-    ("K0_2", "1/s2", "position gain K0 of axis 2, eq. (10)"),
-    ("K1_1", "1/s", "velocity gain K1 of axis 1, eq. (10)"),
-    ("K1_2", "1/s", "velocity gain K1 of axis 2, eq. (10)"),
-)
-_INPUTS = (
-    ("x", "m", "measured x of the axle centre (true state; odometry: only for diagnostics)"),
-    ("y", "m", "measured y of the axle centre (true state; odometry: only for diagnostics)"),
-    ("theta", "rad", "measured heading (true state; odometry: only for diagnostics)"),
-    ("eta1", "m/s", "measured auxiliary velocity of wheel 1 (odometry: only for diagnostics)"),
-    ("eta2", "m/s", "measured auxiliary velocity of wheel 2 (odometry: only for diagnostics)"),
-    ("phi1", "rad", "wheel 1 angle at the encoder (feedback = odometry)"),
-    ("phi2", "rad", "wheel 2 angle at the encoder (feedback = odometry)"),
-)
-_OUTPUTS = (
-    ("u1", "N.m", "torque command to wheel 1 in effect: clipped to +-u_max, through the DAC"),
-    ("u2", "N.m", "torque command to wheel 2 in effect: clipped to +-u_max, through the DAC"),
-    ("u1_cmd", "N.m", "torque of the control law (8) for wheel 1 at the latest sample, before clipping"),
-    ("u2_cmd", "N.m", "torque of the control law (8) for wheel 2 at the latest sample, before clipping"),
-    ("zeta1", "m", "control point (5) from the feedback, axis 1"),
-    ("zeta2", "m", "control point (5) from the feedback, axis 2"),
-    ("zeta1_d", "m", "reference zeta_d at the sampling instant, axis 1"),
-    ("zeta2_d", "m", "reference zeta_d at the sampling instant, axis 2"),
-    ("x_hat", "m", "x the control law used (odometry estimate, or the input)"),
-    ("y_hat", "m", "y the control law used"),
-    ("theta_hat", "rad", "heading the control law used"),
-    ("eta1_hat", "m/s", "eta1 the control law used"),
-    ("eta2_hat", "m/s", "eta2 the control law used"),
-    ("pose_error", "m", "|(x_hat, y_hat) - (x, y)| at the latest sample"),
-    ("pose_error_max", "m", "largest pose_error so far"),
-    ("heading_error", "rad", "|theta_hat - theta| at the latest sample"),
-    ("heading_error_max", "rad", "largest heading_error so far"),
-    ("velocity_error", "m/s", "max_i |eta_i_hat - eta_i| at the latest sample"),
-    ("velocity_error_max", "m/s", "largest velocity_error so far"),
-    ("t_next", "s", "end of the step the controller needs next: its next sampling or release instant"),
-    ("exec_time", "s", "estimated execution time of one control step: operations x cycles / clock_hz"),
-)
-_SETTINGS = (
-    ("Ts", 0.01, "s", "sampling period; sampling instants t_k = k*Ts + j_k"),
-    (
-        "delay",
-        0.0,
-        "s",
-        "computation delay tau: the torque from the samples at t_k acts from t_k + tau, 0 <= tau <= Ts",
-    ),
-    ("jitter", 0.0, "s", "bound J of the sampling jitter j_k in [0, J), J < Ts (0: periodic)"),
-    ("x0", 0.0, "m", "initial x known to the odometry"),
-    ("y0", 0.0, "m", "initial y known to the odometry"),
-    ("theta0", 0.0, "rad", "initial heading known to the odometry"),
-    ("clock_hz", 16.78e6, "Hz", "CPU clock for the execution-time estimate (MC68332: 16.78 MHz)"),
-)
-
-
-def _codes(table: dict[str, int]) -> str:
-    return ", ".join(f"{v} = {k}" for k, v in table.items())
-
-
-_INTEGER_SETTINGS = (
-    ("feedback", 0, f"feedback: {_codes(mk_sensors.FEEDBACK)}"),
-    ("encoder_counts", 0, "encoder counts per wheel revolution (0: ideal encoder)"),
-    (
-        "velocity_estimator",
-        0,
-        f"wheel-rate estimate from the encoders: {_codes(mk_sensors.VELOCITY_ESTIMATORS)}",
-    ),
-    ("velocity_window", 4, "samples in the least-squares wheel-rate estimate (>= 2)"),
-    ("dac_bits", 0, "DAC resolution in bits over +-u_max, symmetric levels (0: ideal DAC)"),
-    ("jitter_distribution", 0, f"distribution of j_k: {_codes(JITTER_DISTRIBUTIONS)}"),
-    ("seed", 1, "seed of the jitter's random sequence"),
-    (
-        "arithmetic",
-        0,
-        f"number format of the control law (8)-(10); odometry stays float64: {_codes(mk_arith.ARITHMETIC)}",
-    ),
-    ("word_length", 32, "fixed point: bits per word, sign included (3..64)"),
-    ("fraction_length", 16, "fixed point: fraction bits (<= word_length - 3)"),
-    ("cycles_add", 2, "clock cycles per addition, for the execution-time estimate"),
-    ("cycles_mul", 50, "clock cycles per multiplication (with the rescaling shift)"),
-    ("cycles_trig", 300, "clock cycles per sine/cosine pair"),
-)
 
 
 class MKRobotController(MKSlave):
@@ -117,31 +33,7 @@ class MKRobotController(MKSlave):
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=32.0, step_size=0.01)
 
     def _declare(self) -> None:
-        for name, value in zip(mk_model.Robot._fields, mk_model.PAPER_ROBOT, strict=True):
-            unit, text = ROBOT_UNITS[name]
-            self.declare(name, value, "parameter", unit, f"controller's model: {text}")
-        for (name, unit, text), value in zip(_GAINS, mk_model.PAPER_CONTROLLER, strict=True):
-            self.declare(name, value, "parameter", unit, text)
-        self.declare("u_max", 1.5, "parameter", "N.m", "torque limit of the commands")
-        self.declare_integer(
-            "trajectory",
-            mk_model.TRAJECTORIES["circle"],
-            "parameter",
-            f"reference: {_codes(mk_model.TRAJECTORIES)}",
-        )
-        for name, value, unit, text in _SETTINGS:
-            self.declare(name, value, "parameter", unit, text)
-        for name, value, text in _INTEGER_SETTINGS:
-            self.declare_integer(name, value, "parameter", text)
-        for name, unit, text in _INPUTS:
-            self.declare(name, 0.0, "input", unit, text)
-        for name, unit, text in _OUTPUTS:
-            self.declare(name, 0.0, "discrete_output", unit, text)
-        self.declare_integer("n_saturated", 0, "output", "number of samples with a command clipped")
-        self.declare_integer("n_samples", 0, "output", "number of samples taken")
-        self.declare_integer("n_overflow", 0, "output", "number of samples with a fixed-point overflow (saturated)")
-        for op in ("add", "mul", "trig"):
-            self.declare_integer(f"ops_{op}", 0, "output", f"{op} operations in one control step")
+        self.declare_all(CONTROLLER)
         self._law = self._make_law()
         self._start()
 
@@ -150,16 +42,18 @@ class MKRobotController(MKSlave):
 
         Also its reciprocals, operation counts and execution-time estimate, each checked finite.
         """
-        robot = mk_model.Robot(*(float(getattr(self, n)) for n in mk_model.Robot._fields))
-        gains = mk_model.Controller(*(float(getattr(self, n)) for n in mk_model.Controller._fields))
+        robot = mk_model.Robot(**{n: float(getattr(self, n)) for n in mk_model.Robot._fields})
+        gains = mk_model.Controller(**{n: float(getattr(self, n)) for n in mk_model.Controller._fields})
         try:
-            mk_model.check_robot(robot)
+            problem = self.limits_problem(CONTROLLER)  # every parameter within its declared limits
+            if problem is not None:
+                raise ValueError(problem)
             mk_model.check_controller(gains)
             self._reference = mk_model.trajectory(int(self.trajectory))
             self._check_settings()
             single = self.arithmetic == mk_arith.ARITHMETIC["float32"]
             mk_model.check_model(robot, gains, mk_model.FLOAT32_MAX if single else math.inf)
-            law = mk_model.ControlLaw(mk_model.coefficients(robot), *gains)
+            law = mk_model.ControlLaw(m=mk_model.coefficients(robot), **gains._asdict())
             self._inverses = mk_arith.reciprocals(law)  # finite: check_model checked 1/d, e/d, 1/det H, 1/g_b
             # the law is straight-line code: the same operations at every sample
             counter = mk_arith.Float64()
@@ -186,26 +80,10 @@ class MKRobotController(MKSlave):
         )
 
     def _check_settings(self) -> None:
-        if not (math.isfinite(self.u_max) and self.u_max > 0.0):
-            raise ValueError(f"u_max = {self.u_max!r} is not allowed: it must be a finite number > 0")
-        if not (math.isfinite(self.Ts) and self.Ts > 0.0):
-            raise ValueError(f"Ts = {self.Ts!r} is not allowed: the sampling period must be > 0")
         if not 0.0 <= self.delay <= self.Ts:
             raise ValueError(f"delay = {self.delay!r} is not allowed: it must lie in [0, Ts] = [0, {self.Ts!r}] s")
         if not 0.0 <= self.jitter < self.Ts:
             raise ValueError(f"jitter = {self.jitter!r} is not allowed: it must lie in [0, Ts) = [0, {self.Ts!r}) s")
-        for name in ("x0", "y0", "theta0"):
-            if not math.isfinite(getattr(self, name)):
-                raise ValueError(f"{name} = {getattr(self, name)!r} is not allowed: it must be finite")
-        for name, table in (
-            ("feedback", mk_sensors.FEEDBACK),
-            ("velocity_estimator", mk_sensors.VELOCITY_ESTIMATORS),
-            ("jitter_distribution", JITTER_DISTRIBUTIONS),
-        ):
-            if getattr(self, name) not in table.values():
-                raise ValueError(f"{name} = {getattr(self, name)!r} is not allowed: choose {_codes(table)}")
-        if self.encoder_counts < 0:
-            raise ValueError(f"encoder_counts = {self.encoder_counts!r} is not allowed: it must be >= 0 (0: ideal)")
         if not (self.dac_bits == 0 or 2 <= self.dac_bits <= 32):
             raise ValueError(f"dac_bits = {self.dac_bits!r} is not allowed: it must be 0 (ideal) or lie in 2..32")
         if self.dac_bits and not self.u_max / (2 ** (self.dac_bits - 1) - 1) > 0.0:
@@ -216,13 +94,7 @@ class MKRobotController(MKSlave):
                 f"u_max = {self.u_max!r} is not allowed with dac_bits = {self.dac_bits}: the DAC step "
                 f"LSB = u_max/(2^{self.dac_bits - 1} - 1) underflows to 0; u_max must be at least {least!r}"
             )
-        if self.velocity_window < 2:
-            raise ValueError(f"velocity_window = {self.velocity_window!r} is not allowed: it must be >= 2")
-        if self.arithmetic not in mk_arith.ARITHMETIC.values():
-            raise ValueError(f"arithmetic = {self.arithmetic!r} is not allowed: choose {_codes(mk_arith.ARITHMETIC)}")
-        if not 3 <= self.word_length <= 64:
-            raise ValueError(f"word_length = {self.word_length!r} is not allowed: it must lie in 3..64")
-        default_fraction = next(v for n, v, _ in _INTEGER_SETTINGS if n == "fraction_length")
+        default_fraction = by_name(CONTROLLER)["fraction_length"].start
         if self.fraction_length == default_fraction and self.fraction_length > self.word_length - 3:
             raise ValueError(  # the word set too short for the default fraction: name the word
                 f"word_length = {self.word_length!r} is not allowed with fraction_length = {self.fraction_length!r}: "
@@ -234,11 +106,6 @@ class MKRobotController(MKSlave):
                 f"fraction_length = {self.fraction_length!r} is not allowed: it must lie in 0..word_length-3 "
                 f"(= {self.word_length - 3}: a sign bit and two integer bits, so that pi fits)"
             )
-        if not (math.isfinite(self.clock_hz) and self.clock_hz > 0.0):
-            raise ValueError(f"clock_hz = {self.clock_hz!r} is not allowed: it must be > 0")
-        for name in ("cycles_add", "cycles_mul", "cycles_trig"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} = {getattr(self, name)!r} is not allowed: it must be >= 0")
 
     def _start(self) -> None:
         """Reset the sampling schedule and the estimators for a run starting at t = 0."""

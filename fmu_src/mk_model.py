@@ -16,6 +16,10 @@ import sys
 from collections.abc import Callable, Mapping, Sequence
 from typing import NamedTuple
 
+from .mk_variables import GAINS as GAINS_VARIABLES
+from .mk_variables import ROBOT as ROBOT_VARIABLES
+from .mk_variables import TRAJECTORIES, Variable, limit_problem, start_values
+
 __all__ = [
     "MAX_CONDITION",
     "PAPER_CONTROLLER",
@@ -50,63 +54,57 @@ Pair = tuple[float, float]
 
 
 class Robot(NamedTuple):
-    """Geometric and dynamic parameters of the simplified model (4).
+    """Geometric and dynamic parameters of the simplified model (4), built by name.
 
-    Lengths in m, masses in kg, ``k1`` in kg·m²/s, ``alpha`` in rad.
+    Lengths in m, masses in kg, ``k1`` in kg·m²/s, ``alpha`` in rad; the paper's
+    values (:data:`PAPER_ROBOT`) are the start values of ``mk_variables.ROBOT``.
     """
 
-    R: float = 0.254
-    d: float = 0.225
-    l: float = 0.12  # noqa: E741 - the paper's name
-    lc: float = 0.165
-    rc: float = 0.035
-    mc: float = 7.0
-    mo: float = 0.5
-    mk: float = 2.0
-    k1: float = 0.05
-    alpha: float = 0.0
+    R: float
+    d: float
+    l: float  # noqa: E741 - the paper's name
+    lc: float
+    rc: float
+    mc: float
+    mo: float
+    mk: float
+    k1: float
+    alpha: float
 
 
 class Controller(NamedTuple):
     """Control point (5) and gains (10): ``e`` in m, ``delta`` in rad, ``K0`` in 1/s², ``K1`` in 1/s."""
 
-    e: float = 0.1
-    delta: float = 0.0
-    K0_1: float = 10.0
-    K0_2: float = 10.0
-    K1_1: float = 5.0
-    K1_2: float = 5.0
+    e: float
+    delta: float
+    K0_1: float
+    K0_2: float
+    K1_1: float
+    K1_2: float
 
 
-PAPER_ROBOT = Robot()
-PAPER_CONTROLLER = Controller()
+PAPER_ROBOT = Robot(**start_values(ROBOT_VARIABLES, Robot._fields))  # type: ignore[arg-type]
+PAPER_CONTROLLER = Controller(**start_values(GAINS_VARIABLES, Controller._fields))  # type: ignore[arg-type]
 
-#: Trajectory codes as the controller FMU's integer parameter ``trajectory`` takes them.
-TRAJECTORIES = {"circle": 1, "lissajous": 2}
 #: The paper's simulated duration of each trajectory [s].
 TRAJECTORY_STOP_TIMES = {"circle": 32.0, "lissajous": 256.0}
 
-_POSITIVE = ("R", "d", "l", "lc", "rc", "mc", "mo", "mk")
+
+def _limits(table: tuple[Variable, ...], record: NamedTuple) -> None:
+    for v in table:
+        problem = limit_problem(v, getattr(record, v.name))
+        if problem is not None:
+            raise ValueError(problem)
 
 
 def check_robot(p: Robot) -> None:
-    """Raise ``ValueError`` naming the first parameter of ``p`` out of its range."""
-    for name, value in zip(p._fields, p, strict=False):
-        if not math.isfinite(value):
-            raise ValueError(f"{name} = {value!r} is not allowed: it must be a finite number")
-    for name in _POSITIVE:
-        value = getattr(p, name)
-        if value <= 0.0:
-            raise ValueError(f"{name} = {value!r} is not allowed: masses, lengths and radii must be > 0")
-    if p.k1 < 0.0:
-        raise ValueError(f"k1 = {p.k1!r} is not allowed: the friction coefficient must be >= 0")
+    """Raise ``ValueError`` naming the first parameter of ``p`` out of its declared limits."""
+    _limits(ROBOT_VARIABLES, p)
 
 
 def check_controller(c: Controller) -> None:
-    """Raise ``ValueError`` if the control point makes H singular or a gain is not positive."""
-    for name, value in zip(c._fields, c, strict=False):
-        if not math.isfinite(value):
-            raise ValueError(f"{name} = {value!r} is not allowed: it must be a finite number")
+    """Raise ``ValueError`` if a gain is out of its limits or the control point makes H singular."""
+    _limits(GAINS_VARIABLES, c)
     if c.e == 0.0:
         raise ValueError(
             "e = 0.0 is not allowed: the decoupling matrix H is singular (det H = 2(e/d)cos(delta)); choose e != 0"
@@ -116,10 +114,6 @@ def check_controller(c: Controller) -> None:
             f"delta = {c.delta!r} is not allowed: the decoupling matrix H is singular for "
             "delta = pi/2 + k*pi (det H = 2(e/d)cos(delta)); choose |cos(delta)| >= 1e-9"
         )
-    for name in ("K0_1", "K0_2", "K1_1", "K1_2"):
-        value = getattr(c, name)
-        if value <= 0.0:
-            raise ValueError(f"{name} = {value!r} is not allowed: the gains must be > 0")
 
 
 def mass_matrix(p: Robot) -> Pair:
@@ -374,10 +368,10 @@ def check_model(p: Robot, c: Controller | None = None, limit: float = math.inf) 
     defaults = {**PAPER_ROBOT._asdict(), **PAPER_CONTROLLER._asdict()}
 
     def problem_at(v: Mapping[str, float]) -> Problem | None:
-        robot = Robot(*(v[n] for n in Robot._fields))
+        robot = Robot(**{n: v[n] for n in Robot._fields})
         if c is None:
             return robot_problem(robot)
-        return control_problem(robot, Controller(*(v[n] for n in Controller._fields)), limit)
+        return control_problem(robot, Controller(**{n: v[n] for n in Controller._fields}), limit)
 
     found = problem_at(values)
     if found is not None:

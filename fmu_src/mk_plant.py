@@ -25,36 +25,9 @@ from pythonfmu import DefaultExperiment
 
 from . import mk_model
 from .fmi_support import MKSlave
+from .mk_variables import PLANT
 
-__all__ = ["MAX_INTERNAL_STEPS", "ROBOT_UNITS", "MKRobotPlant"]
-
-#: Units and descriptions of the model parameters of :class:`mk_model.Robot`.
-ROBOT_UNITS: dict[str, tuple[str, str]] = {
-    "R": ("m", "wheel radius"),
-    "d": ("m", "half the distance between the wheels"),
-    "l": ("m", "distance of the body's centre of mass from the axle"),
-    "lc": ("m", "half the length of the body cylinder"),
-    "rc": ("m", "radius of the body cylinder"),
-    "mc": ("kg", "mass of the body"),
-    "mo": ("kg", "mass of the axle"),
-    "mk": ("kg", "mass of one wheel"),
-    "k1": ("kg.m2/s", "friction coefficient at the wheel hubs, eq. (4)"),
-    "alpha": ("rad", "body deviation from the vertical, frozen in the simplified model"),
-}
-
-_OUTPUTS = (
-    ("x", "m", "x of the axle centre, eq. (3)"),
-    ("y", "m", "y of the axle centre, eq. (3)"),
-    ("theta", "rad", "heading R/(2d)(phi2 - phi1)"),
-    ("phi1", "rad", "angle of wheel 1 relative to the body"),
-    ("phi2", "rad", "angle of wheel 2 relative to the body"),
-    ("eta1", "m/s", "auxiliary velocity of wheel 1, eq. (2)"),
-    ("eta2", "m/s", "auxiliary velocity of wheel 2, eq. (2)"),
-    ("dphi1", "rad/s", "wheel rate (2/R) eta1"),
-    ("dphi2", "rad/s", "wheel rate (2/R) eta2"),
-    ("effort", "N2.m2.s", "integral of u1^2 + u2^2 over time, of the torques applied (after the actuator limit)"),
-)
-
+__all__ = ["MAX_INTERNAL_STEPS", "MKRobotPlant"]
 
 #: Most internal RK4 steps for the time a plant integrates: the master's cap on base steps
 #: (``cosim.config.MAX_STEPS``; fmu_src cannot import cosim, a test keeps the two equal).
@@ -79,31 +52,13 @@ class MKRobotPlant(MKSlave):
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=32.0, step_size=0.01)
 
     def _declare(self) -> None:
-        for name, value in zip(mk_model.Robot._fields, mk_model.PAPER_ROBOT, strict=False):
-            unit, text = ROBOT_UNITS[name]
-            self.declare(name, value, "parameter", unit, text)
-        limit = "actuator torque limit: torques are clipped to [-u_max, u_max]"
-        self.declare("u_max", 1.5, "parameter", "N.m", limit)
-        self.declare("x0", 0.0, "parameter", "m", "initial x")
-        self.declare("y0", 0.0, "parameter", "m", "initial y")
-        self.declare("theta0", 0.0, "parameter", "rad", "initial heading (wheels start at -+theta0 d/R)")
-        self.declare(
-            "h_max",
-            0.01,
-            "parameter",
-            "s",
-            "longest internal RK4 step; a communication step is split into ceil(h/h_max) equal steps",
-        )
-        self.declare("u1", 0.0, "input", "N.m", "torque on wheel 1, relative to the body")
-        self.declare("u2", 0.0, "input", "N.m", "torque on wheel 2, relative to the body")
-        for name, unit, text in _OUTPUTS:
-            self.declare(name, 0.0, "output", unit, text)
+        self.declare_all(PLANT)
         self._coef = mk_model.coefficients(mk_model.PAPER_ROBOT)
         self._state: tuple[float, ...] = mk_model.initial_state(0.0, 0.0, 0.0, self.R, self.d)
         self._publish()
 
     def _robot(self) -> mk_model.Robot:
-        return mk_model.Robot(*(float(getattr(self, name)) for name in mk_model.Robot._fields))
+        return mk_model.Robot(**{name: float(getattr(self, name)) for name in mk_model.Robot._fields})
 
     def _publish(self) -> None:
         self.x, self.y, self.phi1, self.phi2, self.eta1, self.eta2 = self._state
@@ -112,18 +67,13 @@ class MKRobotPlant(MKSlave):
         self.dphi2 = 2.0 / self._coef.R * self.eta2
 
     def _check(self, robot: mk_model.Robot) -> str | None:
+        problem = self.limits_problem(PLANT)  # every parameter within its declared limits
+        if problem is not None:
+            return problem
         try:
-            mk_model.check_robot(robot)
             mk_model.check_model(robot)
         except ValueError as err:
             return str(err)
-        for name in ("u_max", "h_max"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                return f"{name} = {value!r} is not allowed: it must be a finite number > 0"
-        for name in ("x0", "y0", "theta0"):
-            if not math.isfinite(getattr(self, name)):
-                return f"{name} = {getattr(self, name)!r} is not allowed: it must be finite"
         half = self.theta0 * robot.d / robot.R  # as mk_model.initial_state computes it
         if not math.isfinite(half):
             return (

@@ -30,6 +30,8 @@ import math
 from collections.abc import Sequence
 from typing import NamedTuple
 
+from .mk_variables import FEEDBACK, JITTER_DISTRIBUTIONS, VELOCITY_ESTIMATORS  # the choices' codes
+
 __all__ = [
     "FEEDBACK",
     "JITTER_DISTRIBUTIONS",
@@ -41,14 +43,6 @@ __all__ = [
     "odometry_update",
     "wheel_rate",
 ]
-
-#: The controller FMU's integer parameter ``feedback``.
-FEEDBACK = {"ideal": 0, "odometry": 1}
-#: The controller FMU's integer parameter ``jitter_distribution``: the sampling jitter j_k is
-#: uniform on [0, J), or half-normal with sigma = J/3 cut just below J.
-JITTER_DISTRIBUTIONS = {"uniform": 0, "normal": 1}
-#: The controller FMU's integer parameter ``velocity_estimator``.
-VELOCITY_ESTIMATORS = {"backward": 0, "least_squares": 1}
 
 
 def encoder_angle(phi: float, counts: int) -> float:

@@ -43,7 +43,7 @@ def monolithic(
     Jacobi exchange gives).
     """
     coef = mk.coefficients(robot)
-    law = mk.ControlLaw(mk.coefficients(controller_robot or robot), *gains)
+    law = mk.ControlLaw(mk.coefficients(controller_robot or robot), **gains._asdict())
     ref = mk.trajectory(mk.TRAJECTORIES[trajectory])
     s = mk.initial_state(0.0, 0.0, 0.0, robot.R, robot.d)
     held = visible = (0.0, 0.0)  # the controller's output, start value 0
@@ -74,7 +74,7 @@ def monolithic(
 def tight_reference(dt: float, n_steps: int, *, u_max: float = 1.5) -> dict[str, np.ndarray]:
     """The sampled closed loop with the plant integrated by DOP853 (rtol 1e-12, atol 1e-13)."""
     robot, coef = mk.PAPER_ROBOT, mk.coefficients(mk.PAPER_ROBOT)
-    law = mk.ControlLaw(coef, *mk.PAPER_CONTROLLER)
+    law = mk.ControlLaw(coef, **mk.PAPER_CONTROLLER._asdict())
     s = np.array(mk.initial_state(0.0, 0.0, 0.0, robot.R, robot.d))
     rows = []
     for k in range(n_steps + 1):

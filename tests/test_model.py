@@ -89,7 +89,7 @@ def test_control_linearises(robot: mk.Robot, state: tuple[float, ...]) -> None:
     e, delta = 0.15, 0.3
     gains = mk.PAPER_CONTROLLER._replace(e=e, delta=delta)
     coef = mk.coefficients(robot)
-    law = mk.ControlLaw(coef, *gains)
+    law = mk.ControlLaw(coef, **gains._asdict())
     ref = ((0.3, -0.2), (0.1, 0.4), (-0.5, 0.25))
     theta = mk.theta_of(state[2], state[3], robot.R, robot.d)
     (u1, u2), zeta = mk.control(law, state[0], state[1], theta, state[4], state[5], ref)
@@ -113,7 +113,9 @@ def test_control_inverts_dynamics_exactly(robot: mk.Robot, state: tuple[float, .
     coef = mk.coefficients(robot)
     theta = mk.theta_of(state[2], state[3], robot.R, robot.d)
     ref = ((1.0, 0.5), (-0.3, 0.2), (0.1, -0.7))
-    (u1, u2), zeta = mk.control(mk.ControlLaw(coef, *gains), state[0], state[1], theta, state[4], state[5], ref)
+    (u1, u2), zeta = mk.control(
+        mk.ControlLaw(coef, **gains._asdict()), state[0], state[1], theta, state[4], state[5], ref
+    )
     deta1, deta2 = mk.derivatives(state, u1, u2, coef)[4:]
     eta1, eta2 = state[4], state[5]
     dth, ddth = (eta2 - eta1) / robot.d, (deta2 - deta1) / robot.d

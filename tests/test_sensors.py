@@ -103,7 +103,9 @@ def test_dac_levels(bits: int) -> None:
     assert ms.dac(2.0, 1.5, 0) == 1.5
 
 
-LAW = mk.ControlLaw(mk.coefficients(mk.PAPER_ROBOT._replace(alpha=0.2)), *mk.PAPER_CONTROLLER._replace(delta=0.3))
+LAW = mk.ControlLaw(
+    mk.coefficients(mk.PAPER_ROBOT._replace(alpha=0.2)), **mk.PAPER_CONTROLLER._replace(delta=0.3)._asdict()
+)
 INV = ar.reciprocals(LAW)
 
 

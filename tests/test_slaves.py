@@ -85,7 +85,7 @@ def test_controller_samples_at_step_start_and_holds() -> None:
     c = _controller()
     c.x, c.y, c.theta, c.eta1, c.eta2 = 0.05, -0.02, 0.1, 0.2, 0.25
     assert c.do_step(0.5, 0.01)
-    law = mk.ControlLaw(mk.coefficients(mk.PAPER_ROBOT), *mk.PAPER_CONTROLLER)
+    law = mk.ControlLaw(mk.coefficients(mk.PAPER_ROBOT), **mk.PAPER_CONTROLLER._asdict())
     (u1, u2), _ = mk.control(law, 0.05, -0.02, 0.1, 0.2, 0.25, mk.circle(0.5))  # reference at t_k = 0.5
     assert (c.u1_cmd, c.u2_cmd) == (u1, u2)
     assert (c.zeta1_d, c.zeta2_d) == mk.circle(0.5)[0]
