@@ -36,15 +36,15 @@ def old_plot_run(result, path) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from cosim.metrics import reference, true_control_point
+    from cosim.mk_system import reference, true_control_point
 
     sim = result.simulation
     t = sim.column("time")
-    e = result.metrics["control_point"]["e"]
-    delta = result.metrics["control_point"]["delta"]
+    values = result.config.values()
+    e, delta = float(values["controller"]["e"]), float(values["controller"]["delta"])
     x, y = sim.column("plant.x"), sim.column("plant.y")
     zeta = true_control_point(sim, e, delta)
-    ref = reference(t, result.config.trajectory)
+    ref = reference(t, result.config.resolved()["trajectory"])
     err = np.hypot(*(zeta - ref).T)
 
     fig, (ax_path, ax_err, ax_u) = plt.subplots(1, 3, figsize=(15, 4.6), layout="constrained")
@@ -66,7 +66,7 @@ def old_plot_run(result, path) -> None:
         ax.grid(True, lw=0.3)
     cfg = result.config
     fig.suptitle(
-        f"MK robot, {cfg.trajectory}, dt = {cfg.dt:g} s, {cfg.exchange}"
+        f"MK robot, {cfg.resolved()['trajectory']}, dt = {cfg.dt:g} s, {cfg.exchange}"
         + ("" if result.ok else f" — FAILED at t = {t[-1]:g} s")
     )
     fig.savefig(path, dpi=110)

@@ -124,10 +124,14 @@ class FmuSpec:
         return f"{self.class_name.lower()}_{digest}"
 
 
-FMUS = {
-    "plant": FmuSpec("MKRobotPlant", "mk_plant"),
-    "controller": FmuSpec("MKRobotController", "mk_controller"),
-}
+def _fmus() -> dict[str, FmuSpec]:
+    from .mk_system import MK  # the system says which FMUs it has
+
+    return {c.name: FmuSpec(c.model, c.module) for c in MK.components}
+
+
+#: Component name to the FMU built for it (from :data:`cosim.mk_system.MK`).
+FMUS = _fmus()
 
 
 class BuildError(Exception):

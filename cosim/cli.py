@@ -34,7 +34,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _parse_steps(items: Sequence[str]) -> dict[str, float]:
-    from .config import INSTANCES, ConfigError, parse_number
+    from .config import ConfigError, parse_number
+    from .mk_system import MK
 
     steps = {}
     for item in items:
@@ -42,8 +43,8 @@ def _parse_steps(items: Sequence[str]) -> dict[str, float]:
         instance = instance.strip()
         if not sep:
             raise ConfigError(f"--step {item!r} is not of the form INSTANCE=SECONDS (e.g. controller=0.01)")
-        if instance not in INSTANCES:
-            raise ConfigError(f"--step {item!r}: unknown instance {instance!r}; choose one of: {', '.join(INSTANCES)}")
+        if instance not in MK.names:
+            raise ConfigError(f"--step {item!r}: unknown instance {instance!r}; choose one of: {', '.join(MK.names)}")
         if instance in steps:
             raise ConfigError(f"--step {item!r}: the step of {instance} is given twice")
         steps[instance] = parse_number(f"{instance} step", value)
@@ -102,6 +103,7 @@ def cmd_run(args: argparse.Namespace, caught: list[int]) -> int:
 
 def _config(args: argparse.Namespace) -> RunConfig:
     from .config import ConfigError, RunConfig, parse_assignment, parse_number, parse_value
+    from .mk_system import MK
 
     parameters: dict[str, dict[str, float | int]] = {}
     if args.trajectory is not None:
@@ -112,13 +114,18 @@ def _config(args: argparse.Namespace) -> RunConfig:
             also = " (or also by --trajectory)" if (instance, name) == ("controller", "trajectory") else ""
             raise ConfigError(f"--set {item!r}: {instance}.{name} is given twice{also}")
         parameters.setdefault(instance, {})[name] = value
-    return RunConfig(
-        dt=parse_number("dt", args.dt),
-        stop_time=None if args.stop_time is None else parse_number("stop time", args.stop_time),
-        steps=_parse_steps(args.step),
-        parameters=parameters,
-        exchange=args.exchange,
-    )
+    dt = parse_number("dt", args.dt)
+    stop_time = None if args.stop_time is None else parse_number("stop time", args.stop_time)
+    steps = _parse_steps(args.step)
+    try:
+        return RunConfig(dt=dt, stop_time=stop_time, steps=steps, parameters=parameters, exchange=args.exchange)
+    except ConfigError as err:
+        if err.instance is not None and err.parameter == MK.step_parameter(err.instance):
+            # in the options the user typed: a step parameter is given as the component's step
+            raise ConfigError(
+                f"{err.target} is the {err.instance}'s step: give it as --step {err.instance}=SECONDS"
+            ) from None
+        raise
 
 
 def _cmd_run(args: argparse.Namespace, caught: list[int], painter: Painter | None) -> int:
@@ -175,7 +182,7 @@ def _run_into(config: RunConfig, out: OutputFolder, *, plot: bool, painter: Pain
     from .config import ConfigError
     from .experiment import run
     from .master import Interrupted
-    from .metrics import grid_warning
+    from .metrics import grid_gap
     from .painter import PlotError
     from .results import CommitError, metrics_document, write_csv, write_json
 
@@ -212,7 +219,8 @@ def _run_into(config: RunConfig, out: OutputFolder, *, plot: bool, painter: Pain
         ) from None
     m = result.metrics
     lines = [
-        f"cosim run: {config.trajectory}, dt = {config.dt:g} s, stop time = {config.resolved_stop_time:g} s, "
+        f"cosim run: {config.resolved()['trajectory']}, dt = {config.dt:g} s, "
+        f"stop time = {config.resolved_stop_time:g} s, "
         f"{config.exchange}: {m['status']}"
     ]
     if not result.ok:
@@ -233,9 +241,13 @@ def _run_into(config: RunConfig, out: OutputFolder, *, plot: bool, painter: Pain
         files = f"not listed: {err.strerror}"
     lines.append(f"  written to {target}/ ({files})")
     _say("\n".join(lines))
-    warning = grid_warning(m)
-    if warning is not None:
-        _error(f"cosim run: warning: {warning}")
+    gap = grid_gap(m)
+    if gap is not None:
+        _error(
+            f"cosim run: warning: error_rms is sampled every dt = {m['grid_step']:g} s, coarser than the transient "
+            f"it measures: it differs by {100 * gap:.1f} % from the time integral (error_rms_integral); for a "
+            "finer grid give a smaller --dt (the controller keeps its period with --step controller=SECONDS)"
+        )
     if caught:
         _error(f"cosim run: interrupted by signal {caught[0]} after the results were written to {target}/")
         return 128 + caught[0]

@@ -1,55 +1,74 @@
-"""The configuration of one run: a frozen record that rejects what it cannot run.
+"""The configuration of one run: a frozen, hashable record that rejects what it cannot run.
 
 Every error is a :class:`ConfigError` with one line that names the bad value and
-what is allowed; the CLI prints it and exits with code 2.
+what is allowed, and the instance, parameter and value as data; the CLI prints it
+and exits with code 2.  The record is generic: what it may hold (components,
+parameters, step rules, the default stop time, rules across settings) comes from
+its :class:`cosim.system.System`, by default the MK system (:data:`cosim.mk_system.MK`).
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
-from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, fields
+import operator
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field, fields
 from typing import Any
 
-from fmu_src.mk_arith import ARITHMETIC
-from fmu_src.mk_model import TRAJECTORIES, TRAJECTORY_STOP_TIMES
-from fmu_src.mk_sensors import FEEDBACK, JITTER_DISTRIBUTIONS, VELOCITY_ESTIMATORS
+from fmu_src.mk_variables import MAX_STEPS
+
+from .errors import ConfigError
+from .mk_system import MK
+from .system import System
 
 __all__ = [
     "EXCHANGES",
-    "INSTANCES",
     "MAX_STEPS",
-    "NAMED_CHOICES",
     "ConfigError",
+    "Frozen",
     "RunConfig",
+    "check_value",
     "parse_assignment",
     "parse_number",
     "parse_value",
+    "shown",
 ]
 
-#: Instances of the system and the order in which Gauss-Seidel steps them.
-INSTANCES = ("controller", "plant")
-#: ``gauss-seidel``: instances step in ``INSTANCES`` order, each reading the newest outputs
-#: (the controller's torque from samples at t_k acts on the plant over [t_k, t_k + Ts)).
+#: ``gauss-seidel``: instances step in the system's order, each reading the newest outputs
+#: (the MK controller's torque from samples at t_k acts on the plant over [t_k, t_k + Ts)).
 #: ``jacobi``: all due instances read the outputs at t_k, then all step (one sample of delay).
 EXCHANGES = ("gauss-seidel", "jacobi")
 
-#: Integer FMU parameters whose values have names (``--set controller.feedback=odometry``).
-NAMED_CHOICES: dict[tuple[str, str], dict[str, int]] = {
-    ("controller", "trajectory"): TRAJECTORIES,
-    ("controller", "feedback"): FEEDBACK,
-    ("controller", "velocity_estimator"): VELOCITY_ESTIMATORS,
-    ("controller", "jitter_distribution"): JITTER_DISTRIBUTIONS,
-    ("controller", "arithmetic"): ARITHMETIC,
-}
-
 _REL_TOL = 1e-9  # how far, in units of dt, a step may be from an integer multiple of dt
-#: Most base steps in one run (a guard against dt = 1e-300, which would never finish).
-MAX_STEPS = 10_000_000
 
 
-class ConfigError(ValueError):
-    """Bad input: the message is one line naming the value and what is allowed."""
+class Frozen(Mapping[str, Any]):
+    """A read-only mapping that can be hashed (its items in insertion order, compared as a dict)."""
+
+    __slots__ = ("_items",)
+
+    def __init__(self, items: Mapping[str, Any] | None = None) -> None:
+        self._items = dict(items or {})
+
+    def __getitem__(self, key: str) -> Any:
+        return self._items[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._items)
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def __hash__(self) -> int:
+        return hash(frozenset(self._items.items()))
+
+    def __eq__(self, other: object) -> bool:
+        return dict(self._items) == dict(other) if isinstance(other, Mapping) else NotImplemented
+
+    def __repr__(self) -> str:
+        return f"Frozen({self._items!r})"
 
 
 def _positive_finite(name: str, value: Any) -> float:
@@ -94,9 +113,9 @@ def parse_number(name: str, text: str) -> float:
     return number
 
 
-def parse_value(instance: str, name: str, text: str) -> float | int:
+def parse_value(instance: str, name: str, text: str, system: System = MK) -> float | int:
     """The number in ``text`` for parameter ``instance.name``; named choices map to their codes."""
-    table = NAMED_CHOICES.get((instance, name))
+    table = system.named_choices().get((instance, name))
     if table is not None:
         key = text.strip()
         if key in table:
@@ -104,82 +123,166 @@ def parse_value(instance: str, name: str, text: str) -> float | int:
         digits = key.lstrip("+")
         if key.isascii() and digits.isdigit() and len(digits) <= 9 and int(digits) in table.values():
             return int(key)
-        allowed = ", ".join(table)
-        what = "trajectory" if name == "trajectory" else f"{name} choice"
-        raise ConfigError(f"{instance}.{name} = {text!r} is not a known {what}; choose one of: {allowed}")
+        raise ConfigError(
+            f"{instance}.{name} = {text!r} is not a known {name} choice; choose one of: {', '.join(table)}",
+            instance=instance,
+            parameter=name,
+            value=text,
+            reason=f"choose one of: {', '.join(table)}",
+        )
     number = _float(text)
     if number is None:
-        raise ConfigError(f"{instance}.{name} = {text!r} is not a number")
+        raise ConfigError(
+            f"{instance}.{name} = {text!r} is not a number", instance=instance, parameter=name, value=text
+        )
     return number
 
 
-def parse_assignment(text: str) -> tuple[str, str, float | int]:
+def parse_assignment(text: str, system: System = MK) -> tuple[str, str, float | int]:
     """Split ``INSTANCE.PARAM=VALUE`` (the CLI's ``--set``) into its parts."""
     target, sep, value = text.partition("=")
     instance, dot, name = target.strip().partition(".")
     if not sep or not dot or not name:
         raise ConfigError(f"--set {text!r} is not of the form INSTANCE.PARAM=VALUE (e.g. plant.mc=7.5)")
-    if instance not in INSTANCES:
-        raise ConfigError(f"--set {text!r}: unknown instance {instance!r}; choose one of: {', '.join(INSTANCES)}")
-    return instance, name, parse_value(instance, name, value.strip())
+    if instance not in system.names:
+        raise ConfigError(
+            f"--set {text!r}: unknown instance {instance!r}; choose one of: {', '.join(system.names)}",
+            instance=instance,
+        )
+    return instance, name, parse_value(instance, name, value.strip(), system)
+
+
+def shown(value: object) -> str:
+    """``repr(value)``, but a huge integer by its size (``repr(10**5000)`` raises ValueError)."""
+    if isinstance(value, int) and abs(value).bit_length() > 128:
+        digits = int(abs(value).bit_length() * math.log10(2)) + 1
+        return f"{'-' if value < 0 else ''}(an integer of about {digits} digits)"
+    return repr(value)
+
+
+def _as_integer(value: object) -> int | None:
+    """``value`` as an int if it is an integer (``8`` or ``8.0``), else None (``8.5``, nan, inf, text)."""
+    if isinstance(value, float):
+        return int(value) if value.is_integer() else None
+    try:
+        return operator.index(value)  # type: ignore[arg-type]
+    except TypeError:
+        return None
+
+
+def check_value(instance: str, name: str, type_: str, value: object) -> float | int:
+    """``value`` as the FMI type ``type_`` carries it (``Integer``: int, else float); ConfigError if it cannot.
+
+    What the FMU then checks (ranges, rules across parameters) is its own.
+    """
+    if type_ == "Integer":
+        number = _as_integer(value)
+        if number is None:
+            reason = "it must be an integer"
+        elif not -(2**31) <= number < 2**31:
+            reason = "it must fit a 32-bit integer"
+        else:
+            return number
+    else:
+        try:
+            if isinstance(value, (str, bytes)):
+                raise TypeError
+            return float(value)  # type: ignore[arg-type]
+        except (OverflowError, TypeError, ValueError):  # 10**400 has no float
+            reason = "it must be a number in the float range"
+    raise ConfigError(
+        f"{instance}.{name} = {shown(value)} is not allowed: {reason}",
+        instance=instance,
+        parameter=name,
+        value=value,
+        reason=reason,
+    )
 
 
 @dataclass(frozen=True)
 class RunConfig:
-    """One co-simulation run of the MK system.
+    """One co-simulation run of a system (default: the MK robot and its controller).
+
+    Immutable all the way down and hashable; :meth:`digest` names "the same run".
 
     Parameters
     ----------
     dt : float
         Base step [s]; every instance steps at an integer multiple of it.
     stop_time : float, optional
-        End of the run [s]; default: the paper's duration of the chosen trajectory.
-    steps : dict
+        End of the run [s]; default: the system's (the MK system: the paper's duration of the trajectory).
+    steps : mapping
         Instance name to communication step [s] (default ``dt``).
-    parameters : dict
+    parameters : mapping
         Instance name to ``{parameter name: value}``, set before initialisation.
     exchange : str
         One of :data:`EXCHANGES`.
+    system : System
+        The components, connections and rules (default :data:`cosim.mk_system.MK`).
     """
 
     dt: float = 0.01
     stop_time: float | None = None
-    steps: Mapping[str, float] = field(default_factory=dict)
-    parameters: Mapping[str, Mapping[str, float | int]] = field(default_factory=dict)
+    steps: Mapping[str, float] = field(default_factory=Frozen)
+    parameters: Mapping[str, Mapping[str, float | int]] = field(default_factory=Frozen)
     exchange: str = "gauss-seidel"
+    system: System = MK
 
     def __post_init__(self) -> None:
+        system = self.system
+        if not isinstance(system, System):
+            raise ConfigError(f"system = {system!r} is not a cosim.system.System")
+        names = system.names
         dt = _positive_finite("dt", self.dt)
         object.__setattr__(self, "dt", dt)
         if self.exchange not in EXCHANGES:
-            raise ConfigError(f"exchange = {self.exchange!r} is not allowed; choose one of: {', '.join(EXCHANGES)}")
+            raise ConfigError(
+                f"exchange = {self.exchange!r} is not allowed; choose one of: {', '.join(EXCHANGES)}",
+                parameter="exchange",
+                value=self.exchange,
+            )
         steps: dict[str, float] = {}
         for instance, step in dict(self.steps).items():
-            if instance not in INSTANCES:
-                raise ConfigError(f"step for unknown instance {instance!r}; choose one of: {', '.join(INSTANCES)}")
+            if instance not in names:
+                raise ConfigError(
+                    f"step for unknown instance {instance!r}; choose one of: {', '.join(names)}", instance=instance
+                )
             steps[instance] = _positive_finite(f"{instance} step", step)
             _multiple(f"{instance} step", steps[instance], dt)
-        object.__setattr__(self, "steps", steps)
-        parameters: dict[str, dict[str, float | int]] = {}
+        object.__setattr__(self, "steps", Frozen(steps))
+        parameters: dict[str, Frozen] = {}
         for instance, values in dict(self.parameters).items():
-            if instance not in INSTANCES:
+            if instance not in names:
                 raise ConfigError(
-                    f"parameters for unknown instance {instance!r}; choose one of: {', '.join(INSTANCES)}"
+                    f"parameters for unknown instance {instance!r}; choose one of: {', '.join(names)}",
+                    instance=instance,
                 )
-            parameters[instance] = dict(values)
-        object.__setattr__(self, "parameters", parameters)
-        code = parameters.get("controller", {}).get("trajectory", TRAJECTORIES["circle"])
-        if code not in TRAJECTORIES.values():
-            raise ConfigError(
-                f"controller.trajectory = {code!r} is not a known trajectory code; choose one of: "
-                + ", ".join(f"{v} ({k})" for k, v in TRAJECTORIES.items())
-            )
-        delay = parameters.get("controller", {}).get("delay", 0.0)
-        if self.exchange == "jacobi" and delay != 0.0:
-            raise ConfigError(
-                f"controller.delay = {delay!r} is not allowed with exchange = 'jacobi': a Jacobi exchange already "
-                "delays the torque by a whole controller step; model a delay with gauss-seidel"
-            )
+            component = system.component(instance)
+            step_parameter = system.step_parameter(instance)
+            checked = {}
+            for name, value in dict(values).items():
+                var = component.variable(name)
+                if var is None or var.causality != "parameter":
+                    valid = ", ".join(component.names("parameter"))
+                    raise ConfigError(
+                        f"{instance}.{name} is not a parameter of {component.model}; valid: {valid}",
+                        instance=instance,
+                        parameter=name,
+                        value=value,
+                        reason="not a parameter",
+                    )
+                if name == step_parameter:
+                    raise ConfigError(
+                        f"{instance}.{name} is the {instance}'s communication step: set that step, not the parameter",
+                        instance=instance,
+                        parameter=name,
+                        value=value,
+                        reason="it is the communication step",
+                    )
+                checked[name] = check_value(instance, name, var.type, value)
+            parameters[instance] = Frozen(checked)
+        object.__setattr__(self, "parameters", Frozen(parameters))
+        system.rules.check(self)
         if self.stop_time is not None:
             object.__setattr__(self, "stop_time", _positive_finite("stop time", self.stop_time))
         stop = self.resolved_stop_time
@@ -188,19 +291,15 @@ class RunConfig:
             if n_stop % n:
                 raise ConfigError(
                     f"stop time = {stop!r} s is not allowed: it must be an integer multiple of "
-                    f"the {instance} step {n * dt!r} s"
+                    f"the {instance} step {n * dt!r} s",
+                    parameter="stop_time",
+                    value=stop,
                 )
 
     @property
-    def trajectory(self) -> str:
-        """Name of the controller's reference trajectory."""
-        code = self.parameters.get("controller", {}).get("trajectory", TRAJECTORIES["circle"])
-        return next(name for name, c in TRAJECTORIES.items() if c == code)
-
-    @property
     def resolved_stop_time(self) -> float:
-        """``stop_time``, or the paper's duration of the trajectory."""
-        return TRAJECTORY_STOP_TIMES[self.trajectory] if self.stop_time is None else self.stop_time
+        """``stop_time``, or the system's default for these parameters."""
+        return self.system.rules.stop_time(self.values()) if self.stop_time is None else self.stop_time
 
     @property
     def n_steps(self) -> int:
@@ -209,26 +308,64 @@ class RunConfig:
 
     @property
     def step_counts(self) -> dict[str, int]:
-        """Instance name to its step as a number of base steps."""
-        return {i: round(self.steps.get(i, self.dt) / self.dt) for i in INSTANCES}
+        """Instance name to its step as a number of base steps, in the system's column order."""
+        return {i: round(self.steps.get(i, self.dt) / self.dt) for i in self.system.names}
+
+    def instance_parameters(self, instance: str) -> dict[str, float | int]:
+        """What the master sets on ``instance``: the parameters given, and its step parameter [s] if it has one."""
+        values = dict(self.parameters.get(instance, {}))
+        step_parameter = self.system.step_parameter(instance)
+        if step_parameter is not None:
+            values[step_parameter] = self.step_counts[instance] * self.dt
+        return values
+
+    def values(self) -> dict[str, dict[str, float | int]]:
+        """Every parameter of every instance as the run uses it: declared defaults, the given values, the steps."""
+        return {c.name: {**c.defaults(), **self.instance_parameters(c.name)} for c in self.system.components}
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain data (JSON-ready) that :meth:`from_dict` turns back into this record."""
-        return asdict(self)
+        """Plain data (JSON-ready) that :meth:`from_dict` turns back into this record (with the same system)."""
+        return {
+            "dt": self.dt,
+            "stop_time": self.stop_time,
+            "steps": dict(self.steps),
+            "parameters": {i: dict(v) for i, v in self.parameters.items()},
+            "exchange": self.exchange,
+        }
 
     def resolved(self) -> dict[str, Any]:
-        """What the defaults resolve to: trajectory, stop time, every instance's step [s]."""
+        """What the defaults resolve to: the system's summary (MK: trajectory), stop time, every step [s]."""
         return {
-            "trajectory": self.trajectory,
+            **self.system.rules.summary(self.values()),
             "stop_time": self.resolved_stop_time,
             "steps": {i: n * self.dt for i, n in self.step_counts.items()},
         }
 
+    def digest(self) -> str:
+        """A SHA-256 hex digest of the run as resolved: equal for configurations that run alike.
+
+        It covers the system's name, ``dt``, the number of base steps, every instance's
+        step count, the exchange and every parameter's value (defaults included), so
+        ``stop_time=None`` and the default stop time, or a parameter given at its
+        default, digest alike.  The FMUs' own sources are not covered (``cosim.build``
+        digests those).
+        """
+        document = {
+            "system": self.system.name,
+            "dt": self.dt,
+            "n_steps": self.n_steps,
+            "step_counts": self.step_counts,
+            "exchange": self.exchange,
+            "values": self.values(),
+        }
+        text = json.dumps(document, sort_keys=True, separators=(",", ":"), allow_nan=False)
+        return hashlib.sha256(text.encode()).hexdigest()
+
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> RunConfig:
+    def from_dict(cls, data: Mapping[str, Any], system: System = MK) -> RunConfig:
         """Build from plain data, rejecting unknown keys."""
-        known = [f.name for f in fields(cls)]
+        known = [f.name for f in fields(cls) if f.name != "system"]
         for key in data:
             if key not in known:
                 raise ConfigError(f"unknown configuration key {key!r}; valid keys: {', '.join(known)}")
-        return cls(**data)
+        return cls(**data, system=system)

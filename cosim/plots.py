@@ -31,9 +31,8 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter, LogLocator, MaxNLocator, NullLocator
 from PIL import Image
 
-from .config import NAMED_CHOICES
 from .experiment import RunResult
-from .metrics import reference, true_control_point
+from .mk_system import MK, reference, true_control_point
 
 __all__ = [
     "DPI",
@@ -99,7 +98,7 @@ def _settings(result: RunResult, declared: Defaults) -> Defaults:
 
 def _choice(name: str, code: float | int) -> str:
     """The name of an integer choice of the controller (``feedback = 1`` -> ``odometry``)."""
-    names = {c: n for n, c in NAMED_CHOICES[("controller", name)].items()}
+    names = {c: n for n, c in MK.named_choices()[("controller", name)].items()}
     return names.get(int(code), f"{code:g}")
 
 
@@ -180,8 +179,9 @@ def title_lines(result: RunResult, declared: Defaults | None = None) -> list[str
     cfg = result.config
     declared = defaults(result) if declared is None else declared
     values = _settings(result, declared)
-    steps = cfg.resolved()["steps"]
-    head = [f"MK robot: {cfg.trajectory}", f"dt = {_seconds(cfg.dt)}", f"Ts = {_seconds(steps['controller'])}"]
+    resolved = cfg.resolved()
+    steps = resolved["steps"]
+    head = [f"MK robot: {resolved['trajectory']}", f"dt = {_seconds(cfg.dt)}", f"Ts = {_seconds(steps['controller'])}"]
     if cfg.step_counts["plant"] != 1:
         head.append(f"plant step {_seconds(steps['plant'])}")
     head.append(cfg.exchange)
@@ -271,10 +271,11 @@ def _legend_above(ax: Axes) -> None:
 def _build(result: RunResult) -> Figure:
     sim = result.simulation
     t = sim.column("time")
-    e, delta = result.metrics["control_point"]["e"], result.metrics["control_point"]["delta"]
+    values = result.config.values()
+    e, delta = float(values["controller"]["e"]), float(values["controller"]["delta"])
     with np.errstate(over="ignore", invalid="ignore"):  # a failed run may hold huge values
         zeta = true_control_point(sim, e, delta)
-        ref = reference(t, result.config.trajectory)
+        ref = reference(t, result.config.resolved()["trajectory"])
         deviation = zeta - ref
         err = np.hypot(deviation[:, 0], deviation[:, 1])
     declared = defaults(result)

@@ -6,7 +6,7 @@ internal steps, the wheel torques held (clipped to the actuator limit ``u_max``)
 
 **The bound on h_max.**  A run must end in finite time, so the plant takes at most
 :data:`MAX_INTERNAL_STEPS` (10^7, the master's cap on base steps,
-``cosim.config.MAX_STEPS``) internal steps for the time it integrates:
+``mk_variables.MAX_STEPS``) internal steps for the time it integrates:
 
 * at initialisation, if the host gave a stop time (``setup_experiment``), an
   ``h_max < (stop - start) / 10^7`` is a rejected parameter: the run would take
@@ -25,13 +25,12 @@ from pythonfmu import DefaultExperiment
 
 from . import mk_model
 from .fmi_support import MKSlave
-from .mk_variables import PLANT
+from .mk_variables import MAX_STEPS, PLANT
 
 __all__ = ["MAX_INTERNAL_STEPS", "MKRobotPlant"]
 
-#: Most internal RK4 steps for the time a plant integrates: the master's cap on base steps
-#: (``cosim.config.MAX_STEPS``; fmu_src cannot import cosim, a test keeps the two equal).
-MAX_INTERNAL_STEPS = 10_000_000
+#: Most internal RK4 steps for the time a plant integrates: the master's cap on base steps.
+MAX_INTERNAL_STEPS = MAX_STEPS
 
 
 def _largest_theta0(d: float, R: float) -> float:

@@ -23,6 +23,7 @@ __all__ = [
     "FEEDBACK",
     "GAINS",
     "JITTER_DISTRIBUTIONS",
+    "MAX_STEPS",
     "PLANT",
     "ROBOT",
     "TRAJECTORIES",
@@ -34,6 +35,10 @@ __all__ = [
     "limits_text",
     "start_values",
 ]
+
+#: Most base steps of one run, and most internal steps a plant takes for one run: a guard
+#: against dt = 1e-300, which would never finish (``cosim.config`` and ``mk_plant`` share it).
+MAX_STEPS = 10_000_000
 
 # -- named choices of integer parameters -------------------------------------------------------------
 

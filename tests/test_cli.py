@@ -127,7 +127,7 @@ def test_cli_options_reach_the_fmus(tmp_path: Path) -> None:
         ),
         (["--set", "controller.delta=1.5707963267948966"], "singular for delta = pi/2 + k*pi"),
         (["--set", "controller.delta=-4.71238898038469"], "singular for delta = pi/2 + k*pi"),
-        (["--trajectory", "square"], "'square' is not a known trajectory; choose one of: circle, lissajous"),
+        (["--trajectory", "square"], "'square' is not a known trajectory choice; choose one of: circle, lissajous"),
         (["--set", "controller.trajectory=figure8"], "'figure8' is not a known trajectory"),
         (["--exchange", "sideways"], "invalid choice: 'sideways'"),
     ],
