@@ -71,26 +71,31 @@ class Frozen(Mapping[str, Any]):
         return f"Frozen({self._items!r})"
 
 
-def _positive_finite(name: str, value: Any) -> float:
+def _positive_finite(name: str, value: Any, *, instance: str | None = None, parameter: str | None = None) -> float:
+    fields: dict[str, Any] = {"instance": instance, "parameter": parameter or name, "value": value}
     try:
         number = float(value)
     except (TypeError, ValueError):
-        raise ConfigError(f"{name} = {value!r} is not a number; it must be a finite number > 0") from None
+        raise ConfigError(
+            f"{name} = {value!r} is not a number; it must be a finite number > 0", reason="not a number", **fields
+        ) from None
     if not (math.isfinite(number) and number > 0.0):
-        raise ConfigError(f"{name} = {value!r} is not allowed: it must be a finite number > 0")
+        reason = "it must be a finite number > 0"
+        raise ConfigError(f"{name} = {value!r} is not allowed: {reason}", reason=reason, **fields)
     return number
 
 
-def _multiple(name: str, value: float, dt: float) -> int:
+def _multiple(name: str, value: float, dt: float, *, instance: str | None = None, parameter: str | None = None) -> int:
+    fields: dict[str, Any] = {"instance": instance, "parameter": parameter or name, "value": value}
     ratio = value / dt
     if not ratio <= MAX_STEPS:  # also catches an overflow to inf
-        raise ConfigError(f"{name} = {value!r} s is not allowed: it is more than {MAX_STEPS:,} steps of dt = {dt!r} s")
+        reason = f"it is more than {MAX_STEPS:,} steps of dt = {dt!r} s"
+        raise ConfigError(f"{name} = {value!r} s is not allowed: {reason}", reason=reason, **fields)
     n = round(ratio)
     # n·dt and value may differ by float round-off only: a fraction of dt and a few ulp of the value
     if n < 1 or abs(n * dt - value) > _REL_TOL * dt + 4 * math.ulp(value):
-        raise ConfigError(
-            f"{name} = {value!r} s is not allowed: it must be a positive integer multiple of dt = {dt!r} s"
-        )
+        reason = f"it must be a positive integer multiple of dt = {dt!r} s"
+        raise ConfigError(f"{name} = {value!r} s is not allowed: {reason}", reason=reason, **fields)
     return n
 
 
@@ -247,8 +252,9 @@ class RunConfig:
                 raise ConfigError(
                     f"step for unknown instance {instance!r}; choose one of: {', '.join(names)}", instance=instance
                 )
-            steps[instance] = _positive_finite(f"{instance} step", step)
-            _multiple(f"{instance} step", steps[instance], dt)
+            where = {"instance": instance, "parameter": "step"}
+            steps[instance] = _positive_finite(f"{instance} step", step, **where)
+            _multiple(f"{instance} step", steps[instance], dt, **where)
         object.__setattr__(self, "steps", Frozen(steps))
         parameters: dict[str, Frozen] = {}
         for instance, values in dict(self.parameters).items():
@@ -284,9 +290,9 @@ class RunConfig:
         object.__setattr__(self, "parameters", Frozen(parameters))
         system.rules.check(self)
         if self.stop_time is not None:
-            object.__setattr__(self, "stop_time", _positive_finite("stop time", self.stop_time))
+            object.__setattr__(self, "stop_time", _positive_finite("stop time", self.stop_time, parameter="stop_time"))
         stop = self.resolved_stop_time
-        n_stop = _multiple("stop time", stop, dt)
+        n_stop = _multiple("stop time", stop, dt, parameter="stop_time")
         for instance, n in self.step_counts.items():
             if n_stop % n:
                 raise ConfigError(

@@ -123,9 +123,12 @@ class Rules:
     summary: Callable[[Values], dict[str, Any]]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class System:
     """Components, connections, the Gauss–Seidel order and the rules of a co-simulated system.
+
+    Compared and hashed by identity (a configuration holds its system; two systems are
+    the same only if they are one object), and named by :attr:`name` in digests.
 
     The connections are checked when the record is made: every source is an output,
     every target an input, of the same type and unit, and no input is fed twice.

@@ -82,6 +82,7 @@ class Variable(NamedTuple):
     maximum: float | None = None
     rule: str | None = None
     discrete: bool = False
+    bounds: str | None = None  # in words, limits that the FMU's own code checks (``"[0, Ts]"``), for the docs
 
 
 def _p(name: str, start: float, unit: str, text: str, **limits: object) -> Variable:
@@ -123,8 +124,8 @@ ROBOT = (
 
 #: The control point (5) and the regulator's gains (10).
 GAINS = (
-    _p("e", 0.1, "m", "distance of the control point from the axle centre, eq. (5)"),
-    _p("delta", 0.0, "rad", "angle of the control point, eq. (5)"),
+    _p("e", 0.1, "m", "distance of the control point from the axle centre, eq. (5)", bounds="!= 0"),
+    _p("delta", 0.0, "rad", "angle of the control point, eq. (5)", bounds="cos(delta) != 0"),
     _p("K0_1", 10.0, "1/s2", "position gain K0 of axis 1, eq. (10)", **_GAIN),
     _p("K0_2", 10.0, "1/s2", "position gain K0 of axis 2, eq. (10)", **_GAIN),
     _p("K1_1", 5.0, "1/s", "velocity gain K1 of axis 1, eq. (10)", **_GAIN),
@@ -201,8 +202,9 @@ CONTROLLER = (
         0.0,
         "s",
         "computation delay tau: the torque from the samples at t_k acts from t_k + tau, 0 <= tau <= Ts",
+        bounds="[0, Ts]",
     ),
-    _p("jitter", 0.0, "s", "bound J of the sampling jitter j_k in [0, J), J < Ts (0: periodic)"),
+    _p("jitter", 0.0, "s", "bound J of the sampling jitter j_k in [0, J), J < Ts (0: periodic)", bounds="[0, Ts)"),
     _p("x0", 0.0, "m", "initial x known to the odometry", **_FINITE),
     _p("y0", 0.0, "m", "initial y known to the odometry", **_FINITE),
     _p("theta0", 0.0, "rad", "initial heading known to the odometry", **_FINITE),
@@ -230,7 +232,7 @@ CONTROLLER = (
         "wheel-rate estimate from the encoders",
     ),
     _i("velocity_window", 4, "samples in the least-squares wheel-rate estimate (>= 2)", minimum=2),
-    _i("dac_bits", 0, "DAC resolution in bits over +-u_max, symmetric levels (0: ideal DAC)"),
+    _i("dac_bits", 0, "DAC resolution in bits over +-u_max, symmetric levels (0: ideal DAC)", bounds="0 or 2..32"),
     _choice("jitter_distribution", JITTER_DISTRIBUTIONS["uniform"], JITTER_DISTRIBUTIONS, "distribution of j_k"),
     _i("seed", 1, "seed of the jitter's random sequence"),
     _choice(
@@ -240,7 +242,7 @@ CONTROLLER = (
         "number format of the control law (8)-(10); odometry stays float64",
     ),
     _i("word_length", 32, "fixed point: bits per word, sign included (3..64)", minimum=3, maximum=64),
-    _i("fraction_length", 16, "fixed point: fraction bits (<= word_length - 3)"),
+    _i("fraction_length", 16, "fixed point: fraction bits (<= word_length - 3)", bounds="0..word_length-3"),
     _i("cycles_add", 2, "clock cycles per addition, for the execution-time estimate", **_AT_LEAST_0),
     _i("cycles_mul", 50, "clock cycles per multiplication (with the rescaling shift)", **_AT_LEAST_0),
     _i("cycles_trig", 300, "clock cycles per sine/cosine pair", **_AT_LEAST_0),
@@ -294,13 +296,15 @@ def limits_text(v: Variable) -> str:
     """The limits of ``v`` in words (``"> 0"``, ``"3..64"``, ``"0 = ideal, 1 = odometry"``), or ``""``."""
     if v.choices is not None:
         return codes_text(v.choices)
+    if v.bounds is not None:
+        return v.bounds
     low, high = v.minimum, v.maximum
     if low is not None and high is not None:
-        return f"{low!r}..{high!r}"
+        return f"{low:g}..{high:g}"
     if low is not None:
-        return f"{'>' if v.exclusive_minimum else '>='} {low!r}"
+        return f"{'>' if v.exclusive_minimum else '>='} {low:g}"
     if high is not None:
-        return f"<= {high!r}"
+        return f"<= {high:g}"
     return "finite" if v.type == "Real" and v.causality == "parameter" else ""
 
 

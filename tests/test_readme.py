@@ -1,24 +1,31 @@
-"""The README's variable tables say what the built FMUs' model descriptions say."""
+"""The README's variable tables and connection list say what the system declares."""
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
-import pytest
-from fmpy import read_model_description
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "docs"))
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+import variable_tables  # noqa: E402
+
+from cosim.mk_system import MK  # noqa: E402
+
+README = ROOT / "README.md"
 
 
-def _table(model: str) -> list[list[str]]:
+def test_readme_blocks_are_derived_from_the_declarations() -> None:
+    """Regenerate with ``python docs/variable_tables.py`` when this fails."""
     text = README.read_text()
-    section = text.split(f"#### `{model}`", 1)[1].split("\n\n", 2)[1]
-    rows = [line for line in section.splitlines() if line.startswith("| `")]
-    return [[cell.strip().strip("`") for cell in row.strip("|").split(" | ")] for row in rows]
+    assert variable_tables.render(text) == text
 
 
-@pytest.mark.parametrize(("instance", "model"), [("plant", "MKRobotPlant"), ("controller", "MKRobotController")])
-def test_variable_table_matches_model_description(fmus: dict[str, Path], instance: str, model: str) -> None:
-    md = read_model_description(str(fmus[instance]))
-    expected = [[v.name, v.causality, v.unit or "", v.start or "", v.description or ""] for v in md.modelVariables]
-    assert _table(model) == expected
+def test_readme_lists_every_connection() -> None:
+    """The connection list a user of another tool follows: every connection of the system, no other."""
+    text = README.read_text()
+    block = text.split("<!-- connections:start -->", 1)[1].split("<!-- connections:end -->", 1)[0]
+    rows = [line.split(" | ")[:2] for line in block.splitlines() if line.startswith("| `")]
+    listed = {(a.strip("| `"), b.strip("` ")) for a, b in rows}
+    assert listed == {(c.source, c.target) for c in MK.connections}
+    assert ("plant.phi1", "controller.phi1") in listed  # the odometry's inputs (once missing from the README)
