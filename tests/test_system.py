@@ -183,3 +183,24 @@ def test_parse_assignment_maps_choice_names_to_codes() -> None:
 def test_frozen_mapping_compares_as_a_dict() -> None:
     assert Frozen({"a": 1}) == {"a": 1}
     assert hash(Frozen({"a": 1, "b": 2})) == hash(Frozen({"b": 2, "a": 1}))
+
+
+def test_the_public_api_is_importable_from_the_package() -> None:
+    import cosim
+
+    for name in cosim.__all__:
+        assert getattr(cosim, name) is not None, name
+    assert cosim.RunConfig is RunConfig
+    assert cosim.MK is MK
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        _ = cosim.nope  # type: ignore[attr-defined]
+
+
+def test_importing_the_package_loads_no_heavy_module() -> None:
+    """``cosim --help`` must stay fast: the API's modules load on first use."""
+    import subprocess
+    import sys
+
+    code = "import sys, cosim; print(sorted(m for m in ('numpy', 'fmpy', 'cosim.experiment') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
+    assert out.strip() == "[]"
