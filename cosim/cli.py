@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any, NoReturn
 
 if TYPE_CHECKING:
     from .config import RunConfig
+    from .errors import ConfigError
     from .painter import Painter
     from .results import OutputFolder
 
@@ -128,6 +129,13 @@ def _config(args: argparse.Namespace) -> RunConfig:
         raise
 
 
+def _phrased(err: ConfigError) -> str:
+    """The error in the options the user typed (the library speaks of an output folder, not ``--out``)."""
+    if err.parameter == "out" and err.instance is None and err.reason is not None:
+        return f"--out {err.value!r} {err.reason}"
+    return str(err)
+
+
 def _cmd_run(args: argparse.Namespace, caught: list[int], painter: Painter | None) -> int:
     from .build import BuildError
     from .config import ConfigError
@@ -141,7 +149,7 @@ def _cmd_run(args: argparse.Namespace, caught: list[int], painter: Painter | Non
             raise ConfigError("--out '' is empty; give a folder (. for the current one)")
         out = OutputFolder(None if args.out is None else Path(args.out))
     except ConfigError as err:
-        _error(f"cosim run: error: {err}")
+        _error(f"cosim run: error: {_phrased(err)}")
         return 2
     try:
         if caught:
@@ -149,7 +157,7 @@ def _cmd_run(args: argparse.Namespace, caught: list[int], painter: Painter | Non
         return _run_into(config, out, plot=not args.no_plot, painter=painter, caught=caught)
     except ConfigError as err:
         out.discard()
-        _error(f"cosim run: error: {err}")
+        _error(f"cosim run: error: {_phrased(err)}")
         return 2
     except BuildError as err:  # 2: the machine (an FMU folder that cannot be written), 1: the build itself
         out.discard()

@@ -54,6 +54,11 @@ def _default_names(base: Path) -> Iterator[Path]:
         yield base / f"{stamp}-{n}"
 
 
+def _folder_error(target: str, reason: str) -> ConfigError:
+    """The output folder ``target`` cannot be used: ``parameter`` is ``"out"``, for the caller to phrase."""
+    return ConfigError(f"output folder {target!r} {reason}", parameter="out", value=target, reason=reason)
+
+
 class OutputFolder:
     """An output folder claimed for one run: files go to :attr:`path` until :meth:`commit`.
 
@@ -84,7 +89,7 @@ class OutputFolder:
                 self._claim(self.target)
         except OSError as err:
             self._remove_created()
-            raise ConfigError(f"--out {shown!r} cannot be written: {err.strerror or err}") from None
+            raise _folder_error(shown, f"cannot be written: {err.strerror or err}") from None
         except BaseException:  # ConfigError, or a signal in the middle: leave nothing behind
             self._remove_created()
             raise
@@ -108,11 +113,9 @@ class OutputFolder:
 
     def _claim(self, target: Path) -> None:
         if target.is_symlink() and not target.exists():
-            raise ConfigError(
-                f"--out {str(target)!r} is a symbolic link to a missing folder; give a new or empty folder"
-            )
+            raise _folder_error(str(target), "is a symbolic link to a missing folder; give a new or empty folder")
         if target.exists() and not target.is_dir():
-            raise ConfigError(f"--out {str(target)!r} is a file; give a new or empty folder")
+            raise _folder_error(str(target), "is a file; give a new or empty folder")
         for above in Path(os.path.abspath(target)).parents:  # realpath would make a broken link's target
             if above.is_symlink() and not above.exists():
                 raise NotADirectoryError(errno.ENOTDIR, f"{str(above)!r} is a symbolic link to a missing folder")
@@ -125,17 +128,15 @@ class OutputFolder:
         try:
             staging.mkdir()  # exclusive: the claim
         except FileExistsError:
-            raise ConfigError(
-                f"--out {str(target)!r} is being written by another run (or one that was killed: "
-                f"then remove {str(staging)!r})"
+            raise _folder_error(
+                str(target),
+                f"is being written by another run (or one that was killed: then remove {str(staging)!r})",
             ) from None
         self.path = staging
         self._fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)  # follows the folder if it is renamed
         if any(p.name != STAGING for p in folder.iterdir()):
             self._remove_staging()
-            raise ConfigError(
-                f"--out {str(target)!r} is a folder that exists and is not empty; give a new or empty folder"
-            )
+            raise _folder_error(str(target), "is a folder that exists and is not empty; give a new or empty folder")
         self._folder = folder
 
     def _claim_default(self, base: Path) -> Path:
