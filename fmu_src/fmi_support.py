@@ -31,9 +31,12 @@ from xml.etree.ElementTree import Element, SubElement
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Status
 
-from .mk_variables import Variable, limit_problem
+from .mk_variables import Rejection, Variable
 
-__all__ = ["CALLBACKS", "UNITS", "MKSlave", "one_line"]
+__all__ = ["CALLBACKS", "PARAMETER_CATEGORY", "UNITS", "MKSlave", "attribute_copier", "one_line"]
+
+#: The log category of a rejection that blames one parameter: ``"parameter:<name>"``, ``<name>`` the FMU variable.
+PARAMETER_CATEGORY = "parameter:"
 
 #: The methods of the slave object that PythonFMU 0.7.0's C++ calls (``PySlaveInstance.cpp``):
 #: the constructor (at fmi2Instantiate and fmi2Reset), the FMI functions, the log queue and the
@@ -70,6 +73,23 @@ def one_line(text: str) -> str:
     PythonFMU's C++ encodes each message strictly: a lone surrogate would fail there.
     """
     return " ".join(text.split()).encode("utf-8", "replace").decode("utf-8")
+
+
+def attribute_copier(names: Iterable[str]) -> Callable[[Any, Any], None]:
+    """A function ``copy(dst, src)`` that sets ``dst.<name> = src.<name>`` for each of ``names``.
+
+    Compiled to one assignment per name, since the controller copies its outputs at every
+    step: about 35 ns a name, where ``setattr``/``getattr`` in a loop take 90.
+    """
+    names = list(names)
+    bad = [name for name in names if not name.isidentifier()]
+    if bad:
+        raise ValueError(f"{bad[0]!r} is not an attribute name")
+    lines = [f"    dst.{name} = src.{name}" for name in names] or ["    pass"]
+    namespace: dict[str, Any] = {}
+    exec("def copy(dst, src):\n" + "\n".join(lines) + "\n", namespace)
+    copy: Callable[[Any, Any], None] = namespace["copy"]
+    return copy
 
 
 def _guard(fallback: Callable[..., Any]) -> Callable[[F], F]:
@@ -229,14 +249,9 @@ class MKSlave(Fmi2Slave):
             else:
                 self.declare(v.name, float(v.start), kind, v.unit, v.description)
 
-    def limits_problem(self, table: Iterable[Variable]) -> str | None:
-        """Why the first parameter of ``table`` out of its declared limits breaks them, or ``None``."""
-        for v in table:
-            if v.causality == "parameter":
-                problem = limit_problem(v, getattr(self, v.name))
-                if problem is not None:
-                    return problem
-        return None
+    def parameter_values(self, table: Iterable[Variable]) -> dict[str, float | int]:
+        """``{name: value}`` of every parameter of ``table``: what the plain checks and records are built from."""
+        return {v.name: getattr(self, v.name) for v in table if v.causality == "parameter"}
 
     # -- errors -----------------------------------------------------------------------------------------
 
@@ -244,8 +259,14 @@ class MKSlave(Fmi2Slave):
         """pythonfmu's ``log``, the message on one line (pythonfmu hands it to the host's C logger)."""
         super().log(one_line(str(msg)), status, category)
 
-    def reject(self, message: str) -> None:
+    def reject(self, message: str, parameter: str | None = None) -> None:
         """Refuse the parameters: log ``message`` with error status; every later step is refused.
+
+        ``parameter``: the FMU variable the message blames.  The message is then logged with
+        the category ``"parameter:<parameter>"`` (the ``category`` argument of FMI 2.0's
+        ``fmi2CallbackLogger``), so that a host learns which parameter was refused without
+        parsing the text; a rejection tied to no single parameter has pythonfmu's default
+        category for its status (``logStatusError``).
 
         Not an exception: pythonfmu turns any Python exception into fmi2Fatal and
         then frees its objects twice (seen: a later instantiation in the same
@@ -253,8 +274,16 @@ class MKSlave(Fmi2Slave):
         refused step (fmi2Discard).
         """
         message = one_line(message)
-        self.log(message, Fmi2Status.error)
+        category = None if parameter is None else PARAMETER_CATEGORY + parameter
+        self.log(message, Fmi2Status.error, category)
         self.rejection = message
+
+    def refuse(self, rejection: Rejection | None) -> bool:
+        """:meth:`reject` ``rejection`` (a ``Rejection`` of ``mk_variables``) if there is one; ``True`` if refused."""
+        if rejection is None:
+            return False
+        self.reject(rejection.message, parameter=rejection.parameter)
+        return True
 
     def internal_error(self, where: str, err: BaseException) -> None:
         """Log an unexpected exception of callback ``where``; the instance then refuses every step."""

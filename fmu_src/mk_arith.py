@@ -1,10 +1,10 @@
 """The control law (8)-(10) in the number formats of an onboard computer, with operation counts.
 
 The MK robot's computer, a Motorola MC68332, has a 32-bit integer core and no
-floating-point unit.  :func:`control_in` evaluates the same law as
-:func:`mk_model.control` through an arithmetic object:
+floating-point unit.  The law is written once, over an arithmetic
+(``mk_law.control_law``); :func:`control_in` evaluates it in one of these:
 
-* :class:`Float64` — Python floats (round-off aside, the law of ``mk_model``);
+* :class:`Float64` — Python floats (round-off aside, the float64 law ``mk_law.control_float64``);
 * :class:`Float32` — every result rounded to IEEE single precision;
 * :class:`Fixed` — two's complement integers with ``word`` bits of which
   ``frac`` are fraction bits: products rounded to nearest (half up) and shifted
@@ -15,19 +15,22 @@ floating-point unit.  :func:`control_in` evaluates the same law as
   integer arithmetic.
 
 The divisions of (8) are by constants of the model (d, g_b and det H =
-2(e/d)cos δ), so, as onboard, they are multiplications by reciprocals computed
-once.  Each arithmetic object counts its additions, multiplications and
-sine/cosine pairs; :func:`execution_time` turns the counts into an estimate for
-a given clock.
+2(e/d)cos δ), so, as onboard, all three multiply by reciprocals computed once
+(``mk_law``'s ``divisor``/``div``; the float64 law divides instead).  Each
+arithmetic object counts its additions (a negation is one), multiplications and
+sine/cosine pairs; :func:`operation_counts` gives them for one control step and
+:func:`execution_time` turns counts into an estimate for a given clock.
 """
 
 from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Callable
 from typing import NamedTuple
 
-from .mk_model import ControlLaw, Pair
+from .mk_law import Reciprocals, control_law, law_constants, reciprocals
+from .mk_model import PAPER_CONTROLLER, PAPER_ROBOT, ControlLaw, Pair, circle, coefficients
 from .mk_variables import ARITHMETIC
 
 __all__ = [
@@ -35,15 +38,18 @@ __all__ = [
     "Fixed",
     "Float32",
     "Float64",
+    "OperationCounts",
     "Reciprocals",
     "control_in",
+    "cycles",
     "execution_time",
+    "operation_counts",
     "reciprocals",
 ]
 
 
 class Float64:
-    """Python floats, with operation counts."""
+    """Python floats, with operation counts; divides by a model constant by multiplying by its reciprocal."""
 
     def __init__(self) -> None:
         self.adds = self.muls = self.trigs = self.overflows = 0
@@ -66,6 +72,9 @@ class Float64:
         self.adds += 1
         return a - b
 
+    def neg(self, a: float) -> float:
+        return self.sub(self.const(0.0), a)
+
     def mul(self, a: float, b: float) -> float:
         self.muls += 1
         return a * b
@@ -73,6 +82,14 @@ class Float64:
     def sin_cos(self, a: float) -> tuple[float, float]:
         self.trigs += 1
         return math.sin(a), math.cos(a)
+
+    def divisor(self, exact: Callable[[], float], reciprocal: float) -> float:
+        """The reciprocal of a model constant, computed once (``exact`` is not evaluated)."""
+        return self.const(reciprocal)
+
+    def div(self, a: float, by: float) -> float:
+        """``a`` times the reciprocal ``by`` from :meth:`divisor`: one multiplication."""
+        return self.mul(a, by)
 
 
 _F32 = struct.Struct("f")
@@ -177,21 +194,6 @@ class Fixed(Float64):
         return self._sat(sign * y), self._sat(sign * x)
 
 
-class Reciprocals(NamedTuple):
-    """The constants of (8) that the onboard code divides by, as reciprocals."""
-
-    inv_d: float
-    e_over_d: float
-    inv_det_h: float
-    inv_g_b: float
-
-
-def reciprocals(law: ControlLaw) -> Reciprocals:
-    """``1/d``, ``e/d``, ``1/det H = 1/(2(e/d)cos δ)`` and ``1/g_b`` of a control law."""
-    e_over_d = law.e / law.m.d
-    return Reciprocals(1.0 / law.m.d, e_over_d, 1.0 / (2.0 * e_over_d * math.cos(law.delta)), 1.0 / law.m.g_b)
-
-
 def control_in(
     A: Float64,
     law: ControlLaw,
@@ -203,47 +205,41 @@ def control_in(
     eta2: float,
     ref: tuple[Pair, Pair, Pair],
 ) -> tuple[Pair, Pair]:
-    """:func:`mk_model.control` in the arithmetic ``A``: ``((u1, u2), (zeta1, zeta2))`` as floats."""
-    c = A.const
-    m = law.m
-    (zd1, zd2), (xid1, xid2), (dxid1, dxid2) = ref
-    x, y, theta, eta1, eta2 = c(x), c(y), c(theta), c(eta1), c(eta2)
-    e = c(law.e)
-    deta = A.sub(eta2, eta1)
-    dtheta = A.mul(deta, c(inv.inv_d))
-    v = A.add(eta1, eta2)
-    st, ct = A.sin_cos(theta)
-    sp, cp = A.sin_cos(A.add(theta, c(law.delta)))
-    zeta1 = A.add(x, A.mul(e, cp))
-    zeta2 = A.add(y, A.mul(e, sp))
-    e_dtheta = A.mul(e, dtheta)
-    xi1 = A.sub(A.mul(v, ct), A.mul(e_dtheta, sp))
-    xi2 = A.add(A.mul(v, st), A.mul(e_dtheta, cp))
-    w1 = A.sub(A.sub(c(dxid1), A.mul(c(law.K1_1), A.sub(xi1, c(xid1)))), A.mul(c(law.K0_1), A.sub(zeta1, c(zd1))))
-    w2 = A.sub(A.sub(c(dxid2), A.mul(c(law.K1_2), A.sub(xi2, c(xid2)))), A.mul(c(law.K0_2), A.sub(zeta2, c(zd2))))
-    v_dtheta = A.mul(v, dtheta)
-    e_dtheta2 = A.mul(e_dtheta, dtheta)
-    # w - F0, with F0 the velocity terms of (6)
-    g1 = A.add(A.add(w1, A.mul(v_dtheta, st)), A.mul(e_dtheta2, cp))
-    g2 = A.add(A.sub(w2, A.mul(v_dtheta, ct)), A.mul(e_dtheta2, sp))
-    # q = H⁻¹ (w - F0)
-    ed = c(inv.e_over_d)
-    es, ec = A.mul(ed, sp), A.mul(ed, cp)
-    h11, h12, h21, h22 = A.add(ct, es), A.sub(ct, es), A.sub(st, ec), A.add(st, ec)
-    inv_det = c(inv.inv_det_h)
-    q1 = A.mul(A.sub(A.mul(h22, g1), A.mul(h12, g2)), inv_det)
-    q2 = A.mul(A.sub(A.mul(h11, g2), A.mul(h21, g1)), inv_det)
-    # u = B⁻¹ (M q + N)
-    c_n, f_n = c(m.c_n), c(m.f_n)
-    n1 = A.add(A.mul(A.mul(c_n, A.sub(c(0.0), eta2)), deta), A.mul(f_n, eta1))
-    n2 = A.add(A.mul(A.mul(c_n, eta1), deta), A.mul(f_n, eta2))
-    a, b, inv_g = c(m.a), c(m.b), c(inv.inv_g_b)
-    u1 = A.mul(A.add(A.add(A.mul(a, q1), A.mul(b, q2)), n1), inv_g)
-    u2 = A.mul(A.add(A.add(A.mul(b, q1), A.mul(a, q2)), n2), inv_g)
-    val = A.value
-    return (val(u1), val(u2)), (val(zeta1), val(zeta2))
+    """``mk_law.control_law`` in the arithmetic ``A``, reciprocals ``inv``: ``((u1, u2), (zeta1, zeta2))``."""
+    return control_law(A, law_constants(law, inv), x, y, theta, eta1, eta2, ref)
 
 
-def execution_time(A: Float64, clock_hz: float, cycles_add: int, cycles_mul: int, cycles_trig: int) -> float:
-    """Estimated time [s] of the operations ``A`` counted, at ``clock_hz`` with the given cycle costs."""
-    return (A.adds * cycles_add + A.muls * cycles_mul + A.trigs * cycles_trig) / clock_hz
+class OperationCounts(NamedTuple):
+    """Operations of one control step: additions (negations included), multiplications, sine/cosine pairs."""
+
+    add: int
+    mul: int
+    trig: int
+
+
+def operation_counts() -> OperationCounts:
+    """The operations of one step of the law, counted by :class:`Float64`.
+
+    The law is straight-line code: the same operations at every sample, whatever the
+    numbers, so one step with the paper's constants counts them all.
+    """
+    counter = Float64()
+    k = law_constants(ControlLaw(coefficients(PAPER_ROBOT), **PAPER_CONTROLLER._asdict()))
+    control_law(counter, k, 0.0, 0.0, 0.0, 0.0, 0.0, circle(0.0))
+    return OperationCounts(counter.adds, counter.muls, counter.trigs)
+
+
+def execution_time(
+    A: Float64 | OperationCounts, clock_hz: float, cycles_add: int, cycles_mul: int, cycles_trig: int
+) -> float:
+    """Estimated time [s] of the operations counted (by ``A``, or ``A`` the counts), at ``clock_hz`` [Hz].
+
+    ``cycles_*``: clock cycles per addition, multiplication and sine/cosine pair.
+    """
+    return cycles(A, cycles_add, cycles_mul, cycles_trig) / clock_hz
+
+
+def cycles(A: Float64 | OperationCounts, cycles_add: int, cycles_mul: int, cycles_trig: int) -> int:
+    """Clock cycles of the operations counted (by ``A``, or ``A`` the counts), at the given cost of each."""
+    counts = A if isinstance(A, OperationCounts) else OperationCounts(A.adds, A.muls, A.trigs)
+    return counts.add * cycles_add + counts.mul * cycles_mul + counts.trig * cycles_trig

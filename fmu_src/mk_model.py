@@ -16,9 +16,10 @@ import sys
 from collections.abc import Callable, Mapping, Sequence
 from typing import NamedTuple
 
+from .mk_law import LawConstants, control_float64, law_constants
 from .mk_variables import GAINS as GAINS_VARIABLES
 from .mk_variables import ROBOT as ROBOT_VARIABLES
-from .mk_variables import TRAJECTORIES, Variable, limit_problem, start_values
+from .mk_variables import TRAJECTORIES, Rejection, limits_problem, start_values
 
 __all__ = [
     "MAX_CONDITION",
@@ -29,6 +30,7 @@ __all__ = [
     "Coefficients",
     "ControlLaw",
     "Controller",
+    "ParameterError",
     "Robot",
     "check_controller",
     "check_model",
@@ -40,9 +42,12 @@ __all__ = [
     "control_problem",
     "decoupling_matrix",
     "derivatives",
+    "explain",
+    "gains_problem",
     "initial_state",
     "lissajous",
     "mass_matrix",
+    "model_problem",
     "rk4_step",
     "robot_problem",
     "theta_of",
@@ -90,30 +95,54 @@ PAPER_CONTROLLER = Controller(**start_values(GAINS_VARIABLES, Controller._fields
 TRAJECTORY_STOP_TIMES = {"circle": 32.0, "lissajous": 256.0}
 
 
-def _limits(table: tuple[Variable, ...], record: NamedTuple) -> None:
-    for v in table:
-        problem = limit_problem(v, getattr(record, v.name))
-        if problem is not None:
-            raise ValueError(problem)
+class ParameterError(ValueError):
+    """A parameter value the model refuses: ``str(err)`` is the one-line message, ``rejection`` the data.
+
+    ``rejection.parameter`` names the parameter blamed (the message's first word).
+    """
+
+    def __init__(self, rejection: Rejection) -> None:
+        super().__init__(rejection.message)
+        self.rejection = rejection
+
+    @property
+    def parameter(self) -> str | None:
+        """The parameter blamed."""
+        return self.rejection.parameter
+
+
+def _raise(found: Rejection | None) -> None:
+    if found is not None:
+        raise ParameterError(found)
 
 
 def check_robot(p: Robot) -> None:
-    """Raise ``ValueError`` naming the first parameter of ``p`` out of its declared limits."""
-    _limits(ROBOT_VARIABLES, p)
+    """Raise :class:`ParameterError` naming the first parameter of ``p`` out of its declared limits."""
+    _raise(limits_problem(ROBOT_VARIABLES, p._asdict()))
+
+
+def gains_problem(c: Controller) -> Rejection | None:
+    """The first gain of ``c`` out of its limits, or the control point that makes H singular, or ``None``."""
+    found = limits_problem(GAINS_VARIABLES, c._asdict())
+    if found is not None:
+        return found
+    if c.e == 0.0:
+        return Rejection(
+            "e",
+            "e = 0.0 is not allowed: the decoupling matrix H is singular (det H = 2(e/d)cos(delta)); choose e != 0",
+        )
+    if abs(math.cos(c.delta)) < 1e-9:
+        return Rejection(
+            "delta",
+            f"delta = {c.delta!r} is not allowed: the decoupling matrix H is singular for "
+            "delta = pi/2 + k*pi (det H = 2(e/d)cos(delta)); choose |cos(delta)| >= 1e-9",
+        )
+    return None
 
 
 def check_controller(c: Controller) -> None:
-    """Raise ``ValueError`` if a gain is out of its limits or the control point makes H singular."""
-    _limits(GAINS_VARIABLES, c)
-    if c.e == 0.0:
-        raise ValueError(
-            "e = 0.0 is not allowed: the decoupling matrix H is singular (det H = 2(e/d)cos(delta)); choose e != 0"
-        )
-    if abs(math.cos(c.delta)) < 1e-9:
-        raise ValueError(
-            f"delta = {c.delta!r} is not allowed: the decoupling matrix H is singular for "
-            "delta = pi/2 + k*pi (det H = 2(e/d)cos(delta)); choose |cos(delta)| >= 1e-9"
-        )
+    """Raise :class:`ParameterError` if a gain is out of its limits or the control point makes H singular."""
+    _raise(gains_problem(c))
 
 
 def mass_matrix(p: Robot) -> Pair:
@@ -274,7 +303,7 @@ def control_problem(p: Robot, c: Controller, limit: float = math.inf) -> Problem
     for text, value, deps in reciprocals:
         if not math.isfinite(value):
             return f"{text} must be finite, but it is {value!r}", deps
-    if limit < math.inf:  # every constant the law uses (mk_arith.control_in) must fit the number format
+    if limit < math.inf:  # every constant the law uses (mk_law.control_law) must fit the number format
         a, b = mass_matrix(p)
         constants = [
             ("M11 = a", a, _MASS),
@@ -323,8 +352,8 @@ def explain(
     values: Mapping[str, float],
     defaults: Mapping[str, float],
     problem_at: Callable[[Mapping[str, float]], Problem | None],
-) -> str:
-    """One line naming the parameter to blame for ``problem``, its value and the range it must keep.
+) -> Rejection:
+    """The parameter to blame for ``problem``, and one line naming it, its value and the range it must keep.
 
     The parameter blamed is, of those the constant depends on, the one farthest from its
     default in orders of magnitude.  The range is found by bisection between the default and
@@ -345,24 +374,25 @@ def explain(
     text = f"{name} = {value!r} is not allowed: {what}"
     default = defaults[name]
     if name in _PERIODIC or value == 0.0 or default == 0.0:
-        return text
+        return Rejection(name, text)
     good = math.copysign(abs(default), value)
 
     def good_at(v: float) -> bool:
         return problem_at({**values, name: v}) is None
 
     if not good_at(good):
-        return text + "; choose the parameters so that it holds"
+        return Rejection(name, text + "; choose the parameters so that it holds")
     bound = _last_good(good_at, good, value)
     which = "at most" if abs(value) > abs(good) else "at least"
     subject = name if value > 0.0 else f"|{name}|"
-    return f"{text}; with the other parameters as given, {subject} must be {which} {abs(bound)!r}"
+    return Rejection(name, f"{text}; with the other parameters as given, {subject} must be {which} {abs(bound)!r}")
 
 
-def check_model(p: Robot, c: Controller | None = None, limit: float = math.inf) -> None:
-    """Raise ``ValueError`` (one line) if ``p`` (and ``c``) make a constant non-finite or singular.
+def model_problem(p: Robot, c: Controller | None = None, limit: float = math.inf) -> Rejection | None:
+    """The parameter to blame if ``p`` (and ``c``) make a constant non-finite or singular, or ``None``.
 
-    Call it after :func:`check_robot` (and :func:`check_controller`): every parameter finite, in range.
+    Call it after :func:`check_robot` (and :func:`check_controller`): every parameter finite,
+    in range.  ``limit``: as for :func:`control_problem`.  The message is :func:`explain`'s.
     """
     values = {**p._asdict(), **(c._asdict() if c is not None else {})}
     defaults = {**PAPER_ROBOT._asdict(), **PAPER_CONTROLLER._asdict()}
@@ -374,8 +404,12 @@ def check_model(p: Robot, c: Controller | None = None, limit: float = math.inf) 
         return control_problem(robot, Controller(**{n: v[n] for n in Controller._fields}), limit)
 
     found = problem_at(values)
-    if found is not None:
-        raise ValueError(explain(found, values, defaults, problem_at))
+    return None if found is None else explain(found, values, defaults, problem_at)
+
+
+def check_model(p: Robot, c: Controller | None = None, limit: float = math.inf) -> None:
+    """Raise :class:`ParameterError` (one line, the parameter blamed) for :func:`model_problem`'s rejection."""
+    _raise(model_problem(p, c, limit))
 
 
 def theta_of(phi1: float, phi2: float, R: float, d: float) -> float:
@@ -485,6 +519,10 @@ class ControlLaw(NamedTuple):
     K1_2: float
 
 
+#: The law of the latest call of :func:`control` and its constants (the law is immutable: ``is`` suffices).
+_LAST_LAW: tuple[object, LawConstants | None] = (None, None)
+
+
 def control(
     law: ControlLaw,
     x: float,
@@ -494,37 +532,16 @@ def control(
     eta2: float,
     ref: tuple[Pair, Pair, Pair],
 ) -> tuple[Pair, Pair]:
-    """The linearising torques (8) with the regulator (10), unsaturated.
+    """The linearising torques (8) with the regulator (10), unsaturated, in float64.
 
     Returns ``((u1, u2), (zeta1, zeta2))``: torques in N·m and the control point
-    (5) in m.  Uses ``u = (H M⁻¹ B)⁻¹ (w - F) = B⁻¹ (M H⁻¹ (w - F0) + N)``, where
-    ``F0`` is the part of ``F`` that does not pass through ``M⁻¹``.
+    (5) in m.  The law is written once, ``mk_law.control_law``; this is its float64
+    form ``mk_law.control_float64`` with the constants of ``law``
+    (``mk_law.law_constants``, kept for the next call with the same law).
     """
-    m = law.m
-    (zd1, zd2), (xid1, xid2), (dxid1, dxid2) = ref
-    e, dl = law.e, law.delta
-    dtheta = (eta2 - eta1) / m.d
-    v = eta1 + eta2
-    ct, st = math.cos(theta), math.sin(theta)
-    cp, sp = math.cos(theta + dl), math.sin(theta + dl)
-    zeta1, zeta2 = x + e * cp, y + e * sp
-    xi1 = v * ct - e * dtheta * sp
-    xi2 = v * st + e * dtheta * cp
-    w1 = dxid1 - law.K1_1 * (xi1 - xid1) - law.K0_1 * (zeta1 - zd1)
-    w2 = dxid2 - law.K1_2 * (xi2 - xid2) - law.K0_2 * (zeta2 - zd2)
-    # w - F0, with F0 the velocity terms of (6)
-    g1 = w1 - (-v * dtheta * st - e * dtheta * dtheta * cp)
-    g2 = w2 - (v * dtheta * ct - e * dtheta * dtheta * sp)
-    # q = H⁻¹ (w - F0): the wheel accelerations deta that produce w
-    es, ec = e / m.d * sp, e / m.d * cp
-    h11, h12, h21, h22 = ct + es, ct - es, st - ec, st + ec
-    det_h = h11 * h22 - h12 * h21
-    q1 = (h22 * g1 - h12 * g2) / det_h
-    q2 = (h11 * g2 - h21 * g1) / det_h
-    # u = B⁻¹ (M q + N)
-    deta = eta2 - eta1
-    n1 = -m.c_n * eta2 * deta + m.f_n * eta1
-    n2 = m.c_n * eta1 * deta + m.f_n * eta2
-    u1 = (m.a * q1 + m.b * q2 + n1) / m.g_b
-    u2 = (m.b * q1 + m.a * q2 + n2) / m.g_b
-    return (u1, u2), (zeta1, zeta2)
+    global _LAST_LAW
+    last, k = _LAST_LAW
+    if last is not law or k is None:
+        k = law_constants(law)
+        _LAST_LAW = (law, k)
+    return control_float64(k, x, y, theta, eta1, eta2, ref)

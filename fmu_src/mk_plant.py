@@ -1,6 +1,7 @@
 """``MKRobotPlant``: the simplified MK robot (3)-(4) as an FMI 2.0 co-simulation slave.
 
-The class only declares variables and calls :mod:`mk_model`.  Inside one
+The class only declares variables and calls :mod:`mk_model`; its settings are
+checked by ``mk_settings.plant_settings_problem``.  Inside one
 ``do_step`` it integrates with classical RK4 on ``n = ceil(h / h_max)`` equal
 internal steps, the wheel torques held (clipped to the actuator limit ``u_max``).
 
@@ -19,29 +20,15 @@ internal steps, the wheel torques held (clipped to the actuator limit ``u_max``)
 from __future__ import annotations
 
 import math
-import sys
 
 from pythonfmu import DefaultExperiment
 
 from . import mk_model
 from .fmi_support import MKSlave
+from .mk_settings import MAX_INTERNAL_STEPS, plant_settings_problem
 from .mk_variables import PLANT
 
 __all__ = ["MAX_INTERNAL_STEPS", "MKRobotPlant"]
-
-#: Most internal RK4 steps for the time a plant integrates: the master's cap on base steps
-#: (``cosim.config.MAX_STEPS``; fmu_src cannot import cosim, a test keeps the two equal).
-MAX_INTERNAL_STEPS = 10_000_000
-
-
-def _largest_theta0(d: float, R: float) -> float:
-    """The largest theta0 with theta0*d/R finite: max/(d/R), moved to the last float that works."""
-    theta0 = sys.float_info.max / (d / R)
-    while theta0 > 0.0 and not math.isfinite(theta0 * d / R):
-        theta0 = math.nextafter(theta0, 0.0)
-    while math.isfinite(math.nextafter(theta0, math.inf) * d / R):
-        theta0 = math.nextafter(theta0, math.inf)
-    return theta0
 
 
 class MKRobotPlant(MKSlave):
@@ -66,46 +53,11 @@ class MKRobotPlant(MKSlave):
         self.dphi1 = 2.0 / self._coef.R * self.eta1
         self.dphi2 = 2.0 / self._coef.R * self.eta2
 
-    def _check(self, robot: mk_model.Robot) -> str | None:
-        problem = self.limits_problem(PLANT)  # every parameter within its declared limits
-        if problem is not None:
-            return problem
-        try:
-            mk_model.check_model(robot)
-        except ValueError as err:
-            return str(err)
-        half = self.theta0 * robot.d / robot.R  # as mk_model.initial_state computes it
-        if not math.isfinite(half):
-            return (
-                f"theta0 = {self.theta0!r} is not allowed: the initial wheel angles -+theta0*d/R = -+{half!r} must be "
-                f"finite; with d = {robot.d!r} and R = {robot.R!r}, |theta0| must be at most "
-                f"{_largest_theta0(robot.d, robot.R)!r}"
-            )
-        return self._check_h_max()
-
-    def _check_h_max(self) -> str | None:
-        """The bound on h_max (module docstring), if the host gave a stop time."""
-        start, stop = self._start_time, self._stop_time
-        if stop is None or not (math.isfinite(start) and math.isfinite(stop) and stop > start):
-            return None
-        span = stop - start
-        if span / self.h_max <= MAX_INTERNAL_STEPS:
-            return None
-        least = span / MAX_INTERNAL_STEPS
-        if span / least > MAX_INTERNAL_STEPS:  # round-off: the bound printed must itself be allowed
-            least = math.nextafter(least, math.inf)
-        return (
-            f"h_max = {self.h_max!r} is not allowed: the run from {start!r} to {stop!r} s would take "
-            f"{span / self.h_max:.4g} internal RK4 steps, more than the cap of {MAX_INTERNAL_STEPS:,}; "
-            f"h_max must be at least (stop - start)/{MAX_INTERNAL_STEPS:,} = {least!r} s"
-        )
-
     def _initialize(self) -> None:
-        robot = self._robot()
-        problem = self._check(robot)
-        if problem is not None:
-            self.reject(problem)
+        values = self.parameter_values(PLANT)
+        if self.refuse(plant_settings_problem(values, self._start_time, self._stop_time)):
             return
+        robot = self._robot()
         self._coef = mk_model.coefficients(robot)
         self._state = mk_model.initial_state(self.x0, self.y0, self.theta0, robot.R, robot.d)
         self.effort = 0.0

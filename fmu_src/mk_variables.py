@@ -2,7 +2,8 @@
 
 Everything else is derived from these tables: the FMUs' declarations (and so
 their model descriptions), the check of a parameter against its limits
-(:func:`limit_problem`, the same wording in both FMUs), the records of the model
+(:func:`limit_problem`, the same wording in both FMUs, a :class:`Rejection` that
+names the parameter), the records of the model
 built by name (:func:`start_values`, ``mk_model.PAPER_ROBOT``), the CLI's named
 choices and connection list (``cosim.system``) and the README's tables.
 
@@ -27,11 +28,14 @@ __all__ = [
     "ROBOT",
     "TRAJECTORIES",
     "VELOCITY_ESTIMATORS",
+    "Rejection",
     "Variable",
     "by_name",
     "codes_text",
     "limit_problem",
+    "limits_problem",
     "limits_text",
+    "parameter_defaults",
     "start_values",
 ]
 
@@ -52,6 +56,19 @@ ARITHMETIC = {"float64": 0, "float32": 1, "fixed": 2}
 def codes_text(choices: Mapping[str, int]) -> str:
     """``"0 = ideal, 1 = odometry"``: the codes of a choice, as the FMUs describe them."""
     return ", ".join(f"{v} = {k}" for k, v in choices.items())
+
+
+class Rejection(NamedTuple):
+    """Why an FMU refuses its settings, as data: the parameter blamed and the one-line message.
+
+    ``parameter`` is the FMU variable name the message blames (its first word), or
+    ``None`` for a rejection tied to no single parameter.  The FMUs log ``message``
+    with the category ``"parameter:<parameter>"`` (``MKSlave.reject``), so that a host
+    knows which parameter was refused without reading the text.
+    """
+
+    parameter: str | None
+    message: str
 
 
 class Variable(NamedTuple):
@@ -299,12 +316,40 @@ def limits_text(v: Variable) -> str:
     return "finite" if v.type == "Real" and v.causality == "parameter" else ""
 
 
-def limit_problem(v: Variable, value: float | int) -> str | None:
-    """One line saying why ``value`` breaks the limits of parameter ``v``, or ``None`` if it keeps them.
+def limit_problem(v: Variable, value: float | int) -> Rejection | None:
+    """Why ``value`` breaks the limits of parameter ``v`` (a :class:`Rejection` blaming ``v``), or ``None``.
 
     The FMUs call it for every parameter before their own checks across parameters, so
     both word a value out of its declared limits alike.
     """
+    text = _limit_text(v, value)
+    return None if text is None else Rejection(v.name, text)
+
+
+def limits_problem(table: Iterable[Variable], values: Mapping[str, float | int]) -> Rejection | None:
+    """The first parameter of ``table`` whose value in ``values`` breaks its declared limits, or ``None``."""
+    for v in table:
+        if v.causality == "parameter":
+            found = limit_problem(v, values[v.name])
+            if found is not None:
+                return found
+    return None
+
+
+def parameter_defaults(table: Iterable[Variable], **changes: float | int) -> dict[str, float | int]:
+    """``{name: value}`` of every parameter of ``table``: its start value, or the one in ``changes``.
+
+    ``KeyError`` naming the valid parameters for a name in ``changes`` that is not one of them.
+    """
+    values = {v.name: v.start for v in table if v.causality == "parameter"}
+    unknown = [name for name in changes if name not in values]
+    if unknown:
+        raise KeyError(f"{unknown[0]!r} is not a parameter; valid: {', '.join(values)}")
+    values.update(changes)
+    return values
+
+
+def _limit_text(v: Variable, value: float | int) -> str | None:
     shown = f"{v.name} = {value!r} is not allowed"
     if v.choices is not None:
         if value not in v.choices.values():

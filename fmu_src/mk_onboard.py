@@ -1,0 +1,347 @@
+"""The MK robot's onboard computer: its sampling clock, and what it does at each sample.
+
+Plain Python, standard library only, importable and testable without pythonfmu;
+``MKRobotController`` only copies values between its FMU variables and an
+:class:`Onboard`.
+
+* :class:`SampleClock` — when the controller samples and when each sample's torque
+  takes effect: sampling instants ``t_k = k·Ts + j_k`` (``j_k`` the jitter), the
+  release of the torque computed at ``t_k`` at ``t_k + tau`` (``tau`` the computation
+  delay), and the next instant a master must stop at (``t_next``).
+* :class:`Onboard` — one step of the controller: the releases and the sample due, and
+  at a sample the feedback (true state, or odometry (11) from the encoders), the
+  reference (12)/(13), the control law (8)-(10) in its number format, the limits, the
+  DAC and the counters.
+
+Times within ``tol = 1e-9·Ts`` of each other are the same instant: the master steps
+to ``t_next`` by adding step sizes, so a step ends within round-off of an event.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from collections import deque
+from collections.abc import Mapping
+from typing import NamedTuple, Protocol
+
+from . import mk_arith, mk_model, mk_sensors
+from .mk_law import control_float64, control_law, law_constants
+from .mk_variables import ARITHMETIC, CONTROLLER, FEEDBACK, JITTER_DISTRIBUTIONS
+
+__all__ = [
+    "INITIAL_OUTPUTS",
+    "SAMPLE_OUTPUTS",
+    "STEP_OUTPUTS",
+    "Inputs",
+    "Measured",
+    "NonFiniteTorques",
+    "Onboard",
+    "SampleClock",
+]
+
+Command = tuple[float, float]  # torques (u1, u2) [N·m]
+_PARAMETERS = {v.name for v in CONTROLLER if v.causality == "parameter"}
+
+
+class SampleClock:
+    """Sampling instants and the release of each sample's torque.
+
+    Parameters
+    ----------
+    Ts : float
+        Sampling period [s], > 0.
+    delay : float
+        Computation delay tau [s], ``0 <= tau <= Ts``: the torque of the sample at ``t_k``
+        takes effect at ``t_k + tau``; at most ``tol`` counts as none (at once).
+    jitter : float
+        Bound J [s] of the jitter, ``0 <= J < Ts``: ``t_k = k·Ts + j_k`` with ``j_k`` in [0, J).
+    distribution : int
+        ``j_k`` uniform on [0, J), or half-normal with sigma = J/3 cut just below J
+        (``mk_variables.JITTER_DISTRIBUTIONS``).
+    seed : int
+        Seed of the jitter's sequence: ``j_0, j_1, ...`` are drawn in order of k from
+        ``random.Random(seed)``, whatever order the instants are asked for in.
+    """
+
+    def __init__(
+        self,
+        Ts: float,
+        delay: float = 0.0,
+        jitter: float = 0.0,
+        distribution: int = JITTER_DISTRIBUTIONS["uniform"],
+        seed: int = 1,
+    ) -> None:
+        self.Ts, self.delay, self.jitter, self.distribution = Ts, delay, jitter, distribution
+        self.tol = 1e-9 * Ts  # times closer than this are one instant [s]
+        self._rng = random.Random(seed)
+        self._times: list[float] = []  # the sampling instants drawn so far
+        self.k = 0  # index of the next sample
+        self.next_sample = self.sample_time(0)  # t_k of the next sample [s]
+        self._pending: deque[tuple[float, float, float]] = deque()  # (release time, u1, u2), oldest first
+
+    @property
+    def pending(self) -> tuple[tuple[float, float, float], ...]:
+        """The torques computed but not yet released: ``(release time [s], u1, u2)``, oldest first."""
+        return tuple(self._pending)
+
+    def sample_time(self, k: int) -> float:
+        """t_k = k·Ts + j_k [s], with j_k drawn in order from the seeded sequence (j = 0 without jitter)."""
+        while len(self._times) <= k:
+            n = len(self._times)
+            if self.jitter == 0.0:
+                j = 0.0
+            elif self.distribution == JITTER_DISTRIBUTIONS["uniform"]:
+                j = self._rng.random() * self.jitter
+            else:  # half-normal with sigma = J/3, kept below J
+                j = min(abs(self._rng.gauss(0.0, self.jitter / 3.0)), math.nextafter(self.jitter, 0.0))
+            self._times.append(n * self.Ts + j)
+        return self._times[k]
+
+    def release(self, t: float) -> Command | None:
+        """Remove the torques released by ``t`` [s] (within ``tol``); the latest of them, or ``None``."""
+        due = t + self.tol
+        pending = self._pending
+        released = None
+        while pending and pending[0][0] <= due:
+            _, u1, u2 = pending.popleft()
+            released = (u1, u2)
+        return released
+
+    def sample_due(self, t: float) -> bool:
+        """Whether the next sample is due at ``t`` [s] (within ``tol``)."""
+        return self.next_sample <= t + self.tol
+
+    def sampled(self, t: float, command: Command) -> Command | None:
+        """The sample due was taken at ``t`` [s] and computed ``command``; move on to the next sample.
+
+        Returns ``command`` if it takes effect at once (no delay), else ``None``: it is
+        released at ``t + delay`` (:meth:`release`).
+        """
+        released: Command | None = command
+        if self.delay > self.tol:
+            self._pending.append((t + self.delay, *command))
+            released = None
+        self.k += 1
+        self.next_sample = self.sample_time(self.k)
+        return released
+
+    def next_event_after(self, end: float) -> float:
+        """The first sampling or release instant after ``end`` [s], counting the events due at ``end``.
+
+        A step that ends at ``end`` within ``tol`` of the next sample does not pass it: that
+        sample is taken at the start of the next step, so the events after it count too —
+        its release (``end + delay``) and the sample after it.
+        """
+        tol = self.tol
+        if not self._pending and self.delay <= tol:  # periodic or jittered sampling only
+            return self.next_sample if self.next_sample > end + tol else self.sample_time(self.k + 1)
+        candidates = [t for t, _, _ in self._pending if t > end + tol]
+        if self.next_sample > end + tol:
+            candidates.append(self.next_sample)
+        else:  # sampled at the start of the next step: then its release, and the sample after it
+            if self.delay > tol:
+                candidates.append(end + self.delay)
+            candidates.append(self.sample_time(self.k + 1))
+        return min(candidates)
+
+
+class NonFiniteTorques(ArithmeticError):
+    """The control law gave torques that are not finite at a sample; the message is one line."""
+
+    def __init__(self, t: float, u1: float, u2: float) -> None:
+        super().__init__(f"control law gave non-finite torques ({u1!r}, {u2!r}) at t = {t!r} s")
+        self.t, self.u1, self.u2 = t, u1, u2
+
+
+class Inputs(Protocol):
+    """What the controller measures: any object with these attributes (the FMU itself, or :class:`Measured`)."""
+
+    x: float
+    y: float
+    theta: float
+    eta1: float
+    eta2: float
+    phi1: float
+    phi2: float
+
+
+class Measured(NamedTuple):
+    """The controller's inputs at a sample: pose [m, m, rad], eta [m/s], wheel angles [rad]."""
+
+    x: float = 0.0
+    y: float = 0.0
+    theta: float = 0.0
+    eta1: float = 0.0
+    eta2: float = 0.0
+    phi1: float = 0.0
+    phi2: float = 0.0
+
+
+#: The outputs of ``MKRobotController``, by the step that sets them: at initialisation, at a
+#: sample, at every step.  :class:`Onboard` has an attribute of each name; the FMU copies them.
+INITIAL_OUTPUTS = ("exec_time", "ops_add", "ops_mul", "ops_trig")
+SAMPLE_OUTPUTS = (
+    "u1_cmd",
+    "u2_cmd",
+    "zeta1",
+    "zeta2",
+    "zeta1_d",
+    "zeta2_d",
+    "x_hat",
+    "y_hat",
+    "theta_hat",
+    "eta1_hat",
+    "eta2_hat",
+    "pose_error",
+    "pose_error_max",
+    "heading_error",
+    "heading_error_max",
+    "velocity_error",
+    "velocity_error_max",
+    "n_saturated",
+    "n_samples",
+    "n_overflow",
+)
+STEP_OUTPUTS = ("u1", "u2", "t_next")
+
+
+class Onboard:
+    """The sampled controller (8)-(10) with its onboard effects, stepped like the FMU.
+
+    Parameters
+    ----------
+    values : Mapping
+        Every parameter of ``mk_variables.CONTROLLER`` by name, accepted by
+        ``mk_settings.controller_settings_problem`` (``mk_variables.parameter_defaults``
+        gives the defaults with changes).
+
+    Its attributes named in :data:`INITIAL_OUTPUTS`, :data:`SAMPLE_OUTPUTS` and
+    :data:`STEP_OUTPUTS` are the FMU's outputs of those names (units as declared in
+    ``mk_variables.CONTROLLER``).
+    """
+
+    def __init__(self, values: Mapping[str, float | int]) -> None:
+        unknown = set(values) - _PARAMETERS
+        if unknown:
+            raise KeyError(f"{sorted(unknown)[0]!r} is not a parameter; valid: {', '.join(_PARAMETERS)}")
+        robot = mk_model.Robot(**{n: float(values[n]) for n in mk_model.Robot._fields})
+        gains = mk_model.Controller(**{n: float(values[n]) for n in mk_model.Controller._fields})
+        self.law = mk_model.ControlLaw(m=mk_model.coefficients(robot), **gains._asdict())
+        self.constants = law_constants(self.law)
+        self._reference = mk_model.trajectory(int(values["trajectory"]))
+        self.clock = SampleClock(
+            values["Ts"], values["delay"], values["jitter"], int(values["jitter_distribution"]), int(values["seed"])
+        )
+        self.u_max = values["u_max"]
+        self.dac_bits = int(values["dac_bits"])
+        self.feedback = int(values["feedback"])
+        self.encoder_counts = int(values["encoder_counts"])
+        self.velocity_estimator = int(values["velocity_estimator"])
+        self.x0, self.y0, self.theta0 = values["x0"], values["y0"], values["theta0"]
+        self._odometry: mk_sensors.OdometryState | None = None
+        self._phi0 = (0.0, 0.0)  # the encoders' first reading
+        self._history: deque[tuple[float, float, float]] = deque(maxlen=max(2, int(values["velocity_window"])))
+        kind = values["arithmetic"]
+        self._arith: mk_arith.Float64 | None = None  # None: the float64 law, control_float64
+        if kind == ARITHMETIC["fixed"]:
+            self._arith = mk_arith.Fixed(int(values["word_length"]), int(values["fraction_length"]))
+        elif kind == ARITHMETIC["float32"]:
+            self._arith = mk_arith.Float32()
+        # the outputs (INITIAL_OUTPUTS, SAMPLE_OUTPUTS, STEP_OUTPUTS), as the FMU declares them
+        counts = mk_arith.operation_counts()  # the law is straight-line code: the same operations at every sample
+        self.ops_add, self.ops_mul, self.ops_trig = counts.add, counts.mul, counts.trig
+        costs = int(values["cycles_add"]), int(values["cycles_mul"]), int(values["cycles_trig"])
+        self.exec_time = mk_arith.execution_time(counts, values["clock_hz"], *costs)
+        self.u1 = self.u2 = self.u1_cmd = self.u2_cmd = 0.0
+        self.zeta1 = self.zeta2 = self.zeta1_d = self.zeta2_d = 0.0
+        self.x_hat = self.y_hat = self.theta_hat = self.eta1_hat = self.eta2_hat = 0.0
+        self.pose_error = self.pose_error_max = self.heading_error = self.heading_error_max = 0.0
+        self.velocity_error = self.velocity_error_max = 0.0
+        self.n_saturated = self.n_samples = self.n_overflow = 0
+        self.t_next = self.clock.next_event_after(0.0)
+
+    def step(self, t: float, h: float, measured: Inputs) -> str | None:
+        """One step of the controller from ``t`` to ``t + h`` [s], ``measured`` its inputs at ``t``.
+
+        The torques released by ``t``, then the sample due at ``t`` (its torque in effect at
+        once, or released later: :class:`SampleClock`), then ``t_next``, the next event after
+        ``t + h``.  Returns ``None``, or the one-line reason the step fails: torques that
+        are not finite (the sample is then not taken: its outputs and the clock's sample
+        index unchanged), or a next event time that is not (``t_next`` then holds it).
+        """
+        clock = self.clock
+        released = clock.release(t)
+        if released is not None:
+            self.u1, self.u2 = released
+        if clock.sample_due(t):
+            try:
+                command = self.sample(t, measured)
+            except NonFiniteTorques as err:
+                return str(err)
+            released = clock.sampled(t, command)
+            if released is not None:
+                self.u1, self.u2 = released
+        self.t_next = clock.next_event_after(t + h)
+        if not math.isfinite(self.t_next):  # a master would step to it: never hand one inf or nan
+            return f"next event time t_next = {self.t_next!r} s after the step from t = {t!r} s"
+        return None
+
+    def sample(self, t: float, measured: Inputs) -> Command:
+        """Sample at ``t`` [s]: feedback, reference, control law, limits, DAC, counters.
+
+        Returns the torque command [N·m] to apply: clipped to ±u_max, through the DAC.
+        Raises :class:`NonFiniteTorques` if the law's torques are not finite (or its
+        arithmetic fails, e.g. ``cos(inf)``); no output changes then.
+        """
+        try:
+            fb = self._feedback(t, measured)
+            ref = self._reference(t)
+            if self._arith is None:
+                (u1, u2), (zeta1, zeta2) = control_float64(self.constants, *fb, ref)
+            else:
+                self._arith.reset()
+                (u1, u2), (zeta1, zeta2) = control_law(self._arith, self.constants, *fb, ref)
+                if self._arith.overflows:
+                    self.n_overflow += 1
+        except (ValueError, OverflowError, ZeroDivisionError):  # e.g. cos(inf): "math domain error"
+            u1 = u2 = math.nan
+        if not (math.isfinite(u1) and math.isfinite(u2)):
+            raise NonFiniteTorques(t, u1, u2)
+        self.x_hat, self.y_hat, self.theta_hat, self.eta1_hat, self.eta2_hat = fb
+        self.zeta1, self.zeta2 = zeta1, zeta2
+        self.zeta1_d, self.zeta2_d = ref[0]
+        self.u1_cmd, self.u2_cmd = u1, u2
+        lim = self.u_max
+        if abs(u1) > lim or abs(u2) > lim:
+            self.n_saturated += 1
+        self.n_samples += 1
+        if self.feedback != FEEDBACK["ideal"]:  # ideal feedback: both errors stay 0
+            self.pose_error = math.hypot(fb[0] - measured.x, fb[1] - measured.y)
+            self.velocity_error = max(abs(fb[3] - measured.eta1), abs(fb[4] - measured.eta2))
+            self.pose_error_max = max(self.pose_error_max, self.pose_error)
+            self.heading_error = abs(fb[2] - measured.theta)
+            self.heading_error_max = max(self.heading_error_max, self.heading_error)
+            self.velocity_error_max = max(self.velocity_error_max, self.velocity_error)
+        if self.dac_bits:
+            return mk_sensors.dac(u1, lim, self.dac_bits), mk_sensors.dac(u2, lim, self.dac_bits)
+        return min(max(u1, -lim), lim), min(max(u2, -lim), lim)
+
+    def _feedback(self, t: float, measured: Inputs) -> tuple[float, float, float, float, float]:
+        """(x, y, theta, eta1, eta2) the control law uses at the sample at ``t``."""
+        if self.feedback == FEEDBACK["ideal"]:
+            return measured.x, measured.y, measured.theta, measured.eta1, measured.eta2
+        m = self.law.m
+        phi1 = mk_sensors.encoder_angle(measured.phi1, self.encoder_counts)
+        phi2 = mk_sensors.encoder_angle(measured.phi2, self.encoder_counts)
+        if self._odometry is None:
+            self._phi0 = (phi1, phi2)
+            self._odometry = mk_sensors.odometry_start(self.x0, self.y0, self.theta0, phi1, phi2)
+        else:
+            self._odometry = mk_sensors.odometry_update(self._odometry, phi1, phi2, m.R, m.d, self.theta0, self._phi0)
+        self._history.append((t, phi1, phi2))
+        times = [h[0] for h in self._history]
+        w1 = mk_sensors.wheel_rate(times, [h[1] for h in self._history], self.velocity_estimator)
+        w2 = mk_sensors.wheel_rate(times, [h[2] for h in self._history], self.velocity_estimator)
+        o = self._odometry
+        return o.x, o.y, o.theta, 0.5 * m.R * w1, 0.5 * m.R * w2

@@ -1,0 +1,174 @@
+"""What each MK FMU accepts: one plain function per FMU, ``None`` or a :class:`Rejection`.
+
+:func:`plant_settings_problem` and :func:`controller_settings_problem` take the FMU's
+parameter values by name (``MKSlave.parameter_values``) and return ``None`` or the
+first :class:`~mk_variables.Rejection` — the parameter blamed and a one-line message
+naming the value and what is allowed.  Both FMU classes call theirs when
+initialisation ends and refuse alike (``MKSlave.refuse``: the message logged with the
+category ``"parameter:<name>"``).  Each checks, in this order:
+
+1. every parameter within its declared limits (``mk_variables.limits_problem``);
+2. the limits across parameters that the tables cannot state (``delay <= Ts``, ...);
+3. the constants of the model, and of the control law, finite and nonsingular
+   (``mk_model.model_problem``, which names the parameter to blame and its range);
+4. what the FMU computes from them at initialisation: the plant's initial wheel
+   angles and its number of internal steps, the controller's execution-time estimate.
+
+Plain Python, standard library only.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Mapping
+
+from . import mk_arith, mk_model
+from .mk_variables import ARITHMETIC, CONTROLLER, PLANT, Rejection, by_name, limits_problem
+
+__all__ = ["MAX_INTERNAL_STEPS", "Rejection", "controller_settings_problem", "plant_settings_problem"]
+
+Values = Mapping[str, float | int]
+
+#: Most internal RK4 steps for the time a plant integrates: the master's cap on base steps
+#: (``cosim.config.MAX_STEPS``; fmu_src cannot import cosim, a test keeps the two equal).
+MAX_INTERNAL_STEPS = 10_000_000
+
+
+def _robot(values: Values) -> mk_model.Robot:
+    return mk_model.Robot(**{name: float(values[name]) for name in mk_model.Robot._fields})
+
+
+def _gains(values: Values) -> mk_model.Controller:
+    return mk_model.Controller(**{name: float(values[name]) for name in mk_model.Controller._fields})
+
+
+# -- the plant -----------------------------------------------------------------------------------------
+
+
+def plant_settings_problem(values: Values, start_time: float = 0.0, stop_time: float | None = None) -> Rejection | None:
+    """Why ``MKRobotPlant`` refuses the parameter ``values`` (by name), or ``None``.
+
+    Parameters
+    ----------
+    values : Mapping
+        Every parameter of ``mk_variables.PLANT``, by name.
+    start_time, stop_time : float
+        The run's span [s] as the host gave it (``fmi2SetupExperiment``); without a stop
+        time the bound on ``h_max`` is left to the per-step guard.
+    """
+    robot = _robot(values)
+    found = limits_problem(PLANT, values) or mk_model.model_problem(robot)
+    if found is not None:
+        return found
+    theta0 = values["theta0"]
+    half = theta0 * robot.d / robot.R  # as mk_model.initial_state computes it
+    if not math.isfinite(half):
+        return Rejection(
+            "theta0",
+            f"theta0 = {theta0!r} is not allowed: the initial wheel angles -+theta0*d/R = -+{half!r} must be "
+            f"finite; with d = {robot.d!r} and R = {robot.R!r}, |theta0| must be at most "
+            f"{_largest_theta0(robot.d, robot.R)!r}",
+        )
+    return _h_max_problem(values["h_max"], start_time, stop_time)
+
+
+def _largest_theta0(d: float, R: float) -> float:
+    """The largest theta0 with theta0*d/R finite: max/(d/R), moved to the last float that works."""
+    theta0 = sys.float_info.max / (d / R)
+    while theta0 > 0.0 and not math.isfinite(theta0 * d / R):
+        theta0 = math.nextafter(theta0, 0.0)
+    while math.isfinite(math.nextafter(theta0, math.inf) * d / R):
+        theta0 = math.nextafter(theta0, math.inf)
+    return theta0
+
+
+def _h_max_problem(h_max: float, start: float, stop: float | None) -> Rejection | None:
+    """The bound on h_max (``mk_plant``'s docstring), if the host gave a stop time."""
+    if stop is None or not (math.isfinite(start) and math.isfinite(stop) and stop > start):
+        return None
+    span = stop - start
+    if span / h_max <= MAX_INTERNAL_STEPS:
+        return None
+    least = span / MAX_INTERNAL_STEPS
+    if span / least > MAX_INTERNAL_STEPS:  # round-off: the bound printed must itself be allowed
+        least = math.nextafter(least, math.inf)
+    return Rejection(
+        "h_max",
+        f"h_max = {h_max!r} is not allowed: the run from {start!r} to {stop!r} s would take "
+        f"{span / h_max:.4g} internal RK4 steps, more than the cap of {MAX_INTERNAL_STEPS:,}; "
+        f"h_max must be at least (stop - start)/{MAX_INTERNAL_STEPS:,} = {least!r} s",
+    )
+
+
+# -- the controller ----------------------------------------------------------------------------------------
+
+
+def controller_settings_problem(values: Values) -> Rejection | None:
+    """Why ``MKRobotController`` refuses the parameter ``values`` (by name), or ``None``.
+
+    ``values``: every parameter of ``mk_variables.CONTROLLER``, by name.  Values it
+    accepts are what ``mk_onboard.Onboard`` is built from.
+    """
+    robot, gains = _robot(values), _gains(values)
+    found = limits_problem(CONTROLLER, values) or mk_model.gains_problem(gains) or _onboard_problem(values)
+    if found is not None:
+        return found
+    single = values["arithmetic"] == ARITHMETIC["float32"]
+    found = mk_model.model_problem(robot, gains, mk_model.FLOAT32_MAX if single else math.inf)
+    return found or _execution_time_problem(values)
+
+
+def _onboard_problem(values: Values) -> Rejection | None:
+    """The limits across the onboard parameters: delay and jitter against Ts, the DAC, the fixed-point format."""
+    Ts, delay, jitter, u_max = values["Ts"], values["delay"], values["jitter"], values["u_max"]
+    bits, word, fraction = values["dac_bits"], values["word_length"], values["fraction_length"]
+    if not 0.0 <= delay <= Ts:
+        return Rejection("delay", f"delay = {delay!r} is not allowed: it must lie in [0, Ts] = [0, {Ts!r}] s")
+    if not 0.0 <= jitter < Ts:
+        return Rejection("jitter", f"jitter = {jitter!r} is not allowed: it must lie in [0, Ts) = [0, {Ts!r}) s")
+    if not (bits == 0 or 2 <= bits <= 32):
+        return Rejection("dac_bits", f"dac_bits = {bits!r} is not allowed: it must be 0 (ideal) or lie in 2..32")
+    if bits and not u_max / (2 ** (bits - 1) - 1) > 0.0:
+        # u/LSB is computed at every sample: the LSB must not underflow to 0.  The smallest u_max
+        # with u_max/(2^(bits-1) - 1) > 0 is 2^(bits-2) subnormal units (the quotient then exceeds half of one).
+        least = math.ldexp(1.0, int(bits) - 2 - 1074)
+        return Rejection(
+            "u_max",
+            f"u_max = {u_max!r} is not allowed with dac_bits = {bits}: the DAC step "
+            f"LSB = u_max/(2^{bits - 1} - 1) underflows to 0; u_max must be at least {least!r}",
+        )
+    default_fraction = by_name(CONTROLLER)["fraction_length"].start
+    if fraction == default_fraction and fraction > word - 3:
+        return Rejection(  # the word set too short for the default fraction: name the word
+            "word_length",
+            f"word_length = {word!r} is not allowed with fraction_length = {fraction!r}: "
+            f"it must be at least fraction_length + 3 = {fraction + 3} (a sign bit and two integer "
+            "bits, so that pi fits)",
+        )
+    if not 0 <= fraction <= word - 3:
+        return Rejection(
+            "fraction_length",
+            f"fraction_length = {fraction!r} is not allowed: it must lie in 0..word_length-3 "
+            f"(= {word - 3}: a sign bit and two integer bits, so that pi fits)",
+        )
+    return None
+
+
+def _execution_time_problem(values: Values) -> Rejection | None:
+    """The execution-time estimate must be finite: ``clock_hz`` must not make it overflow."""
+    clock_hz = values["clock_hz"]
+    costs = int(values["cycles_add"]), int(values["cycles_mul"]), int(values["cycles_trig"])
+    counts = mk_arith.operation_counts()
+    estimate = mk_arith.execution_time(counts, clock_hz, *costs)
+    if math.isfinite(estimate):
+        return None
+    cycles = mk_arith.cycles(counts, *costs)
+    least = cycles / sys.float_info.max
+    if not math.isfinite(cycles / least):
+        least = math.nextafter(least, math.inf)
+    return Rejection(
+        "clock_hz",
+        f"clock_hz = {clock_hz!r} is not allowed: the execution-time estimate {cycles} cycles / clock_hz "
+        f"= {estimate!r} s must be finite; clock_hz must be at least {least!r}",
+    )
