@@ -41,7 +41,7 @@ __all__ = [
 ]
 
 Command = tuple[float, float]  # torques (u1, u2) [N·m]
-_PARAMETERS = {v.name for v in CONTROLLER if v.causality == "parameter"}
+_PARAMETERS = tuple(v.name for v in CONTROLLER if v.causality == "parameter")
 
 
 class SampleClock:
@@ -222,9 +222,9 @@ class Onboard:
     """
 
     def __init__(self, values: Mapping[str, float | int]) -> None:
-        unknown = set(values) - _PARAMETERS
+        unknown = [name for name in values if name not in _PARAMETERS]
         if unknown:
-            raise KeyError(f"{sorted(unknown)[0]!r} is not a parameter; valid: {', '.join(_PARAMETERS)}")
+            raise KeyError(f"{unknown[0]!r} is not a parameter; valid: {', '.join(_PARAMETERS)}")
         robot = mk_model.Robot(**{n: float(values[n]) for n in mk_model.Robot._fields})
         gains = mk_model.Controller(**{n: float(values[n]) for n in mk_model.Controller._fields})
         self.law = mk_model.ControlLaw(m=mk_model.coefficients(robot), **gains._asdict())

@@ -175,7 +175,8 @@ def test_cordic(frac: int) -> None:
 def test_operation_counts_and_execution_time() -> None:
     counter = ar.Float64()
     ar.control_in(counter, LAW, INV, 0.1, 0.2, 0.3, 0.4, 0.5, mk.circle(1.0))
-    assert (counter.adds, counter.muls, counter.trigs) == (32, 38, 2)  # counted by hand in control_in
+    # counted by hand in mk_law.control_law (tests/test_law.py); unchanged since the law was written once
+    assert (counter.adds, counter.muls, counter.trigs) == (32, 38, 2)
     t = ar.execution_time(counter, 16.78e6, 2, 50, 300)
     assert t == pytest.approx((32 * 2 + 38 * 50 + 2 * 300) / 16.78e6, rel=1e-15)
 
