@@ -107,6 +107,18 @@ def test_a_delay_of_one_period_applies_each_command_at_the_next_sample() -> None
     assert ends == pytest.approx([k * TS for k in range(30)], abs=TOL)  # no step between t_k and t_k + tau
 
 
+def test_with_jitter_a_delay_of_one_period_releases_in_sample_order() -> None:
+    """tau = Ts with jitter: a release can fall after the next sample; the commands still apply in order."""
+    clock = SampleClock(TS, delay=TS, jitter=0.006, seed=11)
+    events = _drive(clock, stop=1.0)
+    samples = _times(events, "sample")
+    applied = [(t, c) for kind, t, c in events if kind == "apply"]
+    assert [c for _, c in applied] == [(float(k), -float(k)) for k in range(len(applied))]
+    assert [t for t, _ in applied] == pytest.approx([t + TS for t in samples[: len(applied)]], abs=TOL)
+    overtaken = [k for k in range(len(applied) - 1) if samples[k + 1] < applied[k][0]]
+    assert overtaken  # this seed has samples taken before the previous torque took effect
+
+
 @pytest.mark.parametrize(("offset", "next_is"), [(0.0, 1), (0.5 * TOL, 1), (-0.5 * TOL, 1), (-2 * TOL, 0)])
 def test_next_event_counts_an_end_within_the_tolerance_as_at_the_sample(offset: float, next_is: int) -> None:
     """A step that ends within 1e-9*Ts of t_0 takes that sample at the next start: its next event is t_1."""
