@@ -1,19 +1,89 @@
-"""Shared fixtures: the real FMUs, built by pythonfmu (in a subprocess) once per session, under pytest's tmp folder.
+"""Shared fixtures and what tests need.
 
-``MK_COSIM_FMU_DIR`` names that folder for the whole session, so every ``ensure_fmus()``,
-``run()`` and ``cosim run`` subprocess of a test uses those FMUs instead of building its
-own into the checkout.  A test run writes nothing into the checkout (but Python's,
-pytest's and Hypothesis's caches).
+The FMUs are built by pythonfmu (in a subprocess) once per session, under pytest's
+temporary folder: ``MK_COSIM_FMU_DIR`` names it for the whole session, so every
+``ensure_fmus()``, ``run()`` and ``cosim run`` subprocess of a test uses those FMUs
+instead of building its own into the checkout.  A test run writes nothing into the
+checkout (but Python's, pytest's and Hypothesis's caches).
+
+Markers (registered in pyproject.toml) say what a test needs beyond the Python
+packages; a test that has one is skipped, with the reason, where that is missing:
+
+``pythonfmu_binary``
+    builds or runs the FMUs: PythonFMU's compiled binary for this platform
+    (``pythonfmu/resources/binaries/<platform>/*.so``).  Added here to every test
+    that uses the ``fmus`` fixture.
+``libcosimpy``
+    runs the FMUs in OSP libcosim: ``libcosimpy`` importable.
+``valgrind``
+    runs a process under valgrind: ``valgrind`` on ``PATH``.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import functools
+import shutil
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
 
 from cosim.build import FMU_DIR_VARIABLE, ensure_fmus
+
+
+def _no_pythonfmu_binary() -> str | None:
+    """Why PythonFMU cannot make a working FMU on this platform, or None (as ``FmuBuilder.has_binary``)."""
+    import pythonfmu
+    from pythonfmu.osutil import get_lib_extension, get_platform
+
+    folder = Path(pythonfmu.__file__).parent / "resources" / "binaries" / get_platform()
+    pattern = f"*.{get_lib_extension() or '*'}"
+    if any(folder.glob(pattern)):
+        return None
+    version = pythonfmu.__version__
+    return f"needs PythonFMU's compiled binary for this platform: no {folder / pattern} (PythonFMU {version})"
+
+
+def _no_libcosimpy() -> str | None:
+    """Why libcosimpy cannot be used here, or None (imported only when a test marked ``libcosimpy`` is to run)."""
+    try:
+        import libcosimpy.CosimExecution  # noqa: F401  (loads libcosim's shared library)
+    except (ImportError, OSError) as err:  # not installed, or its shared library does not load
+        return f"needs libcosimpy (OSP libcosim), which cannot be imported: {type(err).__name__}: {err}"
+    return None
+
+
+def _no_valgrind() -> str | None:
+    return None if shutil.which("valgrind") else "needs valgrind, which is not installed (apt-get install valgrind)"
+
+
+#: Marker name to the check that says why its requirement is missing (None: it is there).
+_REQUIREMENTS: dict[str, Callable[[], str | None]] = {
+    "pythonfmu_binary": _no_pythonfmu_binary,
+    "libcosimpy": _no_libcosimpy,
+    "valgrind": _no_valgrind,
+}
+
+
+@functools.cache
+def _missing(marker: str) -> str | None:
+    return _REQUIREMENTS[marker]()
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        if "fmus" in getattr(item, "fixturenames", ()) and item.get_closest_marker("pythonfmu_binary") is None:
+            item.add_marker(pytest.mark.pythonfmu_binary)
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    """Skip a test whose requirement is missing, before its fixtures are set up."""
+    for name in _REQUIREMENTS:
+        if item.get_closest_marker(name) is not None:
+            reason = _missing(name)
+            if reason is not None:
+                pytest.skip(reason)
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -28,4 +98,7 @@ def fmu_dir(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
 @pytest.fixture(scope="session")
 def fmus(fmu_dir: Path) -> dict[str, Path]:
     """Up-to-date plant and controller FMUs of this checkout, built into the session's FMU folder."""
+    reason = _missing("pythonfmu_binary")
+    if reason is not None:
+        pytest.skip(reason)
     return ensure_fmus(fmu_dir)

@@ -154,6 +154,7 @@ print(run(RunConfig(dt=0.01, stop_time=0.1), fmus=paths).metrics["status"])
 """
 
 
+@pytest.mark.pythonfmu_binary
 @pytest.mark.parametrize(("damage", "reason"), DAMAGES.values(), ids=DAMAGES.keys())
 def test_a_damaged_fmu_is_rebuilt_with_one_line(
     built: Path, tmp_path: Path, damage: Callable[[Path], None], reason: str
@@ -171,6 +172,7 @@ def test_a_damaged_fmu_is_rebuilt_with_one_line(
     assert sorted(p.name for p in fmus.iterdir()) == ["MKRobotController.fmu", "MKRobotPlant.fmu"]
 
 
+@pytest.mark.pythonfmu_binary
 def test_intact_fmus_are_used_silently(built: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
     fmus = _copy(built, tmp_path)
     stamp = {p.name: p.stat().st_mtime_ns for p in fmus.iterdir()}
@@ -194,6 +196,7 @@ def test_an_unwritable_fmu_folder_is_one_environment_error(tmp_path: Path) -> No
     assert info.value.path == blocker / "fmu"
 
 
+@pytest.mark.pythonfmu_binary
 def test_a_failed_build_is_one_line_and_leaves_nothing(
     tmp_path: Path, capfd: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -324,6 +327,7 @@ def _catches_sigint(pid: int) -> bool:
 WHEN = ["the build process has just started", "the build process is importing", "the build is under way"]
 
 
+@pytest.mark.pythonfmu_binary
 @needs_proc
 @pytest.mark.parametrize("when", WHEN)
 def test_ctrl_c_during_the_first_build(tmp_path: Path, when: str) -> None:
@@ -541,6 +545,7 @@ def test_xdg_cache_home_that_cannot_be_written(tmp_path: Path) -> None:
     assert list((tmp_path / "home").iterdir()) == []
 
 
+@pytest.mark.pythonfmu_binary
 def test_xdg_cache_home_is_used_when_home_is_unusable(tmp_path: Path) -> None:
     home = tmp_path / "file"  # HOME a file, not unset: a run that ignored XDG_CACHE_HOME must not reach ~root
     home.write_text("")
@@ -550,6 +555,7 @@ def test_xdg_cache_home_is_used_when_home_is_unusable(tmp_path: Path) -> None:
     assert _fmu_folder_used(tmp_path / "out") == {tmp_path / "xdg" / "mk-cosim" / "fmu"}
 
 
+@pytest.mark.pythonfmu_binary
 @pytest.mark.parametrize("xdg", ["", "relative/cache"], ids=["empty", "relative"])
 def test_xdg_cache_home_empty_or_relative_is_ignored(tmp_path: Path, xdg: str) -> None:
     (tmp_path / "home").mkdir()
@@ -581,6 +587,7 @@ def _without_password_entry(tmp_path: Path, cmd: list[str]) -> list[str]:
     return ["unshare", "--mount", "--propagation", "private", "sh", "-c", wrapper, str(tmp_path), *cmd]
 
 
+@pytest.mark.pythonfmu_binary
 @pytest.mark.skipif(not _unshare_works(), reason="needs `unshare --mount` (root) to hide the password database")
 def test_no_home_and_no_password_entry(tmp_path: Path) -> None:
     cmd = _without_password_entry(tmp_path, _run_cmd(tmp_path / "out"))
@@ -594,6 +601,7 @@ def test_no_home_and_no_password_entry(tmp_path: Path) -> None:
     assert _fmu_folder_used(tmp_path / "out") == {tmp_path / "xdg" / "mk-cosim" / "fmu"}
 
 
+@pytest.mark.pythonfmu_binary
 def test_mk_cosim_fmu_dir(tmp_path: Path) -> None:
     """The variable wins over the checkout's build/fmu (this test runs the checkout itself)."""
     env = {k: v for k, v in os.environ.items() if k not in ENV_VARS}

@@ -13,6 +13,9 @@ import pytest
 
 from cosim.cli import main
 
+#: The FMUs check these values themselves (their parameter names, their bounds): a case needs them built.
+NEEDS_FMUS = pytest.mark.pythonfmu_binary
+
 
 def _cosim(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, "-m", "cosim.cli", *args], capture_output=True, text=True, timeout=600)
@@ -26,6 +29,7 @@ def _load(out: Path) -> tuple[dict, dict[str, np.ndarray]]:
     return metrics, {name: data[:, i] for i, name in enumerate(header)}
 
 
+@pytest.mark.pythonfmu_binary
 @pytest.mark.parametrize(
     ("args", "stop", "hold"),
     [((), 32.0, 24.0), (("--trajectory", "lissajous"), 256.0, 192.0)],
@@ -62,6 +66,7 @@ def test_paper_runs(tmp_path: Path, args: tuple[str, ...], stop: float, hold: fl
     assert np.abs(cols["plant.u1"]).max() <= 1.5
 
 
+@pytest.mark.pythonfmu_binary
 def test_cli_options_reach_the_fmus(tmp_path: Path) -> None:
     out = tmp_path / "r"
     code = main(
@@ -115,18 +120,31 @@ def test_cli_options_reach_the_fmus(tmp_path: Path) -> None:
         (["--stop-time", "0"], "stop time = 0.0 is not allowed"),
         (["--stop-time", "-3"], "stop time = -3.0 is not allowed"),
         (["--set", "robot.mc=7"], "unknown instance 'robot'"),
-        (["--set", "plant.wheelbase=3"], "plant.wheelbase is not a parameter of MKRobotPlant; valid:"),
+        pytest.param(
+            ["--set", "plant.wheelbase=3"],
+            "plant.wheelbase is not a parameter of MKRobotPlant; valid:",
+            marks=NEEDS_FMUS,
+        ),
         (["--set", "plant.mc=heavy"], "plant.mc = 'heavy' is not a number"),
         (["--set", "plant.mc"], "INSTANCE.PARAM=VALUE"),
-        (["--set", "plant.mc=-7"], "plant.mc = -7.0 is not allowed: masses, lengths and radii must be > 0"),
-        (["--set", "plant.R=0"], "plant.R = 0.0 is not allowed"),
-        (["--set", "controller.d=-0.2"], "controller.d = -0.2 is not allowed"),
-        (
+        pytest.param(
+            ["--set", "plant.mc=-7"],
+            "plant.mc = -7.0 is not allowed: masses, lengths and radii must be > 0",
+            marks=NEEDS_FMUS,
+        ),
+        pytest.param(["--set", "plant.R=0"], "plant.R = 0.0 is not allowed", marks=NEEDS_FMUS),
+        pytest.param(["--set", "controller.d=-0.2"], "controller.d = -0.2 is not allowed", marks=NEEDS_FMUS),
+        pytest.param(
             ["--set", "controller.e=0"],
             "controller.e = 0.0 is not allowed: the decoupling matrix H is singular",
+            marks=NEEDS_FMUS,
         ),
-        (["--set", "controller.delta=1.5707963267948966"], "singular for delta = pi/2 + k*pi"),
-        (["--set", "controller.delta=-4.71238898038469"], "singular for delta = pi/2 + k*pi"),
+        pytest.param(
+            ["--set", "controller.delta=1.5707963267948966"], "singular for delta = pi/2 + k*pi", marks=NEEDS_FMUS
+        ),
+        pytest.param(
+            ["--set", "controller.delta=-4.71238898038469"], "singular for delta = pi/2 + k*pi", marks=NEEDS_FMUS
+        ),
         (["--trajectory", "square"], "'square' is not a known trajectory; choose one of: circle, lissajous"),
         (["--set", "controller.trajectory=figure8"], "'figure8' is not a known trajectory"),
         (["--exchange", "sideways"], "invalid choice: 'sideways'"),
@@ -147,6 +165,7 @@ def test_bad_input_is_one_line_exit_2_nothing_written(
     assert not (tmp_path / "new").exists()  # not even the parent folder is left
 
 
+@pytest.mark.pythonfmu_binary
 def test_bad_input_in_a_subprocess_has_no_traceback(tmp_path: Path) -> None:
     proc = _cosim("run", "--set", "controller.e=0", "--out", str(tmp_path / "x"))
     assert proc.returncode == 2
@@ -167,6 +186,7 @@ def test_existing_results_are_never_touched(tmp_path: Path, capsys: pytest.Captu
     assert (out / "results.csv").read_text() == "precious\n"
 
 
+@pytest.mark.pythonfmu_binary
 def test_an_empty_output_folder_is_used(tmp_path: Path) -> None:
     out = tmp_path / "empty"
     out.mkdir()
@@ -184,6 +204,7 @@ def test_unwritable_output_folder(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert err.count("\n") == 1
 
 
+@pytest.mark.pythonfmu_binary
 def test_failed_simulation_keeps_rows_and_exits_1(tmp_path: Path) -> None:
     out = tmp_path / "boom"
     proc = _cosim(
@@ -215,6 +236,7 @@ def test_too_many_steps_is_bad_input(capsys: pytest.CaptureFixture[str], tmp_pat
     assert err.count("\n") == 1
 
 
+@pytest.mark.pythonfmu_binary
 def test_concurrent_runs_claim_different_default_folders(tmp_path: Path) -> None:
     cmd = [sys.executable, "-m", "cosim.cli", "run", "--stop-time", "2", "--no-plot"]
     procs = [subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE) for _ in range(3)]

@@ -65,7 +65,7 @@ def test_the_parser_finds_an_access_error_in_an_fmu() -> None:
     assert "finalizePythonInterpreter" in found[0]
 
 
-@pytest.mark.skipif(VALGRIND is None, reason="valgrind is not installed (apt-get install valgrind)")
+@pytest.mark.valgrind
 @pytest.mark.parametrize(
     "program",
     [

@@ -75,6 +75,7 @@ def _variant(tmp_path: Path, offset: float) -> Path:
     return src
 
 
+@pytest.mark.pythonfmu_binary
 def test_two_builds_with_different_code_never_share_it(tmp_path: Path) -> None:
     """pythonfmu imports by module name into one interpreter; each build must run its own code."""
     a = ensure_fmus(tmp_path / "a", _variant(tmp_path, 1.0))
@@ -113,6 +114,7 @@ def test_an_fmu_can_be_instantiated_many_times_in_one_process(fmus: dict[str, Pa
             assert inst.real_port(["u1"]).get()[0] != 0.0
 
 
+@pytest.mark.pythonfmu_binary
 def test_build_skips_unchanged_and_rebuilds_changed_sources(tmp_path: Path) -> None:
     src = tmp_path / "src"
     shutil.copytree(source_dir(), src, ignore=shutil.ignore_patterns("__pycache__"))
@@ -130,6 +132,7 @@ def test_build_skips_unchanged_and_rebuilds_changed_sources(tmp_path: Path) -> N
             assert f"resources/{spec.stem(source_digest(src))}_pkg/mk_model.py" in zf.namelist()
 
 
+@pytest.mark.libcosimpy
 def test_libcosim_runs_the_fmus_like_our_jacobi_master(fmus: dict[str, Path]) -> None:
     """OSP libcosim (C++, via libcosimpy) as a second, independent master.
 

@@ -233,6 +233,7 @@ def test_any_parameter_value_runs_or_is_rejected_and_nothing_crashes(fmus: dict[
         np.testing.assert_allclose(result.simulation.column(f"plant.{name}"), ref[name], rtol=0, atol=1e-12)
 
 
+@pytest.mark.pythonfmu_binary
 @pytest.mark.parametrize(
     ("settings_", "code"),
     [

@@ -131,6 +131,7 @@ def test_dac_torques_sit_on_its_levels(fmus: dict[str, Path]) -> None:
     assert u.min() == pytest.approx(-1.5)
 
 
+@pytest.mark.pythonfmu_binary
 @pytest.mark.parametrize(
     ("setting", "words"),
     [
