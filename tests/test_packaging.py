@@ -1,10 +1,14 @@
-"""Packaging: one version, and the license shipped."""
+"""Packaging: one version, the license shipped, and the lowest versions CI tests equal to those declared."""
 
 from __future__ import annotations
 
 import importlib.metadata
 import sys
 from pathlib import Path
+
+from packaging.requirements import Requirement
+from packaging.utils import canonicalize_name
+from packaging.version import Version
 
 import cosim
 from cosim import _version
@@ -16,6 +20,7 @@ else:  # the test extra installs tomli on 3.10
 
 ROOT = Path(__file__).resolve().parents[1]
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
+MIN_VERSIONS = ROOT / ".ci" / "min-versions.txt"
 
 
 def test_the_installed_version_is_the_version_module() -> None:
@@ -36,3 +41,26 @@ def test_the_license_is_mit_and_its_text_is_shipped() -> None:
     metadata = importlib.metadata.metadata("mk-cosim")
     assert metadata["License-Expression"] == "MIT"
     assert metadata.get_all("License-File") == ["LICENSE"]
+
+
+def _lower_bound(requirement: Requirement) -> Version:
+    """The one version a runtime dependency's specifier starts at (``>=X`` or ``==X``)."""
+    specifiers = list(requirement.specifier)
+    assert len(specifiers) == 1, f"{requirement}: one lower bound (>= or ==) per runtime dependency"
+    assert specifiers[0].operator in (">=", "=="), f"{requirement}: the lowest allowed version must be tested"
+    return Version(specifiers[0].version)
+
+
+def test_the_minimum_versions_ci_tests_are_the_declared_lower_bounds() -> None:
+    """``.ci/run`` tests ``.ci/min-versions.txt`` in a second venv: each runtime dependency pinned at its bound."""
+    declared = {
+        canonicalize_name(req.name): _lower_bound(req) for req in map(Requirement, PYPROJECT["project"]["dependencies"])
+    }
+    lines = [line.split("#", 1)[0].strip() for line in MIN_VERSIONS.read_text().splitlines()]
+    pinned = {}
+    for line in filter(None, lines):
+        req = Requirement(line)
+        (spec,) = req.specifier
+        assert spec.operator == "==", line
+        pinned[canonicalize_name(req.name)] = Version(spec.version)
+    assert pinned == declared  # as versions: 1.26 == 1.26.0
