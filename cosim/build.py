@@ -7,10 +7,14 @@ sources as a package named after the FMU *and* a digest of the sources, with a
 one-line entry script of the same name::
 
     resources/mkrobotplant_<digest>.py        from mkrobotplant_<digest>_pkg.mk_plant import MKRobotPlant
-    resources/mkrobotplant_<digest>_pkg/...   a copy of fmu_src
+    resources/mkrobotplant_<digest>_pkg/...   the modules of fmu_src the FMUs import
 
-Two builds whose code differs never share a module, and the plant never runs
-the controller's copy.  The digest also tells whether a built FMU is stale.
+What is shipped follows the imports (:func:`_sources`): the two FMU modules and,
+recursively, every module of fmu_src a relative import in them names, subpackages
+and their ``__init__.py`` included; an import of a module fmu_src does not have
+fails the build in one line.  Two builds whose code differs never share a module,
+and the plant never runs the controller's copy.  The digest covers the files
+shipped and tells whether a built FMU is stale.
 
 Before an FMU is used, :func:`ensure_fmus` checks it (:func:`fmu_status`): a
 zip archive whose every member has its CRC, with every file pythonfmu writes,
@@ -28,10 +32,13 @@ code is then 128 + the signal.
 from __future__ import annotations
 
 import argparse
+import ast
 import contextlib
 import errno
+import functools
 import hashlib
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -283,19 +290,183 @@ def _make_folder(place: _Place) -> None:
         ) from None
 
 
+#: The name the FMU sources have in the host; inside an FMU they are a package of another name.
+_PACKAGE = "fmu_src"
+
+
+@dataclass(frozen=True)
+class _Module:
+    """A module of the FMU sources: its dotted name within them, its file (relative), whether it is a package."""
+
+    parts: tuple[str, ...]
+    file: Path | None  # None: a namespace package (a folder without __init__.py)
+    package: bool
+
+
+def _find(src: Path, parts: tuple[str, ...]) -> _Module | None:
+    """The module ``parts`` of ``src`` as Python's path finder would find it, or None."""
+    folder, rel = src.joinpath(*parts), Path(*parts)
+    if (folder / "__init__.py").is_file():
+        return _Module(parts, rel / "__init__.py", True)
+    if parts and folder.with_name(f"{parts[-1]}.py").is_file():
+        return _Module(parts, rel.with_name(f"{parts[-1]}.py"), False)
+    if folder.is_dir():
+        return _Module(parts, None, True)
+    return None
+
+
+#: What every relative import (``from .x``, ``from . import``, ``from..x``, a backslash continuation) or
+#: import of fmu_src by name contains: a file without it is not parsed (parsing all the sources takes ~20 ms).
+_MAY_IMPORT = re.compile(rb"\bfrom[\s\\]*\.+[\s\\]*(?:\w|[\x80-\xff]|import)|\b" + _PACKAGE.encode() + rb"\b")
+
+
+def _statements(body: list[ast.stmt]) -> Iterator[ast.stmt]:
+    """Every statement in ``body``, nested ones too (a function's, a branch's): the only places of an import."""
+    for node in body:
+        yield node
+        for _, value in ast.iter_fields(node):
+            for item in value if isinstance(value, list) else ():
+                if isinstance(item, ast.stmt):
+                    yield from _statements([item])
+                elif isinstance(item, (ast.ExceptHandler, ast.match_case)):
+                    yield from _statements(item.body)
+
+
+@functools.lru_cache(maxsize=64)
+def _imports(data: bytes) -> tuple[tuple[int, int, str, tuple[str, ...]], ...]:
+    """The imports of a source file, a function's too: ``(line, level, module, names)``, ``names`` empty for
+    ``import a.b``; cached by content, as every :func:`ensure_fmus` reads the sources.
+
+    A file that does not parse imports nothing here: pythonfmu's import then says what is wrong with it.
+    """
+    if not _MAY_IMPORT.search(data):
+        return ()
+    try:
+        tree = ast.parse(data)
+    except (SyntaxError, ValueError):  # ValueError: a null byte
+        return ()
+    found: list[tuple[int, int, str, tuple[str, ...]]] = []
+    for node in _statements(tree.body):
+        if isinstance(node, ast.Import):
+            found += [(node.lineno, 0, alias.name, ()) for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            found.append((node.lineno, node.level, node.module or "", tuple(alias.name for alias in node.names)))
+    return tuple(found)
+
+
+@functools.lru_cache(maxsize=64)
+def _defines(data: bytes, name: str) -> bool:
+    """Whether a module may define ``name``: assigns, defines or imports it, star-imports, or does not parse."""
+    try:
+        tree = ast.parse(data)
+    except (SyntaxError, ValueError):
+        return True
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Name) and isinstance(node.ctx, ast.Store):
+            bound = {node.id}
+        elif isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            bound = {node.name}
+        elif isinstance(node, ast.Import):
+            bound = {alias.asname or alias.name.split(".")[0] for alias in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            bound = {alias.asname or alias.name for alias in node.names}
+        else:
+            continue
+        if bound & {name, "*", "__getattr__"}:
+            return True
+    return False
+
+
+def _import_error(path: Path, line: int, what: str) -> BuildError:
+    return BuildError(f"{path}:{line} imports {what}", path)
+
+
 def _sources(src: Path) -> list[Path]:
-    return sorted(p for p in src.glob("*.py") if p.is_file())
+    """The files the FMUs ship, relative to ``src``: their modules and what these import of ``src``, recursively.
+
+    The entry module imports ``<package>.<module>`` of each FMU (:data:`FMUS`).  Every
+    relative import in a file shipped (anywhere in it: a function's too) adds the module it
+    names and the ``__init__.py`` of each package on the way, subpackages included; a
+    module no shipped file imports is not shipped.  A file that does not parse is
+    shipped unread: pythonfmu's import says what is wrong.
+
+    Raises
+    ------
+    BuildError
+        A file shipped imports a module ``src`` does not have, or reaches above ``src``, or
+        imports ``fmu_src`` by its absolute name (inside an FMU it has another); one line
+        naming the file, the line and the module.
+    """
+    modules: dict[tuple[str, ...], _Module] = {}
+    queue: list[_Module] = []
+
+    def add(parts: tuple[str, ...]) -> _Module | None:
+        """Add module ``parts`` and the packages it is in; None if one of them is missing."""
+        found = None
+        for end in range(len(parts) + 1):
+            found = modules.get(parts[:end]) or _find(src, parts[:end])
+            if found is None:
+                return None
+            if found.parts not in modules:
+                modules[found.parts] = found
+                if found.file is not None:
+                    queue.append(found)
+        return found
+
+    add(())
+    for spec in FMUS.values():
+        if add(tuple(spec.module.split("."))) is None:
+            raise BuildError(f"{src} has no module {spec.module} (the module of {spec.class_name})", src)
+    while queue:
+        module = queue.pop()
+        assert module.file is not None
+        path = src / module.file
+        here = module.parts if module.package else module.parts[:-1]  # the package relative imports start from
+        for line, level, name, names in _imports(path.read_bytes()):
+            if level == 0:
+                if name.split(".")[0] == _PACKAGE:
+                    raise _import_error(
+                        path,
+                        line,
+                        f"{name} by its absolute name: import it relatively"
+                        f" (each FMU ships {_PACKAGE} under a name of its own)",
+                    )
+                continue
+            written = "." * level + name
+            if level - 1 > len(here):
+                raise _import_error(path, line, f"{written}, which is above {src}")
+            base = here[: len(here) - level + 1] + tuple(filter(None, name.split(".")))
+            target = add(base)
+            if target is None:
+                raise _import_error(path, line, f"{written}, which is not a module of {src}")
+            for alias in names if target.package else ():
+                if alias == "*" or add((*base, alias)) is not None:
+                    continue  # a module of the package
+                if target.file is None or not _defines((src / target.file).read_bytes(), alias):
+                    shown = f"{written}.{alias}" if name else f"{written}{alias}"
+                    raise _import_error(path, line, f"{shown}, which is not a module of {src}")
+    return sorted(m.file for m in modules.values() if m.file is not None)
+
+
+def _digest(src: Path, sources: list[Path]) -> str:
+    import pythonfmu
+
+    h = hashlib.sha256(f"layout {_LAYOUT_VERSION}; pythonfmu {pythonfmu.__version__}\n{_ENTRY}".encode())
+    for rel in sources:  # a top-level file's relative path is its name, as before subpackages were shipped
+        h.update(rel.as_posix().encode() + b"\0" + (src / rel).read_bytes() + b"\0")
+    return h.hexdigest()[:16]
 
 
 def source_digest(src: Path | None = None) -> str:
-    """A 16-hex-digit digest of the FMU sources, the entry module, the pythonfmu version and the layout."""
-    import pythonfmu
+    """A 16-hex-digit digest of the sources the FMUs ship, the entry module, the pythonfmu version and the layout.
 
+    Raises
+    ------
+    BuildError
+        The sources import a module they do not have (see :func:`_sources`).
+    """
     src = source_dir() if src is None else Path(src)
-    h = hashlib.sha256(f"layout {_LAYOUT_VERSION}; pythonfmu {pythonfmu.__version__}\n{_ENTRY}".encode())
-    for path in _sources(src):
-        h.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
-    return h.hexdigest()[:16]
+    return _digest(src, _sources(src))
 
 
 def built_module(fmu: Path) -> str | None:
@@ -318,7 +489,7 @@ def _members(spec: FmuSpec, digest: str, sources: list[Path]) -> set[str]:
         "modelDescription.xml",
         "resources/slavemodule.txt",
         f"resources/{stem}.py",
-        *(f"resources/{stem}_pkg/{path.name}" for path in sources),
+        *(f"resources/{stem}_pkg/{rel.as_posix()}" for rel in sources),
         *(f"resources/pythonfmu/{path.name}" for path in here.glob("*.py")),
         *(
             f"binaries/{path.parent.relative_to(binaries).as_posix()}/{spec.class_name}{path.suffix}"
@@ -397,13 +568,20 @@ def fmu_status(fmu: Path, spec: FmuSpec, src: Path | None = None) -> FmuStatus:
     Reads the whole archive: every member's CRC, every file pythonfmu writes
     (the binaries, ``modelDescription.xml``, the bundled sources and pythonfmu), the
     model identifier, and the entry module that tells the sources it was built from.
+
+    Raises
+    ------
+    BuildError
+        The sources import a module they do not have (the build would fail the same way).
     """
     src = source_dir() if src is None else Path(src)
-    return _status(Path(fmu), spec, source_digest(src), _sources(src))
+    sources = _sources(src)
+    return _status(Path(fmu), spec, _digest(src, sources), sources)
 
 
 def _statuses(out_dir: Path, src: Path) -> dict[str, FmuStatus]:
-    digest, sources = source_digest(src), _sources(src)
+    sources = _sources(src)
+    digest = _digest(src, sources)
     return {key: _status(out_dir / spec.filename, spec, digest, sources) for key, spec in FMUS.items()}
 
 
@@ -427,8 +605,10 @@ def _build_one(spec: FmuSpec, src: Path, digest: str, out_dir: Path, stop: Calla
             work = Path(tmp)
             package = work / f"{stem}_pkg"
             package.mkdir()
-            for path in _sources(src):
-                shutil.copy2(path, package / path.name)
+            sources = _sources(src)
+            for rel in sources:
+                (package / rel).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(src / rel, package / rel)
             script = work / f"{stem}.py"
             script.write_text(_ENTRY.format(package=f"{stem}_pkg", spec=spec))
             stop()
@@ -442,7 +622,7 @@ def _build_one(spec: FmuSpec, src: Path, digest: str, out_dir: Path, stop: Calla
                 ) from err
             stop()
             shutil.copyfile(built, staged)
-        status = _status(staged, spec, digest, _sources(src))
+        status = _status(staged, spec, digest, sources)
         if status.state != "ok":
             raise BuildError(f"pythonfmu built a damaged {spec.filename} ({status.reason or status.state})", target)
         stop()

@@ -223,6 +223,125 @@ def test_a_failed_build_is_one_line_and_leaves_nothing(
     assert list(tmp.iterdir()) == []
 
 
+# --- what a build ships: the FMU modules and what they import of fmu_src, subpackages included ----------
+
+
+def _sources_copy(tmp_path: Path) -> Path:
+    src = tmp_path / "src"
+    shutil.copytree(source_dir(), src, ignore=shutil.ignore_patterns("__pycache__"))
+    return src
+
+
+def _shipped(fmu: Path, stem: str) -> set[str]:
+    prefix = f"resources/{stem}_pkg/"
+    with zipfile.ZipFile(fmu) as zf:
+        return {name.removeprefix(prefix) for name in zf.namelist() if name.startswith(prefix)}
+
+
+@pytest.mark.pythonfmu_binary
+def test_a_subpackage_the_fmus_import_is_shipped_and_runs(tmp_path: Path) -> None:
+    """mk_model imports a subpackage whose module imports a sub-subpackage's (which imports ``...``): all shipped."""
+    from cosim.fmu import FmuInstance
+
+    src = _sources_copy(tmp_path)
+    (src / "extra" / "deeper").mkdir(parents=True)
+    (src / "extra" / "__init__.py").write_text("from .shift import X_SHIFT\n")
+    (src / "extra" / "shift.py").write_text("from .deeper.value import VALUE\n\nX_SHIFT = VALUE\n")
+    (src / "extra" / "deeper" / "__init__.py").write_text("")
+    (src / "extra" / "deeper" / "value.py").write_text("from ... import mk_sensors  # noqa: F401\n\nVALUE = 3.0\n")
+    (src / "extra" / "unused.py").write_text("raise ImportError('imported by nothing, so never shipped')\n")
+    (src / "orphan.py").write_text("raise ImportError('imported by nothing, so never shipped')\n")
+    model = src / "mk_model.py"
+    text = model.read_text()
+    assert "\nimport math\n" in text
+    assert "    return (x0, y0, -half, half, 0.0, 0.0)" in text
+    text = text.replace("\nimport math\n", "\nimport math\n\nfrom .extra import X_SHIFT\n", 1)
+    model.write_text(
+        text.replace(
+            "    return (x0, y0, -half, half, 0.0, 0.0)", "    return (x0 + X_SHIFT, y0, -half, half, 0.0, 0.0)"
+        )
+    )
+
+    fmus = ensure_fmus(tmp_path / "fmu", src)
+    digest = source_digest(src)
+    extra = {"extra/__init__.py", "extra/shift.py", "extra/deeper/__init__.py", "extra/deeper/value.py"}
+    for key, spec in FMUS.items():
+        shipped = _shipped(fmus[key], spec.stem(digest))
+        assert extra | {"__init__.py", "mk_model.py", "mk_sensors.py", f"{spec.module}.py"} <= shipped
+        assert not shipped & {"orphan.py", "extra/unused.py"}
+    with FmuInstance(fmus["plant"], "plant") as plant, FmuInstance(fmus["controller"], "controller") as controller:
+        plant.initialize({}, 0.0, 1.0)
+        controller.initialize({}, 0.0, 1.0)
+        assert plant.real_port(["x"]).get() == [3.0]  # the subpackage's value, not 0.0
+    # the digest covers what is shipped, and only that
+    (src / "orphan.py").write_text("# changed\n")
+    (src / "extra" / "unused.py").write_text("# changed\n")
+    assert source_digest(src) == digest
+    (src / "extra" / "deeper" / "value.py").write_text("VALUE = 4.0\n")
+    assert source_digest(src) != digest
+
+
+MISSING = {
+    "a module": (
+        "mk_plant.py",
+        "from .mk_missing import helper",
+        "imports .mk_missing, which is not a module of {src}",
+    ),
+    "a module by from-import": (
+        "mk_plant.py",
+        "from . import mk_missing",
+        "imports .mk_missing, which is not a module of {src}",
+    ),
+    "a subpackage's module": (
+        "mk_controller.py",
+        "from .extra.missing import helper",
+        "imports .extra.missing, which is not a module of {src}",
+    ),
+    "above the package": ("mk_plant.py", "from .. import mk_model", "imports .., which is above {src}"),
+    "fmu_src by its absolute name": (
+        "mk_plant.py",
+        "import fmu_src.mk_model",
+        "imports fmu_src.mk_model by its absolute name: import it relatively"
+        " (each FMU ships fmu_src under a name of its own)",
+    ),
+}
+
+
+@pytest.mark.parametrize(("module", "statement", "problem"), MISSING.values(), ids=MISSING.keys())
+def test_an_import_of_a_module_fmu_src_does_not_have_fails_the_build_in_one_line(
+    tmp_path: Path, capfd: pytest.CaptureFixture[str], module: str, statement: str, problem: str
+) -> None:
+    """Even where a build would succeed: an import in a function runs only when a user's run calls it."""
+    from cosim.build import BuildError, main
+
+    src = _sources_copy(tmp_path)
+    (src / "extra").mkdir()
+    (src / "extra" / "__init__.py").write_text("")
+    path = src / module
+    lines = [*path.read_text().splitlines(), "", "", "def _later():", f"    {statement}"]
+    path.write_text("\n".join(lines) + "\n")
+    message = f"{path}:{len(lines)} {problem.format(src=src)}"
+    out = tmp_path / "fmu"
+    with pytest.raises(BuildError) as info:
+        ensure_fmus(out, src)
+    assert str(info.value) == message
+    assert not info.value.environment
+    assert capfd.readouterr() == ("", "")
+    assert not out.exists()
+    assert main(["--src", str(src), "--out", str(out)]) == 1  # build_fmu.py
+    assert capfd.readouterr() == ("", f"build_fmu.py: error: {message}\n")
+    assert not out.exists()
+
+
+def test_a_name_the_package_defines_is_no_module_to_find(tmp_path: Path) -> None:
+    src = _sources_copy(tmp_path)
+    with (src / "__init__.py").open("a") as f:
+        f.write("\nHELPER = 1\n")
+    with (src / "mk_plant.py").open("a") as f:
+        f.write("\n\ndef _later():\n    from . import HELPER\n\n    return HELPER\n")
+    source_digest(src)  # no error: HELPER is a name of the package, not a missing module
+
+
 # --- processes: an "installed" copy, signals ---------------------------------------------------
 
 
