@@ -57,9 +57,20 @@ def _initialize(inst: FmuInstance, values: Mapping[str, float | int], stop_time:
     try:
         inst.initialize(values, 0.0, stop_time)
     except FmuError as err:
-        text = str(err)
-        first = text.split(" ", 1)[0]
-        raise ConfigError(f"{inst.name}.{text}" if first in params else f"{inst.name}: {text}") from None
+        rejected = inst.rejection()  # which parameter, as the FMU said it (log category parameter:<name>)
+        if rejected is None or rejected[0] not in params:
+            raise ConfigError(f"{inst.name}: {err}", instance=inst.name, reason=str(err)) from None
+        name, text = rejected
+        value: object = values[name] if name in values else _start(params[name].start)
+        raise ConfigError(f"{inst.name}.{text}", instance=inst.name, parameter=name, value=value, reason=text) from None
+
+
+def _start(text: str | None) -> float | int | None:
+    """A start value of the model description as a number (``None`` if it has none)."""
+    if text is None:
+        return None
+    number = float(text)
+    return int(number) if number.is_integer() and "." not in text and "e" not in text.lower() else number
 
 
 def run(

@@ -41,14 +41,31 @@ _WARNING = 1  # fmi2Warning: statuses above it are failures
 # messages to the newest one, and crash once that one is freed.  So there is a single
 # callback for the process, and each live instance is told apart by the
 # componentEnvironment pointer it passes to fmi2Instantiate.
-_LIVE: dict[int, list[tuple[str, str]]] = {}
+_LIVE: dict[int, _Log] = {}
+
+
+class _Log(list[tuple[str, str]]):
+    """An instance's messages as ``(status, text)``; and, apart, the parameters it rejected.
+
+    An FMU that refuses a parameter says which in the log category ``parameter:<name>``
+    (the MK FMUs do, ``fmu_src/fmi_support.py``): kept as ``(name, text)`` in :attr:`rejections`.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.rejections: list[tuple[str, str]] = []
+
+
 _KEYS = itertools.count(1)
 
 
 def _dispatch(env: int | None, instance: bytes, status: int, category: bytes, message: bytes) -> None:
     messages = _LIVE.get(env or 0)
     if messages is not None:
-        messages.append((_STATUS[status], message.decode("utf-8", "replace")))
+        text = message.decode("utf-8", "replace")
+        messages.append((_STATUS[status], text))
+        if status > _WARNING and category and category.startswith(b"parameter:"):
+            messages.rejections.append((category[10:].decode("utf-8", "replace"), text))
 
 
 _LOGGER = fmi2CallbackLoggerTYPE(_dispatch)
@@ -130,7 +147,7 @@ class FmuInstance:
             self.variables[v.name] = Variable(
                 v.name, v.valueReference, v.type, v.causality, v.variability, unit, v.start, v.description
             )
-        self.messages: list[tuple[str, str]] = []
+        self.messages = _Log()
         self._initialized = False
         self._unzipdir = tempfile.mkdtemp(prefix=f"mk-{instance_name}-")
         self._fmu: FMU2Slave | None = None
@@ -174,6 +191,10 @@ class FmuInstance:
             if status in ("DISCARD", "ERROR", "FATAL"):
                 return text
         return default
+
+    def rejection(self) -> tuple[str, str] | None:
+        """``(parameter, message)`` of the first parameter the FMU said it rejected, if it did."""
+        return self.messages.rejections[0] if self.messages.rejections else None
 
     def _checked(self, what: str, call: Any, *args: Any) -> Any:
         assert self._fmu is not None

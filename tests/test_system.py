@@ -204,3 +204,27 @@ def test_importing_the_package_loads_no_heavy_module() -> None:
     code = "import sys, cosim; print(sorted(m for m in ('numpy', 'fmpy', 'cosim.experiment') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
     assert out.strip() == "[]"
+
+
+@pytest.mark.parametrize(
+    ("parameters", "fields", "words"),
+    [
+        ({"plant": {"mc": -7.0}}, ("plant", "mc", -7.0), "plant.mc = -7.0 is not allowed: masses, lengths and radii"),
+        ({"controller": {"e": 0.0}}, ("controller", "e", 0.0), "controller.e = 0.0 is not allowed: the decoupling"),
+        ({"controller": {"dac_bits": 1}}, ("controller", "dac_bits", 1), "dac_bits = 1 is not allowed"),
+    ],
+)
+def test_a_parameter_an_fmu_rejects_comes_back_as_data(
+    fmus: dict[str, Path], parameters: dict[str, dict[str, float]], fields: tuple[object, ...], words: str
+) -> None:
+    """The FMU names the parameter in its log category (``parameter:<name>``); nothing parses its text."""
+    from cosim.experiment import run
+
+    config = RunConfig(dt=0.01, stop_time=0.1, parameters=parameters)  # types only: the ranges are the FMU's
+    with pytest.raises(ConfigError) as info:
+        run(config, fmus)
+    err = info.value
+    assert (err.instance, err.parameter, err.value) == fields
+    assert words in str(err)
+    assert err.reason is not None
+    assert str(err) == f"{err.instance}.{err.reason}"
