@@ -61,8 +61,8 @@ def _initialize(inst: FmuInstance, values: Mapping[str, float | int], stop_time:
         if rejected is None or rejected[0] not in params:
             raise ConfigError(f"{inst.name}: {err}", instance=inst.name, reason=str(err)) from None
         name, text = rejected
-        value: object = values[name] if name in values else _start(params[name].start)
-        raise ConfigError(f"{inst.name}.{text}", instance=inst.name, parameter=name, value=value, reason=text) from None
+        given = values[name] if name in values else _start(params[name].start)
+        raise ConfigError(f"{inst.name}.{text}", instance=inst.name, parameter=name, value=given, reason=text) from None
 
 
 def _start(text: str | None) -> float | int | None:
