@@ -36,7 +36,7 @@ def old_plot_run(result, path) -> None:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from cosim.mk_system import reference, true_control_point
+    from cosim.mk_metrics import reference, true_control_point
 
     sim = result.simulation
     t = sim.column("time")

@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import numbers
 import operator
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, fields
@@ -48,9 +49,18 @@ class Frozen(Mapping[str, Any]):
     """A read-only mapping that can be hashed (its items in insertion order, compared as a dict)."""
 
     __slots__ = ("_items",)
+    _items: dict[str, Any]
 
     def __init__(self, items: Mapping[str, Any] | None = None) -> None:
-        self._items = dict(items or {})
+        if hasattr(self, "_items"):  # Frozen.__init__(existing, ...) would change it
+            raise TypeError("a Frozen mapping cannot be changed")
+        object.__setattr__(self, "_items", dict(items or {}))
+
+    def __setattr__(self, name: str, value: object) -> None:
+        raise TypeError("a Frozen mapping cannot be changed")
+
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        return Frozen, (self._items,)
 
     def __getitem__(self, key: str) -> Any:
         return self._items[key]
@@ -71,17 +81,21 @@ class Frozen(Mapping[str, Any]):
         return f"Frozen({self._items!r})"
 
 
+_NOT_NUMBERS = (str, bytes, bytearray, memoryview, bool)  # float() would take the first four; bool is an int
+
+
 def _positive_finite(name: str, value: Any, *, instance: str | None = None, parameter: str | None = None) -> float:
     fields: dict[str, Any] = {"instance": instance, "parameter": parameter or name, "value": value}
     try:
+        if isinstance(value, _NOT_NUMBERS):
+            raise TypeError
         number = float(value)
-    except (TypeError, ValueError):
-        raise ConfigError(
-            f"{name} = {value!r} is not a number; it must be a finite number > 0", reason="not a number", **fields
-        ) from None
+    except (TypeError, ValueError, OverflowError):
+        reason = "it must be a finite number > 0"
+        raise ConfigError(f"{name} = {shown(value)} is not a number; {reason}", reason=reason, **fields) from None
     if not (math.isfinite(number) and number > 0.0):
         reason = "it must be a finite number > 0"
-        raise ConfigError(f"{name} = {value!r} is not allowed: {reason}", reason=reason, **fields)
+        raise ConfigError(f"{name} = {shown(value)} is not allowed: {reason}", reason=reason, **fields)
     return number
 
 
@@ -135,10 +149,28 @@ def parse_value(instance: str, name: str, text: str, system: System = MK) -> flo
             value=text,
             reason=f"choose one of: {', '.join(table)}",
         )
+    var = system.component(instance).variable(name) if instance in system.names else None
+    digits = text.strip().lstrip("+-")
+    if var is not None and var.type == "Integer" and digits.isascii() and digits.isdigit():
+        if len(digits) > 100:  # int() refuses beyond 4300 digits; none of these fits 32 bits anyway
+            reason = "it must fit a 32-bit integer"
+            shown_text = f"(an integer of {len(digits)} digits)"
+            raise ConfigError(
+                f"{instance}.{name} = {shown_text} is not allowed: {reason}",
+                instance=instance,
+                parameter=name,
+                value=text,
+                reason=reason,
+            )
+        return int(text.strip())
     number = _float(text)
     if number is None:
         raise ConfigError(
-            f"{instance}.{name} = {text!r} is not a number", instance=instance, parameter=name, value=text
+            f"{instance}.{_name(name)} = {text!r} is not a number",
+            instance=instance,
+            parameter=_name(name),
+            value=text,
+            reason="not a number",
         )
     return number
 
@@ -159,16 +191,29 @@ def parse_assignment(text: str, system: System = MK) -> tuple[str, str, float | 
 
 def shown(value: object) -> str:
     """``repr(value)``, but a huge integer by its size (``repr(10**5000)`` raises ValueError)."""
-    if isinstance(value, int) and abs(value).bit_length() > 128:
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value).bit_length() > 128:
         digits = int(abs(value).bit_length() * math.log10(2)) + 1
         return f"{'-' if value < 0 else ''}(an integer of about {digits} digits)"
     return repr(value)
 
 
+def _name(text: object) -> str:
+    """A name as given, or its ``repr`` if it is not printable text (a newline would break the one line)."""
+    return text if isinstance(text, str) and text.isprintable() else shown(text)
+
+
 def _as_integer(value: object) -> int | None:
-    """``value`` as an int if it is an integer (``8`` or ``8.0``), else None (``8.5``, nan, inf, text)."""
-    if isinstance(value, float):
-        return int(value) if value.is_integer() else None
+    """``value`` as an int if it is an integer (``8``, ``8.0``, ``Fraction(8)``), else None (``8.5``, nan, text)."""
+    if isinstance(value, _NOT_NUMBERS):
+        return None
+    if isinstance(value, numbers.Integral):
+        return operator.index(value)
+    if isinstance(value, numbers.Real):
+        try:
+            number = float(value)
+        except (OverflowError, ValueError):
+            return None
+        return int(number) if number.is_integer() and value == int(number) else None
     try:
         return operator.index(value)  # type: ignore[arg-type]
     except TypeError:
@@ -190,7 +235,7 @@ def check_value(instance: str, name: str, type_: str, value: object) -> float | 
             return number
     else:
         try:
-            if isinstance(value, (str, bytes)):
+            if isinstance(value, _NOT_NUMBERS):
                 raise TypeError
             return float(value)  # type: ignore[arg-type]
         except (OverflowError, TypeError, ValueError):  # 10**400 has no float
@@ -204,11 +249,21 @@ def check_value(instance: str, name: str, type_: str, value: object) -> float | 
     )
 
 
-@dataclass(frozen=True)
+def _mapping(what: str, value: object) -> dict[Any, Any]:
+    """``value`` as a dict, or a ConfigError if it is no mapping (a list of pairs, None, text)."""
+    if not isinstance(value, Mapping):
+        reason = "it must be a mapping"
+        raise ConfigError(f"{what} = {shown(value)} is not allowed: {reason}", parameter=what, reason=reason)
+    return dict(value)
+
+
+@dataclass(frozen=True, eq=False)
 class RunConfig:
     """One co-simulation run of a system (default: the MK robot and its controller).
 
-    Immutable all the way down and hashable; :meth:`digest` names "the same run".
+    Immutable all the way down and hashable.  Two configurations are equal when they
+    run alike (:meth:`digest`): ``stop_time=None`` equals the default stop time, a
+    parameter given at its default equals it left out, ``-0.0`` differs from ``0.0``.
 
     Parameters
     ----------
@@ -236,44 +291,48 @@ class RunConfig:
     def __post_init__(self) -> None:
         system = self.system
         if not isinstance(system, System):
-            raise ConfigError(f"system = {system!r} is not a cosim.system.System")
+            raise ConfigError(f"system = {shown(system)} is not a cosim.system.System", parameter="system")
         names = system.names
         dt = _positive_finite("dt", self.dt)
         object.__setattr__(self, "dt", dt)
-        if self.exchange not in EXCHANGES:
+        if not (isinstance(self.exchange, str) and self.exchange in EXCHANGES):
+            reason = f"choose one of: {', '.join(EXCHANGES)}"
             raise ConfigError(
-                f"exchange = {self.exchange!r} is not allowed; choose one of: {', '.join(EXCHANGES)}",
+                f"exchange = {shown(self.exchange)} is not allowed; {reason}",
                 parameter="exchange",
                 value=self.exchange,
+                reason=reason,
             )
+
+        def unknown(what: str, instance: object) -> ConfigError:
+            reason = f"choose one of: {', '.join(names)}"
+            return ConfigError(
+                f"{what} for unknown instance {shown(instance)}; {reason}", instance=_name(instance), reason=reason
+            )
+
         steps: dict[str, float] = {}
-        for instance, step in dict(self.steps).items():
+        for instance, step in _mapping("steps", self.steps).items():
             if instance not in names:
-                raise ConfigError(
-                    f"step for unknown instance {instance!r}; choose one of: {', '.join(names)}", instance=instance
-                )
+                raise unknown("step", instance)
             where = {"instance": instance, "parameter": "step"}
             steps[instance] = _positive_finite(f"{instance} step", step, **where)
             _multiple(f"{instance} step", steps[instance], dt, **where)
         object.__setattr__(self, "steps", Frozen(steps))
         parameters: dict[str, Frozen] = {}
-        for instance, values in dict(self.parameters).items():
+        for instance, values in _mapping("parameters", self.parameters).items():
             if instance not in names:
-                raise ConfigError(
-                    f"parameters for unknown instance {instance!r}; choose one of: {', '.join(names)}",
-                    instance=instance,
-                )
+                raise unknown("parameters", instance)
             component = system.component(instance)
             step_parameter = system.step_parameter(instance)
             checked = {}
-            for name, value in dict(values).items():
-                var = component.variable(name)
+            for name, value in _mapping(f"parameters of {instance}", values).items():
+                var = component.variable(name) if isinstance(name, str) else None
                 if var is None or var.causality != "parameter":
                     valid = ", ".join(component.names("parameter"))
                     raise ConfigError(
-                        f"{instance}.{name} is not a parameter of {component.model}; valid: {valid}",
+                        f"{instance}.{_name(name)} is not a parameter of {component.model}; valid: {valid}",
                         instance=instance,
-                        parameter=name,
+                        parameter=_name(name),
                         value=value,
                         reason="not a parameter",
                     )
@@ -295,12 +354,20 @@ class RunConfig:
         n_stop = _multiple("stop time", stop, dt, parameter="stop_time")
         for instance, n in self.step_counts.items():
             if n_stop % n:
+                reason = f"it must be an integer multiple of the {instance} step {n * dt!r} s"
                 raise ConfigError(
-                    f"stop time = {stop!r} s is not allowed: it must be an integer multiple of "
-                    f"the {instance} step {n * dt!r} s",
-                    parameter="stop_time",
-                    value=stop,
+                    f"stop time = {stop!r} s is not allowed: {reason}", parameter="stop_time", value=stop, reason=reason
                 )
+        object.__setattr__(self, "_digest", self._compute_digest())
+
+    def __eq__(self, other: object) -> bool:
+        """Equal: the same run (:meth:`digest`), e.g. ``stop_time=None`` and the default stop time."""
+        if not isinstance(other, RunConfig):
+            return NotImplemented
+        return self.digest() == other.digest()
+
+    def __hash__(self) -> int:
+        return hash(self.digest())
 
     @property
     def resolved_stop_time(self) -> float:
@@ -348,30 +415,36 @@ class RunConfig:
         }
 
     def digest(self) -> str:
-        """A SHA-256 hex digest of the run as resolved: equal for configurations that run alike.
+        """A SHA-256 hex digest of the run as resolved: equal exactly for configurations that run alike.
 
-        It covers the system's name, ``dt``, the number of base steps, every instance's
-        step count, the exchange and every parameter's value (defaults included), so
-        ``stop_time=None`` and the default stop time, or a parameter given at its
-        default, digest alike.  The FMUs' own sources are not covered (``cosim.build``
-        digests those).
+        It covers the system's structure (:meth:`cosim.system.System.fingerprint`), ``dt``,
+        the number of base steps, every instance's step count, the exchange and every
+        parameter's value (defaults included), so ``stop_time=None`` and the default stop
+        time, or a parameter given at its default, digest alike.  The FMUs' own sources
+        are not covered (``cosim.build`` digests those).
         """
+        return self._digest  # type: ignore[attr-defined,no-any-return]
+
+    def _compute_digest(self) -> str:
         document = {
-            "system": self.system.name,
+            "system": self.system.fingerprint(),
             "dt": self.dt,
             "n_steps": self.n_steps,
             "step_counts": self.step_counts,
             "exchange": self.exchange,
             "values": self.values(),
         }
-        text = json.dumps(document, sort_keys=True, separators=(",", ":"), allow_nan=False)
+        text = json.dumps(document, sort_keys=True, separators=(",", ":"), allow_nan=True)  # nan: NaN, -0.0 kept
         return hashlib.sha256(text.encode()).hexdigest()
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], system: System = MK) -> RunConfig:
         """Build from plain data, rejecting unknown keys."""
         known = [f.name for f in fields(cls) if f.name != "system"]
-        for key in data:
+        for key in _mapping("configuration", data):
             if key not in known:
-                raise ConfigError(f"unknown configuration key {key!r}; valid keys: {', '.join(known)}")
+                reason = f"valid keys: {', '.join(known)}"
+                raise ConfigError(
+                    f"unknown configuration key {shown(key)}; {reason}", parameter=_name(key), reason=reason
+                )
         return cls(**data, system=system)

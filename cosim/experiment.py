@@ -62,7 +62,13 @@ def _initialize(inst: FmuInstance, values: Mapping[str, float | int], stop_time:
             raise ConfigError(f"{inst.name}: {err}", instance=inst.name, reason=str(err)) from None
         name, text = rejected
         given = values[name] if name in values else _start(params[name].start)
-        raise ConfigError(f"{inst.name}.{text}", instance=inst.name, parameter=name, value=given, reason=text) from None
+        # the FMU's sentence names the parameter and its value first ("mc = -7.0 is not allowed: ..."): the
+        # reason is what follows (the parameter itself came as data, in the log category)
+        head, sep, why = text.partition(" is not allowed: ")
+        reason = why if sep and head.startswith(f"{name} = ") else text
+        raise ConfigError(
+            f"{inst.name}.{text}", instance=inst.name, parameter=name, value=given, reason=reason
+        ) from None
 
 
 def _start(text: str | None) -> float | int | None:
@@ -99,8 +105,18 @@ def run(
     ConfigError
         A parameter that is unknown or that an FMU rejects; nothing has run.
     """
+    if not isinstance(config, RunConfig):
+        raise ConfigError(f"config = {config!r:.80} is not a RunConfig", parameter="config", value=config)
     system = config.system
     paths = ensure_fmus() if fmus is None else dict(fmus)
+    missing = [name for name in system.names if name not in paths]
+    if missing:
+        raise ConfigError(
+            f"fmus has no FMU for {', '.join(missing)}; give one for each of: {', '.join(system.names)}",
+            instance=missing[0],
+            parameter="fmus",
+            reason="no FMU given",
+        )
     stop = config.resolved_stop_time
     with ExitStack() as stack:
         instances = {}

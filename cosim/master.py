@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .fmu import FmuError, FmuInstance, RealPort
+from .system import Connection  # re-exported: the master's callers name connections with it
 
 __all__ = ["PROGRESS_EVERY", "Connection", "Interrupted", "SimulationResult", "simulate"]
 
@@ -46,14 +47,6 @@ PROGRESS_EVERY = 1000
 
 class Interrupted(Exception):
     """The ``should_stop`` callback of :func:`simulate` asked to stop; nothing is returned."""
-
-
-@dataclass(frozen=True)
-class Connection:
-    """``source`` output feeds ``target`` input; both ``"instance.variable"``."""
-
-    source: str
-    target: str
 
 
 @dataclass

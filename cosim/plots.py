@@ -32,7 +32,8 @@ from matplotlib.ticker import FuncFormatter, LogLocator, MaxNLocator, NullLocato
 from PIL import Image
 
 from .experiment import RunResult
-from .mk_system import MK, reference, true_control_point
+from .mk_metrics import reference, true_control_point
+from .mk_system import MK
 
 __all__ = [
     "DPI",

@@ -21,13 +21,15 @@ its metrics — are functions it carries (:attr:`System.rules`).
 
 from __future__ import annotations
 
+import hashlib
+import json
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from fmu_src.mk_variables import Variable
 
-from .master import Connection
+from .errors import ConfigError
 
 if TYPE_CHECKING:
     from .config import RunConfig
@@ -37,6 +39,14 @@ __all__ = ["Component", "Connection", "Connector", "Rules", "StepParameter", "Sy
 
 #: Component name to ``{parameter: value}``.
 Values = Mapping[str, Mapping[str, float | int]]
+
+
+@dataclass(frozen=True)
+class Connection:
+    """``source`` output feeds ``target`` input; both ``"instance.variable"``."""
+
+    source: str
+    target: str
 
 
 @dataclass(frozen=True)
@@ -50,9 +60,9 @@ class Connector:
     description: str
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Component:
-    """One FMU instance of a system.
+    """One FMU instance of a system (compared by identity, like :class:`System`).
 
     Parameters
     ----------
@@ -143,28 +153,71 @@ class System:
     rules: Rules
 
     def __post_init__(self) -> None:
+        def refuse(what: str) -> ConfigError:
+            return ConfigError(f"system {self.name!r}: {what}", reason=what)
+
+        for field_name, kind in (
+            ("components", Component),
+            ("connections", Connection),
+            ("step_parameters", StepParameter),
+            ("order", str),
+        ):
+            items = getattr(self, field_name)
+            if not isinstance(items, tuple) or not all(isinstance(i, kind) for i in items):
+                raise refuse(f"{field_name} must be a tuple of {kind.__name__}, not {items!r}")
+        if not isinstance(self.rules, Rules):
+            raise refuse(f"rules must be a Rules record, not {self.rules!r}")
         names = [c.name for c in self.components]
         if len(set(names)) != len(names):
-            raise ValueError(f"system {self.name}: component names repeat: {names}")
+            raise refuse(f"component names repeat: {names}")
         if sorted(self.order) != sorted(names):
-            raise ValueError(f"system {self.name}: order {self.order} is not a permutation of {names}")
+            raise refuse(f"order {self.order} is not a permutation of {names}")
         fed: set[str] = set()
         for c in self.connections:
-            source, target = self.endpoint(c.source), self.endpoint(c.target)
+            try:
+                source, target = self.endpoint(c.source), self.endpoint(c.target)
+            except ConfigError as err:
+                raise refuse(f"connection {c.source} -> {c.target}: {err.reason}") from None
             if source.causality != "output" or target.causality != "input":
-                raise ValueError(f"system {self.name}: {c.source} -> {c.target} is not output -> input")
+                raise refuse(f"{c.source} -> {c.target} is not output -> input")
             if (source.type, source.unit) != (target.type, target.unit):
-                raise ValueError(
-                    f"system {self.name}: {c.source} ({source.type}, {source.unit}) -> "
+                raise refuse(
+                    f"{c.source} ({source.type}, {source.unit}) -> "
                     f"{c.target} ({target.type}, {target.unit}) differ in type or unit"
                 )
             if c.target in fed:
-                raise ValueError(f"system {self.name}: {c.target} is fed twice")
+                raise refuse(f"{c.target} is fed twice")
             fed.add(c.target)
+        seen: set[str] = set()
         for rule in self.step_parameters:
-            found = self.component(rule.component).variable(rule.parameter)
+            if rule.component in seen:
+                raise refuse(f"{rule.component} has two step parameters")
+            seen.add(rule.component)
+            found = self.component(rule.component).variable(rule.parameter) if rule.component in names else None
             if found is None or found.causality != "parameter" or found.unit != "s":
-                raise ValueError(f"system {self.name}: {rule.component}.{rule.parameter} is no parameter in s")
+                raise refuse(f"{rule.component}.{rule.parameter} is no parameter in s")
+
+    def fingerprint(self) -> str:
+        """A SHA-256 hex digest of the structure: components, their variables, connections, order, rules.
+
+        Two systems of one name that are wired or ordered differently run differently:
+        :meth:`cosim.config.RunConfig.digest` covers this, not only the name.  The rules
+        are functions: they count by their qualified names.
+        """
+        rules = {k: f"{f.__module__}.{f.__qualname__}" for k, f in vars(self.rules).items()}
+        document = {
+            "name": self.name,
+            "components": [
+                [c.name, c.model, c.module, [[*v[:5], dict(v.choices or {})] for v in c.variables]]
+                for c in self.components
+            ],
+            "connections": [[c.source, c.target] for c in self.connections],
+            "order": list(self.order),
+            "step_parameters": [[r.component, r.parameter] for r in self.step_parameters],
+            "rules": rules,
+        }
+        text = json.dumps(document, sort_keys=True, separators=(",", ":"), allow_nan=True)
+        return hashlib.sha256(text.encode()).hexdigest()
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -172,18 +225,20 @@ class System:
         return tuple(c.name for c in self.components)
 
     def component(self, name: str) -> Component:
-        """The component called ``name`` (``KeyError`` naming the valid ones)."""
+        """The component called ``name`` (:class:`ConfigError` naming the valid ones)."""
         for c in self.components:
             if c.name == name:
                 return c
-        raise KeyError(f"{name!r} is no component of {self.name}; choose one of: {', '.join(self.names)}")
+        reason = f"{name!r} is no component of {self.name}; choose one of: {', '.join(self.names)}"
+        raise ConfigError(reason, instance=str(name), reason=reason)
 
     def endpoint(self, qualified: str) -> Variable:
-        """The variable of ``"component.variable"``."""
-        instance, _, name = qualified.partition(".")
+        """The variable of ``"component.variable"`` (:class:`ConfigError` if there is none)."""
+        instance, _, name = str(qualified).partition(".")
         found = self.component(instance).variable(name)
         if found is None:
-            raise KeyError(f"{qualified} is no variable of {self.name}")
+            reason = f"{qualified} is no variable of {self.name}"
+            raise ConfigError(reason, instance=instance, parameter=name, reason=reason)
         return found
 
     def step_parameter(self, component: str) -> str | None:

@@ -24,7 +24,7 @@ import numpy as np
 from cosim.build import ensure_fmus
 from cosim.config import RunConfig
 from cosim.experiment import RunResult, run
-from cosim.mk_system import tracking_error
+from cosim.mk_metrics import tracking_error
 
 HERE = Path(__file__).resolve().parent
 PERIODS = (0.002, 0.005, 0.01, 0.02, 0.04)

@@ -18,7 +18,7 @@ from PIL import Image
 
 from cosim.config import RunConfig
 from cosim.experiment import RunResult, run
-from cosim.mk_system import tracking_error
+from cosim.mk_metrics import tracking_error
 from cosim.plots import (
     DPI,
     ERROR_FLOOR,

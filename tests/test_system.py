@@ -227,4 +227,4 @@ def test_a_parameter_an_fmu_rejects_comes_back_as_data(
     assert (err.instance, err.parameter, err.value) == fields
     assert words in str(err)
     assert err.reason is not None
-    assert str(err) == f"{err.instance}.{err.reason}"
+    assert str(err).endswith(f" is not allowed: {err.reason}")
