@@ -11,6 +11,7 @@ call itself.
 from __future__ import annotations
 
 import ctypes
+import functools
 import itertools
 import shutil
 import sys
@@ -90,7 +91,24 @@ def _release_library(fmu: FMU2Slave) -> None:
 
 
 class FmuError(RuntimeError):
-    """An FMI call failed; the message is what the FMU logged (or the call and status)."""
+    """An FMI call failed; the message is what the FMU logged (or the call and status).
+
+    Parameters
+    ----------
+    message : str
+        What went wrong, without the instance's name.
+    instance : str, optional
+        Name of the instance it came from (``None``: not known where it was raised),
+        so that a caller can phrase the error without parsing the message.
+    """
+
+    def __init__(self, message: str, *, instance: str | None = None) -> None:
+        super().__init__(message)
+        self.instance = instance
+
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        # pickled (to another process) with its instance: the default keeps ``args`` only
+        return functools.partial(FmuError, instance=self.instance), self.args
 
 
 @dataclass(frozen=True)
@@ -161,7 +179,9 @@ class FmuInstance:
             try:
                 fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
             except Exception as err:  # fmpy raises a bare Exception here
-                raise FmuError(self.error_message(f"fmi2Instantiate of {self.path} failed: {err}")) from None
+                raise FmuError(
+                    self.error_message(f"fmi2Instantiate of {self.path} failed: {err}"), instance=self.name
+                ) from None
         except BaseException:
             self.close()
             raise
@@ -180,7 +200,7 @@ class FmuInstance:
         try:
             return call(*args)
         except FMICallException as err:
-            raise FmuError(self.error_message(f"{what} failed: {err}")) from None
+            raise FmuError(self.error_message(f"{what} failed: {err}"), instance=self.name) from None
 
     def initialize(self, parameters: Mapping[str, float | int], start_time: float, stop_time: float) -> None:
         """Set ``parameters`` by name, then set up the experiment and initialise.
@@ -217,7 +237,7 @@ class FmuInstance:
         # An FMU may also refuse its parameters by logging an error and returning fmi2OK
         # (the MK FMUs do: a Python exception would be fatal in pythonfmu).
         if any(status in ("ERROR", "FATAL") for status, _ in self.messages):
-            raise FmuError(self.error_message("initialisation logged an error"))
+            raise FmuError(self.error_message("initialisation logged an error"), instance=self.name)
 
     def close(self) -> None:
         """Terminate, free the instance and unload the library; remove the extracted files.
@@ -266,7 +286,7 @@ class FmuInstance:
             if var is None or var.type != "Real":
                 raise KeyError(name)
             refs.append(var.value_reference)
-        return RealPort(self._fmu, refs)
+        return RealPort(self._fmu, refs, instance=self.name)
 
     def get_integers(self, names: Sequence[str]) -> list[int]:
         """Current values of the Integer variables ``names``."""
@@ -277,12 +297,14 @@ class FmuInstance:
     def stepper(self) -> Callable[[float, float], None]:
         """A fast ``do_step(t, h)``: advance from ``t`` by ``h`` [s], :class:`FmuError` if refused."""
         assert self._fmu is not None
-        raw, component = self._fmu._functions["fmi2DoStep"], self._fmu.component
+        raw, component, name = self._fmu._functions["fmi2DoStep"], self._fmu.component, self.name
 
         def do_step(t: float, h: float) -> None:
             status = raw(component, t, h, 1)
             if status > _WARNING:
-                raise FmuError(self.error_message(f"fmi2DoStep at t = {t!r} s returned {_STATUS[status]}"))
+                raise FmuError(
+                    self.error_message(f"fmi2DoStep at t = {t!r} s returned {_STATUS[status]}"), instance=name
+                )
 
         return do_step
 
@@ -294,7 +316,8 @@ class FmuInstance:
 class RealPort:
     """Preallocated ``fmi2GetReal``/``fmi2SetReal`` for a fixed list of value references."""
 
-    def __init__(self, fmu: FMU2Slave, refs: Sequence[int]) -> None:
+    def __init__(self, fmu: FMU2Slave, refs: Sequence[int], *, instance: str | None = None) -> None:
+        self._instance = instance  # named in its errors
         self._component = fmu.component
         self._get = fmu._functions["fmi2GetReal"]
         self._set = fmu._functions["fmi2SetReal"]
@@ -305,7 +328,7 @@ class RealPort:
     def get(self) -> list[float]:
         """Current values."""
         if self._n and self._get(self._component, self._refs, self._n, self._values) > _WARNING:
-            raise FmuError("fmi2GetReal failed")
+            raise FmuError("fmi2GetReal failed", instance=self._instance)
         return self._values[:]
 
     def set(self, values: Sequence[float]) -> None:
@@ -313,4 +336,4 @@ class RealPort:
         if self._n:
             self._values[:] = values
             if self._set(self._component, self._refs, self._n, self._values) > _WARNING:
-                raise FmuError("fmi2SetReal failed")
+                raise FmuError("fmi2SetReal failed", instance=self._instance)
