@@ -400,11 +400,14 @@ class Schedule:
                 self._end[n] = self.t if k % p == 0 else t0 + p * (k // p + 1) * dt
                 continue
             c = self._count[n]
-            own, start = c * (k // c + 1), c * (k // c)
+            start, own = c * (k // c), c * (k // c + 1)  # the own step around row k
+            end = k if k % c == 0 or on_event else min([own, *events])  # of the step under way (k: due now)
+            if end == own:  # the step under way completes the own step: advance() has moved on already
+                start, own = own, own + c
+            self._end[n] = self.t if end == k else t0 + end * dt
             self._own[n] = own
             self._own_end[n] = t0 + own * dt
             self._own_start[n] = t0 + start * dt if start else t0
-            self._end[n] = self.t if k % c == 0 or on_event else t0 + min([own, *events]) * dt
 
 
 # -- the exchange -----------------------------------------------------------------------------------------
@@ -892,7 +895,7 @@ def simulate(
     jacobi = exchange == "jacobi"
     status, message, failed = "ok", None, None
     try:
-        pattern = schedule.grid_pattern()
+        pattern = schedule.grid_pattern(_MAX_PATTERN)
         if pattern is not None:
             schedule.resume(_run_on_grid(pattern, schedule, bus, recorder, jacobi, should_stop, progress))
         _run_general(schedule, bus, recorder, jacobi, should_stop, progress)

@@ -12,9 +12,10 @@ import pytest
 from reference import monolithic, tight_reference
 
 from cosim import fmu as fmu_module
-from cosim.config import ConfigError, RunConfig
+from cosim import master
+from cosim.config import INSTANCES, ConfigError, RunConfig
 from cosim.experiment import CONNECTIONS, run
-from cosim.fmu import FmuInstance
+from cosim.fmu import FmuError, FmuInstance
 from cosim.master import Connection, simulate
 from fmu_src import mk_model as mk
 
@@ -187,6 +188,8 @@ def test_non_finite_state_fails_the_run_and_keeps_the_rows(fmus: dict[str, Path]
     assert result.metrics["status"] == "failed"
     assert "non-finite" in result.metrics["message"]
     sim = result.simulation
+    assert sim.failed_instance == "plant"
+    assert sim.message.startswith("plant: effort became non-finite")
     assert 2 < len(sim.data) < 3201
     np.testing.assert_array_equal(sim.column("time"), np.arange(len(sim.data)) * 0.01)
     assert np.isfinite(sim.column("plant.x")).all()  # rows up to the failure are the valid ones
@@ -208,3 +211,69 @@ def test_runs_leave_nothing_behind(fmus: dict[str, Path], tmp_path: Path, monkey
     assert list(private.iterdir()) == []  # the extracted FMUs went to the private folder and are gone
     assert fmu_module._LIVE == {}
     assert fmu_module._LIBRARY_USERS == {}  # every library released (and its PythonFMU state with it)
+
+
+def _simulate_directly(
+    fmus: dict[str, Path], dt: float, n_steps: int, counts: dict[str, int], exchange: str, ts: float
+) -> master.SimulationResult:
+    with FmuInstance(fmus["plant"], "plant") as plant, FmuInstance(fmus["controller"], "controller") as ctl:
+        plant.initialize({}, 0.0, n_steps * dt)
+        ctl.initialize({"Ts": ts}, 0.0, n_steps * dt)
+        return simulate(
+            {"plant": plant, "controller": ctl},
+            CONNECTIONS,
+            dt=dt,
+            n_steps=n_steps,
+            step_counts=counts,
+            order=INSTANCES,
+            exchange=exchange,
+        )
+
+
+@pytest.mark.parametrize(
+    ("dt", "n_steps", "counts", "exchange", "ts", "hand_over"),
+    [
+        (0.01, 400, {"controller": 1, "plant": 1}, "gauss-seidel", 0.01, 400),  # the paper's circle
+        (0.01, 400, {"controller": 1, "plant": 1}, "jacobi", 0.01, 400),
+        (0.001, 1000, {"controller": 10, "plant": 1}, "gauss-seidel", 0.01, 1000),  # 10 ms controller, 1 ms plant
+        (0.01, 400, {"controller": 1, "plant": 2}, "gauss-seidel", 0.01, 400),  # plant steps cut at every sample
+        # a period 1e-14 s too long: its samples leave the grid (by more than 1e-9·dt) after 99 of them
+        (0.001, 2000, {"controller": 10, "plant": 1}, "gauss-seidel", 0.01 + 1e-14, 990),
+        (0.001, 2000, {"controller": 10, "plant": 1}, "jacobi", 0.01 + 1e-14, 990),
+    ],
+)
+def test_fast_path_equals_the_general_loop_with_the_fmus(
+    fmus: dict[str, Path],
+    monkeypatch: pytest.MonkeyPatch,
+    dt: float,
+    n_steps: int,
+    counts: dict[str, int],
+    exchange: str,
+    ts: float,
+    hand_over: int,
+) -> None:
+    """The same FMI calls with the same arguments, so the same rows to the bit (the fast path is only faster)."""
+    handed_over: list[int] = []
+    run_on_grid = master._run_on_grid
+
+    def spy(*args: object) -> int:  # the real fast loop; only its hand-over row is noted
+        handed_over.append(run_on_grid(*args))
+        return handed_over[-1]
+
+    monkeypatch.setattr(master, "_run_on_grid", spy)
+    fast = _simulate_directly(fmus, dt, n_steps, counts, exchange, ts)
+    assert handed_over == [hand_over]
+    monkeypatch.setattr(master, "_MAX_PATTERN", 0)  # no repeating schedule: the general loop throughout
+    general = _simulate_directly(fmus, dt, n_steps, counts, exchange, ts)
+    assert handed_over == [hand_over]  # not called again
+    assert fast.status == general.status == "ok"
+    np.testing.assert_array_equal(fast.data, general.data)
+    assert fast.n_instance_steps == general.n_instance_steps
+    assert fast.integers == general.integers
+
+
+def test_fmu_errors_carry_their_instance(fmus: dict[str, Path]) -> None:
+    with FmuInstance(fmus["plant"], "robot") as plant:
+        with pytest.raises(FmuError, match=r"mc = -7\.0 is not allowed") as err:
+            plant.initialize({"mc": -7.0}, 0.0, 1.0)
+    assert err.value.instance == "robot"
