@@ -8,30 +8,123 @@ metrics), the same sampled loop with no FMI (``tests/reference.py``'s
 ``monolithic``: same model functions, same steps), their ratio, and the end-to-end
 time of ``cosim run --dt 0.01 --no-plot`` in a fresh interpreter.  Best of
 ``--repeat`` interleaved runs each; the machine is noisy, the minimum is the stablest figure.
+
+Then the cost of one base step in thread CPU time (``time.thread_time``, so that
+other processes on the machine count less): ``cosim.master.simulate`` on two
+initialised FMUs, the *six-call floor* -- a bare loop over the same kind of
+initialised instances making only the six FMI calls of a step (set inputs, do
+step, get outputs, for each FMU, through the ``RealPort``/``stepper`` objects of
+``cosim.fmu``), checked bit-identical to ``simulate``'s rows -- and the plain
+Python loop, with the ratios.
 """
 
 from __future__ import annotations
 
 import argparse
+import operator
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
+from contextlib import ExitStack
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from reference import monolithic
 
 from cosim.build import ensure_fmus
-from cosim.config import RunConfig
-from cosim.experiment import run
+from cosim.config import INSTANCES, RunConfig
+from cosim.experiment import CONNECTIONS, run
+from cosim.fmu import FmuInstance
+from cosim.master import SimulationResult, simulate
+
+DT, N_STEPS = 0.01, 3200  # the paper's circle: 32 s at 10 ms
 
 
-def timed(f) -> float:
+def timed(f: Callable[[], Any]) -> float:
     t0 = time.perf_counter()
     f()
     return time.perf_counter() - t0
+
+
+def _instances(stack: ExitStack, fmus: dict[str, Path]) -> dict[str, FmuInstance]:
+    """Plant and controller, initialised as ``run(RunConfig(dt=DT))`` does (the controller's Ts is DT)."""
+    instances = {name: stack.enter_context(FmuInstance(fmus[name], name)) for name in ("plant", "controller")}
+    instances["plant"].initialize({}, 0.0, N_STEPS * DT)
+    instances["controller"].initialize({"Ts": DT}, 0.0, N_STEPS * DT)
+    return instances
+
+
+def master_step(fmus: dict[str, Path]) -> tuple[float, SimulationResult]:
+    """Thread CPU time of ``simulate()`` per base step [s], and its result."""
+    with ExitStack() as stack:
+        instances = _instances(stack, fmus)
+        t0 = time.thread_time()
+        sim = simulate(
+            instances,
+            CONNECTIONS,
+            dt=DT,
+            n_steps=N_STEPS,
+            step_counts={"plant": 1, "controller": 1},
+            order=INSTANCES,
+        )
+        return (time.thread_time() - t0) / N_STEPS, sim
+
+
+def six_calls(
+    fmus: dict[str, Path], kept: list[tuple[list[float], list[float]]] | None = None
+) -> tuple[float, tuple[list[float], list[float]], dict[str, list[str]]]:
+    """Thread CPU time per base step [s] of the six FMI calls alone, the last outputs, the output names.
+
+    Gauss-Seidel, controller first, as ``simulate`` does: the controller to the
+    next grid point (its ``t_next``; ``t_{k+1} - t_k``), the plant by ``dt``.  With
+    ``kept``, the outputs after every step are appended to it (for the check; the
+    timed runs keep nothing, which would cost garbage-collector time).
+    """
+    with ExitStack() as stack:
+        instances = _instances(stack, fmus)
+        plant, ctl = instances["plant"], instances["controller"]
+        p_out, c_out = plant.names("output"), ctl.names("output")
+        p_get, c_get = plant.real_port(p_out).get, ctl.real_port(c_out).get
+        p_set, c_set = plant.real_port(plant.names("input")).set, ctl.real_port(ctl.names("input")).set
+        p_step, c_step = plant.stepper(), ctl.stepper()
+        c_feed = operator.itemgetter(*[p_out.index(v) for v in ctl.names("input")])  # all from the plant
+        p_feed = operator.itemgetter(*[c_out.index(v) for v in plant.names("input")])  # all from the controller
+        po = p_get()
+        t0 = time.thread_time()
+        for k in range(N_STEPS):
+            t, t1 = k * DT, (k + 1) * DT
+            c_set(c_feed(po))
+            c_step(t, t1 - t)
+            co = c_get()
+            p_set(p_feed(co))
+            p_step(t, DT)
+            po = p_get()
+            if kept is not None:
+                kept.append((po, co))
+        return (time.thread_time() - t0) / N_STEPS, (po, co), {"plant": p_out, "controller": c_out}
+
+
+def plain_step() -> float:
+    """Thread CPU time per base step [s] of the plain Python loop."""
+    t0 = time.thread_time()
+    monolithic(dt=DT, n_steps=N_STEPS)
+    return (time.thread_time() - t0) / N_STEPS
+
+
+def check_six_calls(fmus: dict[str, Path], sim: SimulationResult) -> None:
+    """The six-call loop gives ``simulate``'s output columns to the bit: same calls, same arguments."""
+    kept: list[tuple[list[float], list[float]]] = []
+    _, _, names = six_calls(fmus, kept)
+    for which, name in enumerate(("plant", "controller")):
+        index = [sim.columns.index(f"{name}.{v}") for v in names[name]]
+        if not np.array_equal(sim.data[1:, index], np.array([outputs[which] for outputs in kept])):
+            raise SystemExit(f"the six-call loop differs from simulate() in {name}'s outputs")
 
 
 def main() -> None:
@@ -39,8 +132,10 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=9)
     args = parser.parse_args()
     fmus = ensure_fmus()
-    config, one_step = RunConfig(dt=0.01), RunConfig(dt=0.01, stop_time=0.01)
+    config, one_step = RunConfig(dt=DT), RunConfig(dt=DT, stop_time=DT)
     run(config, fmus)  # warm up: imports, page cache
+    _, sim = master_step(fmus)
+    check_six_calls(fmus, sim)
 
     def cli() -> None:
         with tempfile.TemporaryDirectory() as tmp:
@@ -51,7 +146,7 @@ def main() -> None:
                     "cosim.cli",
                     "run",
                     "--dt",
-                    "0.01",
+                    str(DT),
                     "--no-plot",
                     "--out",
                     str(Path(tmp) / "r"),
@@ -61,21 +156,41 @@ def main() -> None:
             )
 
     # interleaved, so that a slow spell of the machine hits all of them alike; minimum of each
-    times: dict[str, list[float]] = {"cosim": [], "plain": [], "setup": [], "cli": []}
+    times: dict[str, list[float]] = {
+        k: [] for k in ("cosim", "plain", "setup", "cli", "master step", "six calls", "plain step")
+    }
     for _ in range(args.repeat):
         times["cosim"].append(timed(lambda: run(config, fmus)))
-        times["plain"].append(timed(lambda: monolithic(dt=0.01, n_steps=3200)))
+        times["plain"].append(timed(lambda: monolithic(dt=DT, n_steps=N_STEPS)))
         times["setup"].append(timed(lambda: run(one_step, fmus)))
         times["cli"].append(timed(cli))
+        per_step, result = master_step(fmus)
+        times["master step"].append(per_step)
+        per_step, last, _ = six_calls(fmus)
+        times["six calls"].append(per_step)
+        times["plain step"].append(plain_step())
+        if not np.array_equal(result.data, sim.data):
+            raise SystemExit("simulate() gave other rows than in the first run")
+        plant_x = sim.columns.index("plant.x")
+        if last[0][0] != sim.data[-1, plant_x]:
+            raise SystemExit("the six-call loop ended elsewhere than simulate()")
     cosim, plain, setup, cli_time = (min(times[k]) for k in ("cosim", "plain", "setup", "cli"))
-    per_step = (cosim - setup - plain) / 3200
-    print(f"32 s circle, dt = 0.01 s (3200 steps), minimum of {args.repeat} interleaved runs")
+    master, floor, plain_1 = (min(times[k]) for k in ("master step", "six calls", "plain step"))
+    per_step = (cosim - setup - plain) / N_STEPS
+    print(f"32 s circle, dt = {DT} s ({N_STEPS} steps), minimum of {args.repeat} interleaved runs")
     print(f"  co-simulation (2 FMUs, fmpy master)   {cosim * 1e3:8.1f} ms")
     print(f"  plain Python loop, no FMI             {plain * 1e3:8.1f} ms")
     print(f"  ratio co-simulation / plain           {cosim / plain:8.2f}")
     print(f"    of which load + initialise + free   {setup * 1e3:8.1f} ms (a 1-step run)")
     print(f"    and FMI exchange per base step      {per_step * 1e6:8.1f} us (2 FMUs: 6 calls)")
     print(f"  `cosim run --dt 0.01 --no-plot`       {cli_time * 1e3:8.1f} ms end to end")
+    print("one base step, thread CPU time")
+    print(f"  master, simulate()                    {master * 1e6:8.1f} us")
+    print(f"  six FMI calls only (same rows)        {floor * 1e6:8.1f} us")
+    print(f"  plain Python loop, no FMI             {plain_1 * 1e6:8.1f} us")
+    print(f"  ratio master / six calls              {master / floor:8.3f}")
+    print(f"  ratio master / plain                  {master / plain_1:8.2f}")
+    print(f"  ratio six calls / plain               {floor / plain_1:8.2f}")
 
 
 if __name__ == "__main__":
