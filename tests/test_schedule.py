@@ -456,6 +456,44 @@ def test_fast_path_equals_the_general_loop(
     assert fast.n_instance_steps == general.n_instance_steps
 
 
+@pytest.mark.parametrize("fast", [True, False])
+def test_should_stop_is_asked_at_every_communication_point_and_progress_told_every_1000_rows(
+    fast: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    if not fast:
+        monkeypatch.setattr(master, "_MAX_PATTERN", 0)  # no pattern: the general loop from row 0
+
+    def instances() -> dict[str, FakeInstance]:
+        plant = FakeInstance({"x": 1.0}, {"u": 0.0}, lambda v, t, h: v.update(x=v["x"] + v["u"] * h))
+        controller = FakeInstance({"u": 0.0, "t_next": 0.2}, {"x": 0.0}, _drifting_clock(10**9))
+        return {"plant": plant, "controller": controller}
+
+    kwargs: dict[str, Any] = {
+        "dt": 0.1,
+        "step_counts": {"plant": 1, "controller": 2},
+        "order": ["controller", "plant"],
+    }
+    done: list[int] = []
+    never = _Asked(stop_after=None)
+    result = _run(instances(), n_steps=2500, should_stop=never, progress=done.append, **kwargs)
+    assert result.status == "ok"
+    assert never.calls == 2501  # every row is a communication point here, the last one included
+    assert done == [1000, 2000]
+    with pytest.raises(master.Interrupted, match=r"^stopped at t = 0\.30000000000000004 s$"):  # t_3 = 3·0.1
+        _run(instances(), n_steps=10, should_stop=_Asked(stop_after=3), **kwargs)
+
+
+class _Asked:
+    """A ``should_stop`` that counts its calls and says True after ``stop_after`` of them."""
+
+    def __init__(self, stop_after: int | None) -> None:
+        self.calls, self._stop_after = 0, stop_after
+
+    def __call__(self) -> bool:
+        self.calls += 1
+        return self._stop_after is not None and self.calls > self._stop_after
+
+
 # -- errors name the instance they came from ---------------------------------------------------------------
 
 
