@@ -327,7 +327,11 @@ class Schedule:
         if self.t == self._row_time:
             self.k += 1
             self._row_time = self.t0 + self.k * self.dt
-        self.t = min(self._row_time, *end.values())
+        t = self._row_time
+        for e in end.values():
+            if e < t:
+                t = e
+        self.t = t
 
     # -- the repeating case -----------------------------------------------------------------------------
 
@@ -807,7 +811,8 @@ def _run_general(
     """Step from the schedule's communication point to the stop time, recording the grid rows."""
     step = exchange.jacobi if jacobi else exchange.gauss_seidel
     due_at, plan, advance, reveal = schedule.due, schedule.plan, schedule.advance, exchange.reveal
-    record, published, inputs, n_steps = recorder.record, exchange.published, exchange._inputs, schedule.n_steps
+    record, published, n_steps = recorder.record, exchange.published, schedule.n_steps
+    outputs, inputs = exchange._outputs, exchange._inputs
     while True:
         t, k = schedule.t, schedule.k
         if should_stop is not None and should_stop():
@@ -815,8 +820,8 @@ def _run_general(
         due = due_at()
         if jacobi:
             reveal(due)  # the outputs of steps that end now become visible
-        seen = exchange.seen()  # outputs at t, before anyone steps
-        at_row = schedule.at_row
+        seen = outputs.copy()  # outputs at t, before anyone steps
+        at_row = t == schedule.row_time(k)
         if at_row and k == n_steps:
             break
         try:
