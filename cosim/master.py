@@ -54,7 +54,7 @@ import operator
 import struct
 from collections.abc import Callable, Collection, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import NamedTuple, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
@@ -417,10 +417,14 @@ class Schedule:
 # -- the exchange -----------------------------------------------------------------------------------------
 
 
-def _feeder(
-    sources: Sequence[int], picks: Sequence[int], constants: Sequence[float]
-) -> Callable[[Sequence[Sequence[float]]], Sequence[float]]:
-    """A function of all instances' outputs giving one instance's input values.
+#: How one instance's input values are taken from the outputs of all: ``(src, pick)`` gives
+#: ``pick(outputs[src])`` when every input comes from instance ``src`` (one C call of an
+#: ``operator.itemgetter``: the common case), else ``pick(outputs)`` with ``src = -1``.
+_Feed = tuple[int, Callable[[Any], Sequence[float]]]
+
+
+def _feeder(sources: Sequence[int], picks: Sequence[int], constants: Sequence[float]) -> _Feed:
+    """The :data:`_Feed` of one instance.
 
     Input ``j`` is element ``picks[j]`` of the outputs of ``sources`` laid end to
     end and followed by ``constants`` (the start values of unconnected inputs).
@@ -429,10 +433,9 @@ def _feeder(
         only = picks[0]
         get: Callable[[Sequence[float]], Sequence[float]] = lambda pool: (pool[only],)  # noqa: E731
     else:
-        get = operator.itemgetter(*picks)  # a tuple of the picks, in one C call
-    if len(sources) == 1 and not constants:  # the common case: every input from one instance
-        src = sources[0]
-        return lambda outputs: get(outputs[src])
+        get = operator.itemgetter(*picks)  # a tuple of the picks
+    if len(sources) == 1 and not constants:
+        return sources[0], get
     rest = list(constants)
 
     def feed(outputs: Sequence[Sequence[float]]) -> Sequence[float]:
@@ -441,7 +444,7 @@ def _feeder(
             pool += outputs[s]
         return get(pool + rest)
 
-    return feed
+    return -1, feed
 
 
 def _blamed(err: FmuError, name: str) -> FmuError | None:
@@ -517,17 +520,15 @@ class Exchange:
         self._pending: list[Sequence[float] | None] = [None] * len(names)  # Jacobi: outputs of unended steps
         self.steps_done = [0] * len(names)
         self._calls = {  # per instance: its index and the per-step callables, looked up once per step
-            n: (i, self._feed[i], self._set[i], self._step[i], self._get[i]) for i, n in enumerate(names)
+            n: (i, *self._feed[i], self._set[i], self._step[i], self._get[i]) for i, n in enumerate(names)
         }
         self.clock = {n: self.output_names[n].index("t_next") for n in names if "t_next" in self.output_names[n]}
 
-    def _make_feed(
-        self, i: int, feeds: Mapping[int, tuple[int, int]]
-    ) -> Callable[[Sequence[Sequence[float]]], Sequence[float]]:
+    def _make_feed(self, i: int, feeds: Mapping[int, tuple[int, int]]) -> _Feed:
         """The feed of instance ``i`` from its connected inputs (input index to source and output index)."""
         if not feeds:
             constant = tuple(self._inputs[i])
-            return lambda outputs: constant
+            return -1, lambda outputs: constant
         sources = list(dict.fromkeys(src for src, _ in feeds.values()))
         offset, place = 0, {}
         for s in sources:
@@ -582,9 +583,9 @@ class Exchange:
         """
         outputs, inputs, done, calls = self._outputs, self._inputs, self.steps_done, self._calls
         for n, h, _ in steps:
-            i, feed, set_, step, get = calls[n]
+            i, src, pick, set_, step, get = calls[n]
             try:
-                values = inputs[i] = feed(outputs)
+                values = inputs[i] = pick(outputs[src]) if src >= 0 else pick(outputs)
                 set_(values)
                 step(t, h)
                 outputs[i] = get()
@@ -609,15 +610,15 @@ class Exchange:
         n = ""
         try:
             for n, _, _ in steps:
-                i, feed, set_, _, _ = calls[n]
-                values = inputs[i] = feed(outputs)
+                i, src, pick, set_, _, _ = calls[n]
+                values = inputs[i] = pick(outputs[src]) if src >= 0 else pick(outputs)
                 set_(values)
             for n, h, _ in steps:
-                i, _, _, step, _ = calls[n]
+                i, _, _, _, step, _ = calls[n]
                 step(t, h)
                 done[i] += 1
             for n, _, _ in steps:
-                i, _, _, _, get = calls[n]
+                i, _, _, _, _, get = calls[n]
                 pending[i] = get()
         except FmuError as err:  # n: the instance of the call that raised (each loop sets it first)
             blamed = _blamed(err, n)
@@ -744,20 +745,26 @@ def _run_on_grid(
     """
     t0, dt, n_steps, snap = schedule.t0, schedule.dt, schedule.n_steps, schedule.snap
     index, clock, count = exchange.index, exchange.clock, schedule.step_counts
-    # per row of the pattern, per step there: the instance, its base steps, its whole step size [s] or None
-    plans = [tuple((index[s.name], s.m, count[s.name] * dt if s.whole else None) for s in row) for row in pattern]
+    # per row of the pattern, per step there: the instance, its base steps, its whole step size [s] or None,
+    # and its feed (see _Feed)
+    plans = [
+        tuple(
+            (i, s.m, count[s.name] * dt if s.whole else None, *exchange._feed[i]) for s in row for i in (index[s.name],)
+        )
+        for row in pattern
+    ]
     # per row of the pattern: the event-driven instances due there, their base steps, where their t_next is
     checks = [tuple((index[s.name], s.m, clock[s.name]) for s in row if s.name in clock) for row in pattern]
     period = len(plans)
     outputs, inputs, done, pending = exchange._outputs, exchange._inputs, exchange.steps_done, exchange._pending
-    feed, set_, step, get = exchange._feed, exchange._set, exchange._step, exchange._get
+    set_, step, get = exchange._set, exchange._step, exchange._get
     record = recorder.record
     for k in range(n_steps):
         t = t0 + k * dt
         r = k % period
         plan = plans[r]
         if jacobi:  # the outputs of steps that end now become visible
-            for i, _, _ in plan:
+            for i, _, _, _, _ in plan:
                 values = pending[i]
                 if values is not None:
                     outputs[i] = values
@@ -773,17 +780,17 @@ def _run_on_grid(
         i = -1
         try:
             if jacobi:
-                for i, _, _ in plan:
-                    values = inputs[i] = feed[i](outputs)
+                for i, _, _, src, pick in plan:
+                    values = inputs[i] = pick(outputs[src]) if src >= 0 else pick(outputs)
                     set_[i](values)
-                for i, m, h in plan:
+                for i, m, h, _, _ in plan:
                     step[i](t, (t0 + (k + m) * dt) - t if h is None else h)
                     done[i] += 1
-                for i, _, _ in plan:
+                for i, _, _, _, _ in plan:
                     pending[i] = get[i]()
             else:
-                for i, m, h in plan:
-                    values = inputs[i] = feed[i](outputs)
+                for i, m, h, src, pick in plan:
+                    values = inputs[i] = pick(outputs[src]) if src >= 0 else pick(outputs)
                     set_[i](values)
                     step[i](t, (t0 + (k + m) * dt) - t if h is None else h)
                     outputs[i] = get[i]()
