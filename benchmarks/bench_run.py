@@ -44,6 +44,7 @@ from cosim.fmu import FmuInstance
 from cosim.master import SimulationResult, simulate
 
 DT, N_STEPS = 0.01, 3200  # the paper's circle: 32 s at 10 ms
+PER_STEP_ROUNDS = 3  # per-step measurements in each interleaved round (they are short: more samples)
 
 
 def timed(f: Callable[[], Any]) -> float:
@@ -164,16 +165,16 @@ def main() -> None:
         times["plain"].append(timed(lambda: monolithic(dt=DT, n_steps=N_STEPS)))
         times["setup"].append(timed(lambda: run(one_step, fmus)))
         times["cli"].append(timed(cli))
-        per_step, result = master_step(fmus)
-        times["master step"].append(per_step)
-        per_step, last, _ = six_calls(fmus)
-        times["six calls"].append(per_step)
-        times["plain step"].append(plain_step())
-        if not np.array_equal(result.data, sim.data):
-            raise SystemExit("simulate() gave other rows than in the first run")
-        plant_x = sim.columns.index("plant.x")
-        if last[0][0] != sim.data[-1, plant_x]:
-            raise SystemExit("the six-call loop ended elsewhere than simulate()")
+        for _ in range(PER_STEP_ROUNDS):
+            per_step, result = master_step(fmus)
+            times["master step"].append(per_step)
+            per_step, last, _ = six_calls(fmus)
+            times["six calls"].append(per_step)
+            times["plain step"].append(plain_step())
+            if not np.array_equal(result.data, sim.data):
+                raise SystemExit("simulate() gave other rows than in the first run")
+            if last[0][0] != sim.data[-1, sim.columns.index("plant.x")]:
+                raise SystemExit("the six-call loop ended elsewhere than simulate()")
     cosim, plain, setup, cli_time = (min(times[k]) for k in ("cosim", "plain", "setup", "cli"))
     master, floor, plain_1 = (min(times[k]) for k in ("master step", "six calls", "plain step"))
     per_step = (cosim - setup - plain) / N_STEPS
@@ -184,7 +185,7 @@ def main() -> None:
     print(f"    of which load + initialise + free   {setup * 1e3:8.1f} ms (a 1-step run)")
     print(f"    and FMI exchange per base step      {per_step * 1e6:8.1f} us (2 FMUs: 6 calls)")
     print(f"  `cosim run --dt 0.01 --no-plot`       {cli_time * 1e3:8.1f} ms end to end")
-    print("one base step, thread CPU time")
+    print(f"one base step, thread CPU time, minimum of {args.repeat * PER_STEP_ROUNDS} interleaved runs")
     print(f"  master, simulate()                    {master * 1e6:8.1f} us")
     print(f"  six FMI calls only (same rows)        {floor * 1e6:8.1f} us")
     print(f"  plain Python loop, no FMI             {plain_1 * 1e6:8.1f} us")

@@ -423,6 +423,17 @@ class Schedule:
 _Feed = tuple[int, Callable[[Any], Sequence[float]]]
 
 
+#: One instance's index, its :data:`_Feed` and its input setter, stepper and output getter.
+_Calls = tuple[
+    int,
+    int,
+    Callable[[Any], Sequence[float]],
+    Callable[[Sequence[float]], None],
+    Callable[[float, float], None],
+    Callable[[], Sequence[float]],
+]
+
+
 def _feeder(sources: Sequence[int], picks: Sequence[int], constants: Sequence[float]) -> _Feed:
     """The :data:`_Feed` of one instance.
 
@@ -519,7 +530,7 @@ class Exchange:
         self._step = [instances[n].stepper() for n in names]
         self._pending: list[Sequence[float] | None] = [None] * len(names)  # Jacobi: outputs of unended steps
         self.steps_done = [0] * len(names)
-        self._calls = {  # per instance: its index and the per-step callables, looked up once per step
+        self._calls: dict[str, _Calls] = {  # per instance: its index, feed and per-step callables
             n: (i, *self._feed[i], self._set[i], self._step[i], self._get[i]) for i, n in enumerate(names)
         }
         self.clock = {n: self.output_names[n].index("t_next") for n in names if "t_next" in self.output_names[n]}
@@ -739,32 +750,34 @@ def _run_on_grid(
 ) -> int:
     """Step along ``pattern`` from row 0 while every ``t_next`` is the grid time it expects.
 
-    The same calls as the general loop in :func:`simulate` makes for such a run.
-    Returns the row where to hand over (before anything stepped there): the
-    first whose ``t_next`` left the grid, or ``n_steps``.
+    The same calls as the general loop in :func:`simulate` makes for such a run
+    (:meth:`Exchange.gauss_seidel` or :meth:`Exchange.jacobi` written out, with what
+    they look up per step bound once).  Returns the row where to hand over (before
+    anything stepped there): the first whose ``t_next`` left the grid, or ``n_steps``.
     """
     t0, dt, n_steps, snap = schedule.t0, schedule.dt, schedule.n_steps, schedule.snap
-    index, clock, count = exchange.index, exchange.clock, schedule.step_counts
-    # per row of the pattern, per step there: the instance, its base steps, its whole step size [s] or None,
-    # and its feed (see _Feed)
-    plans = [
-        tuple(
-            (i, s.m, count[s.name] * dt if s.whole else None, *exchange._feed[i]) for s in row for i in (index[s.name],)
-        )
-        for row in pattern
-    ]
+    index, clock, count, calls = exchange.index, exchange.clock, schedule.step_counts, exchange._calls
+    # per row of the pattern, per step there: the instance, its base steps, its whole step size [s] or None
+    # (then t_{k+m} - t_k), and its feed, input setter, stepper and output getter (see Exchange._calls)
+    plans = []
+    for row in pattern:
+        entries = []
+        for s in row:
+            i, src, pick, set_, step, get = calls[s.name]
+            entries.append((i, s.m, count[s.name] * dt if s.whole else None, src, pick, set_, step, get))
+        plans.append(tuple(entries))
     # per row of the pattern: the event-driven instances due there, their base steps, where their t_next is
     checks = [tuple((index[s.name], s.m, clock[s.name]) for s in row if s.name in clock) for row in pattern]
     period = len(plans)
     outputs, inputs, done, pending = exchange._outputs, exchange._inputs, exchange.steps_done, exchange._pending
-    set_, step, get = exchange._set, exchange._step, exchange._get
     record = recorder.record
+    i = -1  # the instance whose call is under way
     for k in range(n_steps):
         t = t0 + k * dt
         r = k % period
         plan = plans[r]
         if jacobi:  # the outputs of steps that end now become visible
-            for i, _, _, _, _ in plan:
+            for i, _, _, _, _, _, _, _ in plan:
                 values = pending[i]
                 if values is not None:
                     outputs[i] = values
@@ -777,23 +790,22 @@ def _run_on_grid(
         if should_stop is not None and should_stop():
             raise Interrupted(f"stopped at t = {t!r} s")
         seen = outputs if jacobi else outputs.copy()  # outputs at t, before anyone steps
-        i = -1
         try:
-            if jacobi:
-                for i, _, _, src, pick in plan:
+            if jacobi:  # all read the outputs visible at t, then all step
+                for i, _, _, src, pick, set_, _, _ in plan:
                     values = inputs[i] = pick(outputs[src]) if src >= 0 else pick(outputs)
-                    set_[i](values)
-                for i, m, h, _, _ in plan:
-                    step[i](t, (t0 + (k + m) * dt) - t if h is None else h)
+                    set_(values)
+                for i, m, h, _, _, _, step, _ in plan:
+                    step(t, (t0 + (k + m) * dt) - t if h is None else h)
                     done[i] += 1
-                for i, _, _, _, _ in plan:
-                    pending[i] = get[i]()
-            else:
-                for i, m, h, src, pick in plan:
+                for i, _, _, _, _, _, _, get in plan:
+                    pending[i] = get()
+            else:  # Gauss-Seidel: one after the other, each with the newest outputs
+                for i, m, h, src, pick, set_, step, get in plan:
                     values = inputs[i] = pick(outputs[src]) if src >= 0 else pick(outputs)
-                    set_[i](values)
-                    step[i](t, (t0 + (k + m) * dt) - t if h is None else h)
-                    outputs[i] = get[i]()
+                    set_(values)
+                    step(t, (t0 + (k + m) * dt) - t if h is None else h)
+                    outputs[i] = get()
                     done[i] += 1
         except FmuError as err:
             record(k, t, seen, inputs)  # the state at this grid point is valid; later ones never came
