@@ -671,9 +671,8 @@ class Recorder:
     """The rows of a run, one per base step, in memory allocated at the start.
 
     Row layout: time, then for each instance its outputs, then its inputs.
-    ``record(k, t, outputs, inputs)`` writes row ``k``: the grid time ``t`` [s],
-    each instance's ``outputs`` as seen at ``t`` and the ``inputs`` applied over
-    the step from ``t`` (both sequences in layout order).
+    :meth:`record` writes a row and counts it; ``write`` (same arguments) only
+    writes it, for a caller that sets :attr:`n_rows` itself.
 
     Parameters
     ----------
@@ -697,37 +696,43 @@ class Recorder:
             self.columns += [f"{name}.{v}" for v in outputs] + [f"{name}.{v}" for v in inputs]
         self._data = np.empty((n_rows, len(self.columns)))
         self.n_rows = 0
-        self.record = self._writer(len(layout))
+        self.write = self._writer(len(layout))
+
+    def record(self, k: int, t: float, outputs: Sequence[Sequence[float]], inputs: Sequence[Sequence[float]]) -> None:
+        """Write row ``k``: grid time ``t`` [s], each instance's ``outputs`` as seen at ``t``, ``inputs`` applied.
+
+        Both sequences are in layout order; ``inputs`` are the values applied over
+        the step from ``t`` (the last applied ones in the final row).
+        """
+        self.write(k, t, outputs, inputs)
+        self.n_rows = k + 1
 
     def _writer(
         self, n_instances: int
     ) -> Callable[[int, float, Sequence[Sequence[float]], Sequence[Sequence[float]]], None]:
-        """``record``: one ``struct.pack_into`` of the whole row into the array's memory.
+        """``write``: one ``struct.pack_into`` of the whole row into the array's memory.
 
-        With the row's parts unpacked into the call (two instances: measured 0.6 µs a
+        With the row's parts unpacked into the call (two instances: measured 0.45 µs a
         row) instead of first joined into a list in a loop (1.4 µs) or assigned to a
         NumPy row (0.9 µs, plus building the list).
         """
-        pack = struct.Struct(f"={len(self.columns)}d").pack_into
-        buffer, size, recorder = self._data.data.cast("B"), 8 * len(self.columns), self
+        pack = struct.Struct(f"@{len(self.columns)}d").pack_into  # native, as the array: a memcpy per value
+        buffer, size = self._data.data.cast("B"), 8 * len(self.columns)
 
-        def record(k: int, t: float, outputs: Sequence[Sequence[float]], inputs: Sequence[Sequence[float]]) -> None:
+        def write(k: int, t: float, outputs: Sequence[Sequence[float]], inputs: Sequence[Sequence[float]]) -> None:
             row = [t]
             for out, inp in zip(outputs, inputs, strict=True):
                 row += out
                 row += inp
             pack(buffer, size * k, *row)
-            recorder.n_rows = k + 1
 
-        def record_1(k: int, t: float, outputs: Sequence[Sequence[float]], inputs: Sequence[Sequence[float]]) -> None:
+        def write_1(k: int, t: float, outputs: Sequence[Sequence[float]], inputs: Sequence[Sequence[float]]) -> None:
             pack(buffer, size * k, t, *outputs[0], *inputs[0])
-            recorder.n_rows = k + 1
 
-        def record_2(k: int, t: float, outputs: Sequence[Sequence[float]], inputs: Sequence[Sequence[float]]) -> None:
+        def write_2(k: int, t: float, outputs: Sequence[Sequence[float]], inputs: Sequence[Sequence[float]]) -> None:
             pack(buffer, size * k, t, *outputs[0], *inputs[0], *outputs[1], *inputs[1])
-            recorder.n_rows = k + 1
 
-        return {1: record_1, 2: record_2}.get(n_instances, record)
+        return {1: write_1, 2: write_2}.get(n_instances, write)
 
     def rows(self) -> np.ndarray:
         """The rows recorded (a copy of them if fewer than allocated: the rest is freed)."""
@@ -757,65 +762,67 @@ def _run_on_grid(
     """
     t0, dt, n_steps, snap = schedule.t0, schedule.dt, schedule.n_steps, schedule.snap
     index, clock, count, calls = exchange.index, exchange.clock, schedule.step_counts, exchange._calls
-    # per row of the pattern, per step there: the instance, its base steps, its whole step size [s] or None
-    # (then t_{k+m} - t_k), and its feed, input setter, stepper and output getter (see Exchange._calls)
-    plans = []
-    for row in pattern:
-        entries = []
+    rows = []  # per row of the pattern: its index, its steps and its checks
+    for r, row in enumerate(pattern):
+        # per step: the instance, its base steps, its whole step size [s] or None (then t_{k+m} - t_k),
+        # and its feed, input setter, stepper and output getter (see Exchange._calls)
+        steps = []
         for s in row:
             i, src, pick, set_, step, get = calls[s.name]
-            entries.append((i, s.m, count[s.name] * dt if s.whole else None, src, pick, set_, step, get))
-        plans.append(tuple(entries))
-    # per row of the pattern: the event-driven instances due there, their base steps, where their t_next is
-    checks = [tuple((index[s.name], s.m, clock[s.name]) for s in row if s.name in clock) for row in pattern]
-    period = len(plans)
+            steps.append((i, s.m, count[s.name] * dt if s.whole else None, src, pick, set_, step, get))
+        # the event-driven instances due there, their base steps, where their t_next is
+        checks = tuple((index[s.name], s.m, clock[s.name]) for s in row if s.name in clock)
+        rows.append((r, tuple(steps), checks))
+    period = len(rows)  # n_steps is a multiple of every step count, so of the period
     outputs, inputs, done, pending = exchange._outputs, exchange._inputs, exchange.steps_done, exchange._pending
-    record = recorder.record
+    write = recorder.write
     i = -1  # the instance whose call is under way
-    for k in range(n_steps):
-        t = t0 + k * dt
-        r = k % period
-        plan = plans[r]
-        if jacobi:  # the outputs of steps that end now become visible
-            for i, _, _, _, _, _, _, _ in plan:
-                values = pending[i]
-                if values is not None:
-                    outputs[i] = values
-                    pending[i] = None
-        for i, m, c in checks[r]:
-            e = t0 + (k + m) * dt
-            t_next = outputs[i][c]
-            if t_next != e and snap(t_next) != e:
-                return k
-        if should_stop is not None and should_stop():
-            raise Interrupted(f"stopped at t = {t!r} s")
-        seen = outputs if jacobi else outputs.copy()  # outputs at t, before anyone steps
-        try:
-            if jacobi:  # all read the outputs visible at t, then all step
-                for i, _, _, src, pick, set_, _, _ in plan:
-                    values = inputs[i] = pick(outputs[src]) if src >= 0 else pick(outputs)
-                    set_(values)
-                for i, m, h, _, _, _, step, _ in plan:
-                    step(t, (t0 + (k + m) * dt) - t if h is None else h)
-                    done[i] += 1
-                for i, _, _, _, _, _, _, get in plan:
-                    pending[i] = get()
-            else:  # Gauss-Seidel: one after the other, each with the newest outputs
-                for i, m, h, src, pick, set_, step, get in plan:
-                    values = inputs[i] = pick(outputs[src]) if src >= 0 else pick(outputs)
-                    set_(values)
-                    step(t, (t0 + (k + m) * dt) - t if h is None else h)
-                    outputs[i] = get()
-                    done[i] += 1
-        except FmuError as err:
-            record(k, t, seen, inputs)  # the state at this grid point is valid; later ones never came
-            blamed = _blamed(err, exchange.names[i])
-            if blamed is None:
-                raise
-            raise blamed from err
-        record(k, t, seen, inputs)
-        if progress is not None and not (k + 1) % PROGRESS_EVERY:
-            progress(k + 1)
+    for start in range(0, n_steps, period):
+        for r, plan, checks in rows:
+            k = start + r
+            t = t0 + k * dt
+            if jacobi:  # the outputs of steps that end now become visible
+                for i, _, _, _, _, _, _, _ in plan:
+                    values = pending[i]
+                    if values is not None:
+                        outputs[i] = values
+                        pending[i] = None
+            for i, m, c in checks:
+                e = t0 + (k + m) * dt
+                t_next = outputs[i][c]
+                if t_next != e and snap(t_next) != e:
+                    recorder.n_rows = k
+                    return k
+            if should_stop is not None and should_stop():
+                raise Interrupted(f"stopped at t = {t!r} s")
+            seen = outputs if jacobi else outputs.copy()  # outputs at t, before anyone steps
+            try:
+                if jacobi:  # all read the outputs visible at t, then all step
+                    for i, _, _, src, pick, set_, _, _ in plan:
+                        values = inputs[i] = pick(outputs[src]) if src >= 0 else pick(outputs)
+                        set_(values)
+                    for i, m, h, _, _, _, step, _ in plan:
+                        step(t, (t0 + (k + m) * dt) - t if h is None else h)
+                        done[i] += 1
+                    for i, _, _, _, _, _, _, get in plan:
+                        pending[i] = get()
+                else:  # Gauss-Seidel: one after the other, each with the newest outputs
+                    for i, m, h, src, pick, set_, step, get in plan:
+                        values = inputs[i] = pick(outputs[src]) if src >= 0 else pick(outputs)
+                        set_(values)
+                        step(t, (t0 + (k + m) * dt) - t if h is None else h)
+                        outputs[i] = get()
+                        done[i] += 1
+            except FmuError as err:
+                recorder.record(k, t, seen, inputs)  # the state at this grid point is valid; later ones never came
+                blamed = _blamed(err, exchange.names[i])
+                if blamed is None:
+                    raise
+                raise blamed from err
+            write(k, t, seen, inputs)
+            if progress is not None and not (k + 1) % PROGRESS_EVERY:
+                progress(k + 1)
+    recorder.n_rows = n_steps
     return n_steps
 
 
