@@ -712,9 +712,9 @@ class Recorder:
     ) -> Callable[[int, float, Sequence[Sequence[float]], Sequence[Sequence[float]]], None]:
         """``write``: one ``struct.pack_into`` of the whole row into the array's memory.
 
-        With the row's parts unpacked into the call (two instances: measured 0.45 µs a
-        row) instead of first joined into a list in a loop (1.4 µs) or assigned to a
-        NumPy row (0.9 µs, plus building the list).
+        With the row's parts unpacked into the call (two instances, measured alone:
+        0.45 µs a row) instead of first joined into a list in a loop (three times as
+        long) or assigned to a NumPy row (twice as long, plus building the list).
         """
         pack = struct.Struct(f"@{len(self.columns)}d").pack_into  # native, as the array: a memcpy per value
         buffer, size = self._data.data.cast("B"), 8 * len(self.columns)

@@ -372,6 +372,25 @@ def _count_and_clock(period: float) -> Callable[[dict[str, float], float, float]
     return step
 
 
+@pytest.mark.parametrize("n_instances", [1, 2, 3])
+def test_recorder_lays_rows_out_by_instance_and_keeps_only_those_written(n_instances: int) -> None:
+    layout = [(f"i{j}", [f"o{j}", "p"], [f"u{j}"]) for j in range(n_instances)]
+    recorder = master.Recorder(layout, n_rows=4)
+    assert recorder.columns == [
+        "time",
+        *[c for j in range(n_instances) for c in (f"i{j}.o{j}", f"i{j}.p", f"i{j}.u{j}")],
+    ]
+    for k in range(2):
+        outputs = [[10.0 * j + k, 0.5] for j in range(n_instances)]
+        inputs = [(-1.0 * j - k,) for j in range(n_instances)]
+        recorder.record(k, 0.1 * k, outputs, inputs)
+    rows = recorder.rows()
+    assert rows.shape == (2, 1 + 3 * n_instances)  # two of four rows written: the rest is not kept
+    np.testing.assert_array_equal(
+        rows[1], [0.1, *[v for j in range(n_instances) for v in (10.0 * j + 1, 0.5, -1.0 * j - 1)]]
+    )
+
+
 def test_unconnected_inputs_keep_their_start_values_and_a_later_connection_wins() -> None:
     source = FakeInstance({"a": 1.0, "b": 2.0}, {}, lambda v, t, h: v.update(a=v["a"] + 1, b=v["b"] + 1))
     other = FakeInstance({"c": 10.0}, {})
