@@ -10,18 +10,20 @@ time of ``cosim run --dt 0.01 --no-plot`` in a fresh interpreter.  Best of
 ``--repeat`` interleaved runs each; the machine is noisy, the minimum is the stablest figure.
 
 Then the cost of one base step in thread CPU time (``time.thread_time``, so that
-other processes on the machine count less): ``cosim.master.simulate`` on two
-initialised FMUs, the *six-call floor* -- a bare loop over the same kind of
-initialised instances making only the six FMI calls of a step (set inputs, do
-step, get outputs, for each FMU, through the ``RealPort``/``stepper`` objects of
-``cosim.fmu``), checked bit-identical to ``simulate``'s rows -- and the plain
-Python loop, with the ratios.
+other processes on the machine count less), minimum of ``3 * --repeat``
+interleaved runs: ``cosim.master.simulate`` on two initialised FMUs; the
+*six-call floor*, a bare loop over the same kind of initialised instances making
+only the six FMI calls of a step (set inputs, do step, get outputs, for each FMU,
+through the ``RealPort``/``stepper`` objects of ``cosim.fmu``); the same loop
+also writing ``simulate``'s rows (checked bit-identical to them, every run); and
+the plain Python loop; with the ratios.
 """
 
 from __future__ import annotations
 
 import argparse
 import operator
+import struct
 import subprocess
 import sys
 import tempfile
@@ -77,38 +79,54 @@ def master_step(fmus: dict[str, Path]) -> tuple[float, SimulationResult]:
         return (time.thread_time() - t0) / N_STEPS, sim
 
 
-def six_calls(
-    fmus: dict[str, Path], kept: list[tuple[list[float], list[float]]] | None = None
-) -> tuple[float, tuple[list[float], list[float]], dict[str, list[str]]]:
-    """Thread CPU time per base step [s] of the six FMI calls alone, the last outputs, the output names.
+def six_calls(fmus: dict[str, Path], rows: bool = False) -> tuple[float, np.ndarray | None]:
+    """Thread CPU time per base step [s] of the six FMI calls alone, and with ``rows`` the rows.
 
     Gauss-Seidel, controller first, as ``simulate`` does: the controller to the
     next grid point (its ``t_next``; ``t_{k+1} - t_k``), the plant by ``dt``.  With
-    ``kept``, the outputs after every step are appended to it (for the check; the
-    timed runs keep nothing, which would cost garbage-collector time).
+    ``rows``, each step also writes ``simulate``'s row (time, then each instance's
+    outputs as seen at ``t_k`` and the inputs applied from ``t_k``) into a
+    preallocated array, the way :class:`cosim.master.Recorder` does.
     """
     with ExitStack() as stack:
         instances = _instances(stack, fmus)
         plant, ctl = instances["plant"], instances["controller"]
         p_out, c_out = plant.names("output"), ctl.names("output")
         p_get, c_get = plant.real_port(p_out).get, ctl.real_port(c_out).get
-        p_set, c_set = plant.real_port(plant.names("input")).set, ctl.real_port(ctl.names("input")).set
+        p_in, c_in = plant.real_port(plant.names("input")), ctl.real_port(ctl.names("input"))
+        p_set, c_set = p_in.set, c_in.set
         p_step, c_step = plant.stepper(), ctl.stepper()
         c_feed = operator.itemgetter(*[p_out.index(v) for v in ctl.names("input")])  # all from the plant
         p_feed = operator.itemgetter(*[c_out.index(v) for v in plant.names("input")])  # all from the controller
-        po = p_get()
+        po, co, pi, ci = p_get(), c_get(), p_in.get(), c_in.get()
+        width = 1 + len(po) + len(pi) + len(co) + len(ci)
+        data = np.empty((N_STEPS + 1, width))
+        pack, buffer, size = struct.Struct(f"@{width}d").pack_into, data.data.cast("B"), 8 * width
         t0 = time.thread_time()
-        for k in range(N_STEPS):
-            t, t1 = k * DT, (k + 1) * DT
-            c_set(c_feed(po))
-            c_step(t, t1 - t)
-            co = c_get()
-            p_set(p_feed(co))
-            p_step(t, DT)
-            po = p_get()
-            if kept is not None:
-                kept.append((po, co))
-        return (time.thread_time() - t0) / N_STEPS, (po, co), {"plant": p_out, "controller": c_out}
+        if not rows:
+            for k in range(N_STEPS):
+                t, t1 = k * DT, (k + 1) * DT
+                c_set(c_feed(po))
+                c_step(t, t1 - t)
+                co = c_get()
+                p_set(p_feed(co))
+                p_step(t, DT)
+                po = p_get()
+        else:
+            for k in range(N_STEPS):
+                t, t1 = k * DT, (k + 1) * DT
+                seen_p, seen_c = po, co
+                ci = c_feed(po)
+                c_set(ci)
+                c_step(t, t1 - t)
+                co = c_get()
+                pi = p_feed(co)
+                p_set(pi)
+                p_step(t, DT)
+                po = p_get()
+                pack(buffer, size * k, t, *seen_p, *pi, *seen_c, *ci)
+            pack(buffer, size * N_STEPS, N_STEPS * DT, *po, *pi, *co, *ci)  # the last applied inputs repeated
+        return (time.thread_time() - t0) / N_STEPS, data if rows else None
 
 
 def plain_step() -> float:
@@ -119,13 +137,10 @@ def plain_step() -> float:
 
 
 def check_six_calls(fmus: dict[str, Path], sim: SimulationResult) -> None:
-    """The six-call loop gives ``simulate``'s output columns to the bit: same calls, same arguments."""
-    kept: list[tuple[list[float], list[float]]] = []
-    _, _, names = six_calls(fmus, kept)
-    for which, name in enumerate(("plant", "controller")):
-        index = [sim.columns.index(f"{name}.{v}") for v in names[name]]
-        if not np.array_equal(sim.data[1:, index], np.array([outputs[which] for outputs in kept])):
-            raise SystemExit(f"the six-call loop differs from simulate() in {name}'s outputs")
+    """The six calls with rows give ``simulate``'s rows to the bit: same calls, same arguments, same rows."""
+    _, data = six_calls(fmus, rows=True)
+    if not np.array_equal(sim.data, data):
+        raise SystemExit("the six-call loop differs from simulate()")
 
 
 def main() -> None:
@@ -158,7 +173,7 @@ def main() -> None:
 
     # interleaved, so that a slow spell of the machine hits all of them alike; minimum of each
     times: dict[str, list[float]] = {
-        k: [] for k in ("cosim", "plain", "setup", "cli", "master step", "six calls", "plain step")
+        k: [] for k in ("cosim", "plain", "setup", "cli", "master step", "six calls", "six calls + rows", "plain step")
     }
     for _ in range(args.repeat):
         times["cosim"].append(timed(lambda: run(config, fmus)))
@@ -168,15 +183,16 @@ def main() -> None:
         for _ in range(PER_STEP_ROUNDS):
             per_step, result = master_step(fmus)
             times["master step"].append(per_step)
-            per_step, last, _ = six_calls(fmus)
-            times["six calls"].append(per_step)
+            times["six calls"].append(six_calls(fmus)[0])
+            per_step, data = six_calls(fmus, rows=True)
+            times["six calls + rows"].append(per_step)
             times["plain step"].append(plain_step())
-            if not np.array_equal(result.data, sim.data):
-                raise SystemExit("simulate() gave other rows than in the first run")
-            if last[0][0] != sim.data[-1, sim.columns.index("plant.x")]:
-                raise SystemExit("the six-call loop ended elsewhere than simulate()")
+            if not (np.array_equal(result.data, sim.data) and np.array_equal(data, sim.data)):
+                raise SystemExit("simulate() or the six-call loop gave other rows than in the first run")
     cosim, plain, setup, cli_time = (min(times[k]) for k in ("cosim", "plain", "setup", "cli"))
-    master, floor, plain_1 = (min(times[k]) for k in ("master step", "six calls", "plain step"))
+    master, floor, floor_rows, plain_1 = (
+        min(times[k]) for k in ("master step", "six calls", "six calls + rows", "plain step")
+    )
     per_step = (cosim - setup - plain) / N_STEPS
     print(f"32 s circle, dt = {DT} s ({N_STEPS} steps), minimum of {args.repeat} interleaved runs")
     print(f"  co-simulation (2 FMUs, fmpy master)   {cosim * 1e3:8.1f} ms")
@@ -187,9 +203,11 @@ def main() -> None:
     print(f"  `cosim run --dt 0.01 --no-plot`       {cli_time * 1e3:8.1f} ms end to end")
     print(f"one base step, thread CPU time, minimum of {args.repeat * PER_STEP_ROUNDS} interleaved runs")
     print(f"  master, simulate()                    {master * 1e6:8.1f} us")
-    print(f"  six FMI calls only (same rows)        {floor * 1e6:8.1f} us")
+    print(f"  six FMI calls only                    {floor * 1e6:8.1f} us")
+    print(f"  six FMI calls + the same rows         {floor_rows * 1e6:8.1f} us (bit-identical to simulate())")
     print(f"  plain Python loop, no FMI             {plain_1 * 1e6:8.1f} us")
     print(f"  ratio master / six calls              {master / floor:8.3f}")
+    print(f"  ratio master / six calls + rows       {master / floor_rows:8.3f}")
     print(f"  ratio master / plain                  {master / plain_1:8.2f}")
     print(f"  ratio six calls / plain               {floor / plain_1:8.2f}")
 
