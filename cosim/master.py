@@ -494,8 +494,12 @@ class Exchange:
         The instances, in the order of ``instances``.
     output_names, input_names : dict
         Instance name to its Real outputs (inputs), in value-reference order.
+    index : dict
+        Instance name to its position in :attr:`names`.
     clock : dict
         Event-driven instance name to the index of ``t_next`` among its outputs.
+    steps_done : list of int
+        Steps each instance has completed, in the order of :attr:`names`.
     """
 
     def __init__(self, instances: Mapping[str, Instance], connections: Sequence[Connection]) -> None:

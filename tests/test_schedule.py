@@ -308,6 +308,32 @@ def _reference(n_steps: int, h: float, delay: bool) -> tuple[list[float], list[f
     return [*xs, x], [*us, applied]
 
 
+def _pair() -> master.Exchange:
+    """a doubles its input into y; b adds 1 to its input into z; a's input is z, b's is y."""
+    a = FakeInstance({"y": 1.0}, {"u": 0.0}, lambda v, t, h: v.update(y=2 * v["u"]))
+    b = FakeInstance({"z": 5.0}, {"y": 0.0}, lambda v, t, h: v.update(z=v["y"] + 1))
+    return master.Exchange({"a": a, "b": b}, [Connection("b.z", "a.u"), Connection("a.y", "b.y")])
+
+
+def test_exchange_gauss_seidel_alone() -> None:
+    bus = _pair()
+    bus.gauss_seidel(0.0, [("a", 0.1, 0.1), ("b", 0.1, 0.1)])
+    assert bus.inputs == {"a": (5.0,), "b": (10.0,)}  # b read the y that a computed just before
+    assert bus.outputs == {"a": [10.0], "b": [11.0]}  # visible at once
+    assert bus.steps_done == [1, 1]
+
+
+def test_exchange_jacobi_alone() -> None:
+    bus = _pair()
+    bus.jacobi(0.0, [("a", 0.1, 0.1), ("b", 0.1, 0.1)])
+    assert bus.inputs == {"a": (5.0,), "b": (1.0,)}  # both read the outputs at t = 0
+    assert bus.outputs == {"a": [1.0], "b": [5.0]}  # the steps have not ended for the master yet
+    bus.reveal(["a"])  # a's step ends: its outputs become visible, b's not yet
+    assert bus.outputs == {"a": [10.0], "b": [5.0]}
+    bus.reveal(["b"])
+    assert bus.outputs == {"a": [10.0], "b": [2.0]}
+
+
 def test_gauss_seidel_reads_the_newest_outputs() -> None:
     result, plant, _ = _loop("gauss-seidel")
     xs, us = _reference(6, 0.1, delay=False)
