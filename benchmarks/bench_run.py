@@ -40,10 +40,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from reference import monolithic
 
 from cosim.build import ensure_fmus
-from cosim.config import INSTANCES, RunConfig
-from cosim.experiment import CONNECTIONS, run
+from cosim.config import RunConfig
+from cosim.experiment import run
 from cosim.fmu import FmuInstance
 from cosim.master import SimulationResult, simulate
+from cosim.mk_system import MK
 
 DT, N_STEPS = 0.01, 3200  # the paper's circle: 32 s at 10 ms
 PER_STEP_ROUNDS = 3  # per-step measurements in each interleaved round (they are short: more samples)
@@ -70,11 +71,11 @@ def master_step(fmus: dict[str, Path]) -> tuple[float, SimulationResult]:
         t0 = time.thread_time()
         sim = simulate(
             instances,
-            CONNECTIONS,
+            MK.connections,
             dt=DT,
             n_steps=N_STEPS,
             step_counts={"plant": 1, "controller": 1},
-            order=INSTANCES,
+            order=MK.order,
         )
         return (time.thread_time() - t0) / N_STEPS, sim
 

@@ -18,12 +18,8 @@ from .config import RunConfig, check_value
 from .errors import ConfigError
 from .fmu import FmuError, FmuInstance
 from .master import SimulationResult, simulate
-from .mk_system import MK
 
-__all__ = ["CONNECTIONS", "RunResult", "run"]
-
-#: The MK system's connections (:data:`cosim.mk_system.MK`), kept under their old name.
-CONNECTIONS = MK.connections
+__all__ = ["RunResult", "run"]
 
 
 @dataclass

@@ -16,8 +16,9 @@ from other_hosts import release_pythonfmu_state
 
 from cosim.build import FMUS, built_module, ensure_fmus, source_digest, source_dir
 from cosim.config import RunConfig
-from cosim.experiment import CONNECTIONS, run
+from cosim.experiment import run
 from cosim.fmu import FmuInstance
+from cosim.mk_system import MK
 
 UNITS = {"m", "rad", "m/s", "rad/s", "N.m", "kg", "kg.m2/s", "s"}
 
@@ -152,7 +153,7 @@ def test_libcosim_runs_the_fmus_like_our_jacobi_master(fmus: dict[str, Path]) ->
         for n in ("plant", "controller")
     }
     refs = {n: {v.name.decode(): v.reference for v in execution.slave_variables(i)} for n, i in index.items()}
-    for c in CONNECTIONS:
+    for c in MK.connections:
         (src, src_var), (dst, dst_var) = c.source.split("."), c.target.split(".")
         execution.connect_real_variables(index[src], refs[src][src_var], index[dst], refs[dst][dst_var])
     observer = CosimObserver.create_last_value()

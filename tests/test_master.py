@@ -13,10 +13,11 @@ from reference import monolithic, tight_reference
 
 from cosim import fmu as fmu_module
 from cosim import master
-from cosim.config import INSTANCES, ConfigError, RunConfig
-from cosim.experiment import CONNECTIONS, run
+from cosim.config import ConfigError, RunConfig
+from cosim.experiment import run
 from cosim.fmu import FmuError, FmuInstance
 from cosim.master import Connection, simulate
+from cosim.mk_system import MK
 from fmu_src import mk_model as mk
 
 CASES = {
@@ -125,7 +126,7 @@ def test_unknown_connection_is_rejected(fmus: dict[str, Path]) -> None:
         with pytest.raises(KeyError, match=r"plant\.z"):
             simulate(
                 {"plant": plant, "controller": ctl},
-                [*CONNECTIONS, Connection("plant.z", "controller.x")],
+                [*MK.connections, Connection("plant.z", "controller.x")],
                 dt=0.01,
                 n_steps=10,
                 step_counts={"plant": 1, "controller": 1},
@@ -221,11 +222,11 @@ def _simulate_directly(
         ctl.initialize({"Ts": ts}, 0.0, n_steps * dt)
         return simulate(
             {"plant": plant, "controller": ctl},
-            CONNECTIONS,
+            MK.connections,
             dt=dt,
             n_steps=n_steps,
             step_counts=counts,
-            order=INSTANCES,
+            order=MK.order,
             exchange=exchange,
         )
 
