@@ -14,9 +14,8 @@ import math
 import struct
 import sys
 from collections.abc import Callable, Mapping, Sequence
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
-from .mk_law import LawConstants, control_float64, law_constants
 from .mk_variables import GAINS as GAINS_VARIABLES
 from .mk_variables import ROBOT as ROBOT_VARIABLES
 from .mk_variables import TRAJECTORIES, Rejection, limits_problem, start_values
@@ -519,8 +518,10 @@ class ControlLaw(NamedTuple):
     K1_2: float
 
 
-#: The law of the latest call of :func:`control` and its constants (the law is immutable: ``is`` suffices).
-_LAST_LAW: tuple[object, LawConstants | None] = (None, None)
+#: The law of the latest call of :func:`control`, its constants and the float64 law (the law is
+#: immutable: ``is`` suffices).  ``mk_law`` is imported at the first call: the plant FMU, which
+#: imports this module for its model, then never compiles the control law.
+_LAST_LAW: tuple[object, Any, Any] = (None, None, None)
 
 
 def control(
@@ -540,8 +541,10 @@ def control(
     (``mk_law.law_constants``, kept for the next call with the same law).
     """
     global _LAST_LAW
-    last, k = _LAST_LAW
+    last, k, float64 = _LAST_LAW
     if last is not law or k is None:
-        k = law_constants(law)
-        _LAST_LAW = (law, k)
-    return control_float64(k, x, y, theta, eta1, eta2, ref)
+        from .mk_law import control_float64, law_constants
+
+        k, float64 = law_constants(law), control_float64
+        _LAST_LAW = (law, k, float64)
+    return float64(k, x, y, theta, eta1, eta2, ref)  # type: ignore[no-any-return]

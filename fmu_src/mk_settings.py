@@ -23,7 +23,7 @@ import math
 import sys
 from collections.abc import Mapping
 
-from . import mk_arith, mk_model
+from . import mk_model
 from .mk_variables import ARITHMETIC, CONTROLLER, MAX_STEPS, PLANT, Rejection, by_name, limits_problem
 
 __all__ = ["MAX_INTERNAL_STEPS", "Rejection", "controller_settings_problem", "plant_settings_problem"]
@@ -157,6 +157,8 @@ def _onboard_problem(values: Values) -> Rejection | None:
 
 def _execution_time_problem(values: Values) -> Rejection | None:
     """The execution-time estimate must be finite: ``clock_hz`` must not make it overflow."""
+    from . import mk_arith  # the controller's only: the plant FMU never compiles the law
+
     clock_hz = values["clock_hz"]
     costs = int(values["cycles_add"]), int(values["cycles_mul"]), int(values["cycles_trig"])
     counts = mk_arith.operation_counts()
