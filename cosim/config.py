@@ -142,6 +142,9 @@ def parse_value(instance: str, name: str, text: str, system: System = MK) -> flo
         digits = key.lstrip("+")
         if key.isascii() and digits.isdigit() and len(digits) <= 9 and int(digits) in table.values():
             return int(key)
+        number = _float(key) if len(key) <= 32 else None  # "1.0": a code, as the library takes it
+        if number is not None and number.is_integer() and int(number) in table.values():
+            return int(number)
         raise ConfigError(
             f"{instance}.{name} = {text!r} is not a known {name} choice; choose one of: {', '.join(table)}",
             instance=instance,

@@ -177,6 +177,9 @@ def test_errors_carry_instance_parameter_and_value(kwargs: dict[str, object], fi
 
 def test_parse_assignment_maps_choice_names_to_codes() -> None:
     assert parse_assignment("controller.feedback=odometry") == ("controller", "feedback", 1)
+    assert parse_assignment("controller.feedback=1.0") == ("controller", "feedback", 1)  # as RunConfig takes 1.0
+    with pytest.raises(ConfigError, match="not a known feedback choice"):
+        parse_assignment("controller.feedback=1.5")
     assert parse_assignment("plant.mc=7.5") == ("plant", "mc", 7.5)
 
 
