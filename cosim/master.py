@@ -233,6 +233,12 @@ class Schedule:
             if count < 1:
                 raise ValueError(f"step count of {n} = {count!r}; it must be an integer >= 1")
         grid = [n for n in self.order if n not in event_driven]
+        if operator.index(n_steps) < 0:
+            raise ValueError(f"n_steps = {n_steps!r}; it must be >= 0")
+        uneven = [n for n in grid if n_steps % self.step_counts[n]]
+        if uneven:  # its last step would end after the stop time
+            n = uneven[0]
+            raise ValueError(f"n_steps = {n_steps} is not a multiple of the step count {self.step_counts[n]} of {n}")
         self.dt, self.n_steps, self.t0 = dt, n_steps, t0
         self.t_stop = t0 + n_steps * dt
         self._is_clocked = set(self.clocked)
@@ -262,12 +268,17 @@ class Schedule:
         return [n for n in self.order if end[n] == t]
 
     def snap(self, t: float) -> float:
-        """``t`` [s], or the grid point within ``1e-9·dt`` of it (so that an ideal clock is periodic)."""
+        """``t`` [s], or the grid point within ``1e-9·dt`` of it (so that an ideal clock is periodic).
+
+        Within four ulps of the grid point at least: past about 4.5e6 base steps an ulp of t
+        exceeds ``1e-9·dt``, and an instant an instance computes as ``m·Ts`` may lie one ulp
+        from ``t0 + k·dt`` (a test runs such a schedule to 6.4e6 steps).
+        """
         try:
             g = self.t0 + round((t - self.t0) / self.dt) * self.dt
         except (ValueError, OverflowError):  # nan, inf: no grid point (plan rejects nan, clips inf)
             return t
-        return g if abs(g - t) <= self._tolerance else t
+        return g if abs(g - t) <= max(self._tolerance, 4.0 * math.ulp(g)) else t
 
     # -- one communication point -----------------------------------------------------------------------
 
