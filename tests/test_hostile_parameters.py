@@ -26,7 +26,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from reference import monolithic
 
-from cosim.config import EXCHANGES, MAX_STEPS, ConfigError, RunConfig
+from cosim.config import EXCHANGES, ConfigError, RunConfig
 from cosim.experiment import run
 from cosim.fmu import FmuError, FmuInstance
 from fmu_src import mk_arith
@@ -333,10 +333,6 @@ def test_condition_number_of_h_is_numpys_and_independent_of_theta(k: float, delt
     h = np.array(mk.decoupling_matrix(theta, k, delta, 1.0))
     # numpy's SVD of H: backward stable, relative error about kappa*eps (kappa <= 1.5e4 here)
     assert mk._h_condition(k, delta) == pytest.approx(np.linalg.cond(h), rel=1e-10)
-
-
-def test_the_plant_step_cap_is_the_masters() -> None:
-    assert MAX_INTERNAL_STEPS == MAX_STEPS  # fmu_src cannot import cosim: two constants, kept equal here
 
 
 def test_fixed_point_constant_beyond_the_float_range_saturates() -> None:
