@@ -40,7 +40,7 @@ import re
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, NamedTuple, Protocol, TypeVar
 
-if TYPE_CHECKING:  # mk_model imports this module: only the type, no import at run time
+if TYPE_CHECKING:  # only the type: mk_model imports this module inside control(), at its first call
     from .mk_model import ControlLaw
 
 __all__ = [
