@@ -17,7 +17,38 @@ from .metrics import number, rms, rms_integral
 from .mk_system import trajectory_name
 from .system import Values
 
-__all__ = ["reference", "run_metrics", "tracking_error", "true_control_point"]
+__all__ = ["METRIC_NAMES", "reference", "run_metrics", "tracking_error", "true_control_point", "window_rms"]
+
+#: The numbers of :func:`run_metrics`, flattened as a sweep's table has them (a nested key as ``outer.inner``),
+#: in table order; ``error_rms_window`` is the sweep's own (:func:`window_rms`, with ``--window``).
+METRIC_NAMES = (
+    "error_rms",
+    "error_rms_integral",
+    "error_max",
+    "error_final",
+    "error_rms_window",
+    "saturation_fraction",
+    "saturated_samples",
+    "controller_samples",
+    "effort",
+    "final_time",
+    "rows",
+    "grid_step",
+    "communication_steps.plant",
+    "communication_steps.controller",
+    "control_point.e",
+    "control_point.delta",
+    "odometry_pose_error_max",
+    "odometry_pose_error_rms",
+    "odometry_heading_error_max",
+    "velocity_estimate_error_max",
+    "velocity_estimate_error_rms",
+    "overflowed_samples",
+    "operations_per_step.add",
+    "operations_per_step.mul",
+    "operations_per_step.trig",
+    "execution_time_estimate",
+)
 
 
 def reference(times: np.ndarray, trajectory: str) -> np.ndarray:
@@ -36,6 +67,22 @@ def tracking_error(sim: SimulationResult, trajectory: str, e: float, delta: floa
     """``|zeta - zeta_d|`` [m] of the plant's true control point (5) at every row."""
     zeta = true_control_point(sim, e, delta)
     return np.hypot(*(zeta - reference(sim.column("time"), trajectory)).T)
+
+
+def window_rms(sim: SimulationResult, values: Values, start: float, stop: float) -> float | None:
+    """RMS of ``|zeta - zeta_d|`` [m] over the rows with ``start <= t < stop``; None if none, or not finite.
+
+    For a steady-state figure of merit: the start-up transient (0.9 m off on the circle) dominates the
+    RMS over all rows.
+    """
+    e, delta = float(values["controller"]["e"]), float(values["controller"]["delta"])
+    t = sim.column("time")
+    window = (t >= start) & (t < stop)
+    if not window.any():
+        return None
+    with np.errstate(over="ignore", invalid="ignore"):
+        err = tracking_error(sim, trajectory_name(values), e, delta)[window]
+        return number(rms(err)) if np.all(np.isfinite(err)) else None
 
 
 def run_metrics(sim: SimulationResult, values: Values) -> dict[str, Any]:
