@@ -367,6 +367,9 @@ def _build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", action=_Once, default=None, help="output folder, new or empty (default: results/run-*)")
     p.add_argument("--no-plot", action=_Once, nargs=0, default=False, help="do not write run.png")
     p.set_defaults(func=cmd_run)
+    from .sweep.command import add_parser
+
+    add_parser(sub, _Once)
     return parser
 
 
@@ -395,6 +398,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 if stream is not None and hasattr(stream, "reconfigure"):
                     stream.reconfigure(errors="backslashreplace")
             args = _build_parser().parse_args(argv)
+            args.argv = list(sys.argv[1:] if argv is None else argv)[1:]  # after the command: cosim sweep replays it
             return int(args.func(args, caught))
         finally:
             if argv is None:  # the program: Python resets the handlers as it shuts down
