@@ -118,7 +118,7 @@ def test_bad_studies_are_one_line_errors() -> None:
         _study(zips=[[ts, parse_axis("controller.encoder_counts", "0,256,1024")]])
     with pytest.raises(ConfigError, match="no common base step"):
         _study(grid=[parse_axis("controller.Ts", "0.002:0.04:5:log")])
-    with pytest.raises(ConfigError, match="--set controller.encoder_counts"):
+    with pytest.raises(ConfigError, match=r"--set controller\.encoder_counts"):
         study_from(
             {**BASE, "parameters": {"controller": {"encoder_counts": 4}}},
             dt_given=False,
