@@ -53,8 +53,11 @@ def _lower_bound(requirement: Requirement) -> Version:
 
 def test_the_minimum_versions_ci_tests_are_the_declared_lower_bounds() -> None:
     """``.ci/run`` tests ``.ci/min-versions.txt`` in a second venv: each runtime dependency pinned at its bound."""
-    declared = {
-        canonicalize_name(req.name): _lower_bound(req) for req in map(Requirement, PYPROJECT["project"]["dependencies"])
+    requirements = map(Requirement, PYPROJECT["project"]["dependencies"])
+    declared = {  # those for this Python only (tomli: before 3.11)
+        canonicalize_name(req.name): _lower_bound(req)
+        for req in requirements
+        if req.marker is None or req.marker.evaluate()
     }
     lines = [line.split("#", 1)[0].strip() for line in MIN_VERSIONS.read_text().splitlines()]
     pinned = {}
