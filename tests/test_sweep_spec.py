@@ -49,7 +49,12 @@ def test_named_choices_shown_by_name_set_by_code() -> None:
 def test_product_zip_and_names() -> None:
     study = _study(
         grid=[parse_axis("controller.Ts", "0.01,0.02")],
-        zips=[[parse_axis("controller.encoder_counts", "0,1024"), parse_axis("controller.velocity_estimator", "0,1")]],
+        zips=[
+            [
+                parse_axis("controller.encoder_counts", "0,1024", zipped=True),
+                parse_axis("controller.velocity_estimator", "0,1", zipped=True),
+            ]
+        ],
     )
     assert len(study.points) == 4  # 2 periods x 2 zipped pairs, not 2 x 2 x 2
     inputs = [p.inputs for p in study.points]
@@ -116,6 +121,9 @@ def test_bad_studies_are_one_line_errors() -> None:
         _study(grid=[ts, ts])
     with pytest.raises(ConfigError, match="as many values"):
         _study(zips=[[ts, parse_axis("controller.encoder_counts", "0,256,1024")]])
+    pair = [parse_axis("controller.encoder_counts", "0,0", zipped=True), parse_axis("plant.mc", "5,5", zipped=True)]
+    with pytest.raises(ConfigError, match="combination of values is given twice"):
+        _study(zips=[pair])
     with pytest.raises(ConfigError, match="no common base step"):
         _study(grid=[parse_axis("controller.Ts", "0.002:0.04:5:log")])
     with pytest.raises(ConfigError, match=r"--set controller\.encoder_counts"):

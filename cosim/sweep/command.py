@@ -169,7 +169,6 @@ def _base(args: argparse.Namespace, toml: dict[str, Any]) -> tuple[dict[str, Any
 def build_study(args: argparse.Namespace, toml: dict[str, Any]) -> Any:
     """The :class:`~.spec.Study` of the options and the study file (the command line wins)."""
     from ..mk_system import MK
-    from .sampling import parse_draw
     from .spec import parse_axis, study_from, target
 
     base, dt_given = _base(args, toml)
@@ -179,17 +178,21 @@ def build_study(args: argparse.Namespace, toml: dict[str, Any]) -> Any:
     for item in args.grid:
         name, values = _split("--grid", item)
         grid[target(name).column] = parse_axis(name, values)
-    zips = [[parse_axis(name, values) for name, values in group.items()] for group in toml.get("zip", [])]
+    zips = [
+        [parse_axis(name, values, zipped=True) for name, values in group.items()] for group in toml.get("zip", [])
+    ]
     for item in args.zip:
         parts = item.split()
         if len(parts) < 2:
             raise ConfigError(f"--zip {item!r} needs two or more AXIS=VALUES separated by spaces")
-        zips.append([parse_axis(*_split("--zip", part)) for part in parts])
+        zips.append([parse_axis(*_split("--zip", part), zipped=True) for part in parts])
     draws_text: dict[str, str] = {str(k): str(v) for k, v in toml.get("draw", {}).items()}
     for item in args.draw:
         name, text = _split("--draw", item)
         draws_text[name] = text
     draws = []
+    if draws_text:
+        from .sampling import parse_draw
     for name, text in draws_text.items():
         tgt = target(name)
         if tgt.kind != "parameter" or tgt.instance is None or tgt.parameter is None:

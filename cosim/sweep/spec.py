@@ -159,10 +159,12 @@ def _value(tgt: Target, raw: Any) -> tuple[Any, Any]:
     return code, code
 
 
-def parse_axis(name: str, values: str | Sequence[Any]) -> tuple[Axis, tuple[Any, ...]]:
+def parse_axis(name: str, values: str | Sequence[Any], *, zipped: bool = False) -> tuple[Axis, tuple[Any, ...]]:
     """The axis ``name`` with ``values`` (text as on the command line, or a TOML list): ``(axis, codes)``.
 
     The axis holds the values as the table shows them; the codes are what each point sets.
+    A value given twice is an error, except on a ``zipped`` axis (where the group's
+    combinations must differ, which :func:`study_from` checks).
     """
     tgt = target(name)
     log = False
@@ -185,9 +187,9 @@ def parse_axis(name: str, values: str | Sequence[Any]) -> tuple[Axis, tuple[Any,
         raise ConfigError(f"{tgt.column}: {values!r} is neither a list nor a range")
     pairs = [_value(tgt, raw) for raw in raws]
     codes = tuple(c for _, c in pairs)
-    if len(set(map(repr, codes))) != len(codes):
+    if not zipped and len(set(map(repr, codes))) != len(codes):
         raise ConfigError(f"{tgt.column}: a value is given twice in {values!r}")
-    return Axis(tgt.column, tuple(s for s, _ in pairs), log=log), codes
+    return Axis(tgt.column, tuple(s for s, _ in pairs), log=log, kind="zip" if zipped else "grid"), codes
 
 
 def _is_choice(tgt: Target) -> bool:
@@ -309,6 +311,10 @@ def study_from(
         if len(lengths) > 1:
             shown = ", ".join(f"{axis.name} ({len(codes)})" for axis, codes in group)
             raise ConfigError(f"zipped axes vary together and need as many values each: {shown}")
+        combinations = list(zip(*(map(repr, codes) for _, codes in group), strict=True))
+        if len(set(combinations)) != len(combinations):
+            names = ", ".join(axis.name for axis, _ in group)
+            raise ConfigError(f"zipped axes {names}: a combination of values is given twice")
     factors = tuple((pair,) for pair in grid) + tuple(tuple(group) for group in zips)
     base = dict(base)
     base["dt"] = _base_dt(base, dt_given, factors)
