@@ -699,7 +699,10 @@ def indices(
     result["conf_level"] = CONF_LEVEL
     if method == "sobol":
         if np.ptp(y) == 0.0:
-            return {**result, "unavailable": f"the metric is {y[0]!r} at all {n} points: no variance to apportion"}
+            return {
+                **result,
+                "unavailable": f"the metric is {float(y[0])!r} at all {n} points: no variance to apportion",
+            }
         sobol_analyze = _salib("analyze.sobol", method)
         problem = {"num_vars": len(draws), "names": names, "bounds": [[0.0, 1.0]] * len(draws)}
         s = sobol_analyze.analyze(
