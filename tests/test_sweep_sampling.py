@@ -512,3 +512,26 @@ def test_indices_of_the_wrong_shape_are_refused() -> None:
         ConfigError, match=r"needs 80 points of 3 inputs and 80 values; got 80 points of 3 inputs and 79"
     ):
         indices(_draws(), "sobol", 16, 0, x, x[:-1, 0])
+
+
+_DIGEST = """
+import hashlib
+from cosim.sweep.sampling import design, parse_draw
+draws = [parse_draw("plant.mc", "±10%", 7.0), parse_draw("plant.mo", "normal(0%,10%,-15%,15%)", 0.5),
+         parse_draw("plant.k1", "lognormal(0%,20%)", 0.05)]
+print(" ".join(hashlib.sha256(design(draws, m, n, seed=42).tobytes()).hexdigest() for m, n in {runs}))
+"""
+
+
+@needs_salib
+def test_the_design_is_the_same_in_another_process() -> None:
+    import hashlib
+    import subprocess
+
+    runs = [("random", 100), ("sobol", 64), ("morris", 10)]
+    here = " ".join(hashlib.sha256(design(_draws(), m, n, seed=42).tobytes()).hexdigest() for m, n in runs)
+    env = {"PYTHONHASHSEED": "12345", "PATH": ""}  # nothing inherited: another run from scratch
+    done = subprocess.run(
+        [sys.executable, "-c", _DIGEST.format(runs=runs)], capture_output=True, text=True, env=env, check=True
+    )
+    assert done.stdout.split() == here.split()
