@@ -204,7 +204,7 @@ def build_study(args: argparse.Namespace, toml: dict[str, Any]) -> Any:
         nominal = base["parameters"].get(tgt.instance, {}).get(tgt.parameter, var.start)
         if tgt.parameter in base["parameters"].get(tgt.instance, {}):
             raise ConfigError(f"{name} is drawn and --set {name} is given too; give one")
-        draws.append(parse_draw(tgt.column, text, float(nominal)))
+        draws.append(parse_draw(tgt.column, text, float(nominal), variable=var))
     sample = dict(toml.get("sample", {}))
     method = args.method or sample.get("method")
     samples = _int("--samples", args.samples if args.samples is not None else sample.get("samples"), low=1)
