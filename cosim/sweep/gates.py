@@ -12,7 +12,9 @@ judged.  ``OP`` is one of ``< <= > >= == !=``::
 number, or ``status`` compared (``==``, ``!=``) with a status name (:data:`.point.STATUSES`).  A
 condition compares an input column with a number (``controller.Ts<=0.02``) or, by ``==``/``!=``, with a
 name (``exchange==jacobi``).  A point that a gate judges and whose metric has no value (it crashed,
-timed out, was rejected, diverged, or the metric is undefined for it) fails that gate, with the reason.
+timed out, was rejected, diverged, or the metric is undefined for it) fails that gate, with the reason;
+so does a judged point that did not finish (a status other than ``ok``) whatever its metric, since the
+metrics of an unfinished run are of the part that ran.  A gate on ``status`` judges the status alone.
 """
 
 from __future__ import annotations
@@ -112,8 +114,9 @@ class Gate:
 class Failure:
     """A point that failed a gate.
 
-    ``value`` is the point's value of ``metric`` (None when it has none: ``reason`` then says why);
-    ``bound`` the gate's value; ``gate`` the gate's text.
+    ``value`` is the point's value of ``metric`` (None when it has none); ``reason`` is empty when the
+    value broke the bound, else it says why the point fails without it (no value, or the run did not
+    finish); ``bound`` is the gate's value; ``gate`` the gate's text.
     """
 
     point: int
@@ -128,8 +131,8 @@ class Failure:
     @property
     def message(self) -> str:
         """One line: ``error_rms = 0.0712 > 0.05`` or ``error_rms: no value: crashed: worker died``."""
-        if self.value is None:
-            return f"{self.metric}: {self.reason}"
+        if self.reason or self.value is None:
+            return f"{self.metric}: {self.reason or 'no value'}"
         return f"{self.metric} = {_show(self.value)} {self.op} {_show(self.bound)}"
 
     def __str__(self) -> str:
@@ -185,9 +188,13 @@ def evaluate(gates: Sequence[Gate], rows: Sequence[Mapping[str, Any]]) -> list[F
             if not gate.applies(row):
                 continue
             value = row.get(gate.metric)
-            number = gate.metric != "status"
-            if value is None or (number and (not is_number(value) or not math.isfinite(value))):
+            if gate.metric == "status":
+                if gate.violated(str(value)):
+                    failures.append(_failure(row, gate, str(value)))
+            elif value is None or not is_number(value) or not math.isfinite(value):
                 failures.append(_failure(row, gate, None, _no_value(row, gate.metric, value)))
+            elif row.get("status", "ok") != "ok":
+                failures.append(_failure(row, gate, value, _unfinished(row, value)))
             elif gate.violated(value):
                 failures.append(_failure(row, gate, value))
     return failures
@@ -210,6 +217,13 @@ def _no_value(row: Mapping[str, Any], metric: str, value: object) -> str:
     if status and status != "ok":
         return f"{what}: {status}: {reason}" if reason else f"{what}: {status}"
     return f"{what}: {reason}" if reason else what
+
+
+def _unfinished(row: Mapping[str, Any], value: float | int) -> str:
+    """Why a value of a run that did not finish does not count: ``failed: diverged (value 0.01 of part of the run)``."""
+    reason = str(row.get("reason", "") or "")
+    status = f"{row.get('status')}: {reason}" if reason else str(row.get("status"))
+    return f"{status} (the value {_show(value)} is of the part that ran)"
 
 
 def _clause(part: str, given: str) -> tuple[str, str, str]:
