@@ -336,7 +336,9 @@ def _heatmap(rows: Sequence[Mapping[str, Any]], x: Axis, y: Axis, metric: str, f
             if (i, j) not in cells:
                 ax.text(j, i, "not run", ha="center", va="center", color="0.4", fontsize=7)
             elif np.isfinite(grid[i, j]) and grid.size <= _CELL_TEXT:
-                ax.text(j, i, f"{grid[i, j]:.2g}", ha="center", va="center", color="white", fontsize=7)
+                r, g, b, _ = image.cmap(image.norm(grid[i, j]))
+                ink = "black" if 0.299 * r + 0.587 * g + 0.114 * b > 0.5 else "white"  # luma of the cell
+                ax.text(j, i, f"{grid[i, j]:.2g}", ha="center", va="center", color=ink, fontsize=7)
     ax.set_xticks(range(len(xs)), [_label(v) for v in xs], rotation=30 if len(xs) > 6 else 0)
     ax.set_yticks(range(len(ys)), [_label(v) for v in ys])
     ax.set(xlabel=x.name, ylabel=y.name)
