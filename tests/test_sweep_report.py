@@ -278,6 +278,33 @@ def test_junit_validates_and_counts_agree(schema: Any) -> None:
     assert [p.get("value") for p in suite.iter("property")] == list(GATES)
 
 
+@pytest.mark.parametrize(
+    ("change", "where"),
+    [
+        (lambda r: r.find("testsuite/testcase").attrib.pop("name"), "name"),
+        (lambda r: r.find("testsuite/testcase").set("time", "0.250000"), "0.250000"),
+        (lambda r: r.find("testsuite/testcase").set("time", "2.5e-1"), "2.5e-1"),
+        (lambda r: r.set("skipped", "1"), "skipped"),
+        (lambda r: r.find("testsuite").set("tests", "six"), "six"),
+        (
+            lambda r: (
+                r.find("testsuite/testcase").insert(0, ET.Element("system-out"))
+                or r.find("testsuite/testcase").append(ET.Element("failure"))
+            ),
+            "failure",
+        ),
+    ],
+)
+def test_the_schema_refuses_malformed_reports(change: Any, where: str) -> None:
+    # tests/data's schema only: it is stricter than some copies of Jenkins' (which take times and counts as text)
+    schema = pytest.importorskip("xmlschema").XMLSchema(str(DATA / "junit-jenkins.xsd"))
+    root = ET.fromstring(junit_xml(mixed_rows(), [], [], "sweep"))
+    change(root)
+    assert not schema.is_valid(ET.tostring(root, encoding="unicode"))
+    with pytest.raises(Exception, match=re.escape(where)):
+        schema.validate(ET.tostring(root, encoding="unicode"))
+
+
 def test_junit_names_are_unique_and_the_class_stable() -> None:
     rows = mixed_rows()
     root = ET.fromstring(junit_xml(rows, [], [], "sweep"))
@@ -364,6 +391,8 @@ def test_summary_lists_failures_first(tmp_path: Path) -> None:
         "Ts=0.04",
     ]
     assert "**failure**: error_rms = 0.07 &gt; 0.05" in table[0]
+    assert "| crashed | **error**: error_rms: no value: crashed: worker died: signal 11 [0m |" in table[1]  # no ESC
+    assert "| ok | not judged | 0.5 |" in table[5]
     assert "![error_rms vs Ts](figures/error_rms%20vs%20Ts.png)" in text
 
 

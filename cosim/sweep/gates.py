@@ -180,7 +180,10 @@ def evaluate(gates: Sequence[Gate], rows: Sequence[Mapping[str, Any]]) -> list[F
     """The failures of ``rows`` (the table's rows) against ``gates``, point by point, gate by gate.
 
     A row that a gate's conditions exclude is not judged by it; a judged row whose metric is
-    None, missing or not finite fails, with the row's status and reason as the reason.
+    None, missing or not finite fails, with the row's status and reason as the reason; so does a
+    judged row whose status is not ``ok``.  A condition that orders a column holding names raises
+    :class:`~cosim.errors.ConfigError`: to refuse such a gate before running anything, call
+    :meth:`Gate.applies` on the planned points' inputs.
     """
     failures: list[Failure] = []
     for row in rows:

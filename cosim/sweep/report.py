@@ -59,6 +59,8 @@ SUMMARY_VARIABLE = "GITHUB_STEP_SUMMARY"
 _BOOKKEEPING = ("point", "name", "status", "reason", "wall_time", "digest")
 # XML 1.0 has no other characters (a worker's reason may quote a crash's bytes)
 _NOT_XML = re.compile("[^\t\n\r\x20-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
+_CONTROL = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\x7f]")  # no terminal escapes in a Markdown cell
+_SAID = {"skipped": "not judged", "error": "**error**"}  # a verdict in the summary's table
 _REASON_CHARS = 200  # of a reason in the summary's table
 
 
@@ -192,7 +194,7 @@ def markdown_summary(
     """
     verdicts = _verdicts(rows, gates, failures)
     statuses = [str(row.get("status", "")) for row in rows]
-    counts = ", ".join(f"{statuses.count(s)} {s}" for s in STATUSES if statuses.count(s) or s in ("ok", "failed"))
+    counts = ", ".join(f"{statuses.count(s)} {s}" for s in STATUSES if statuses.count(s) or s != "rejected")
     lines = [f"# {_md(title)}", "", f"**{len(rows)} points**: {counts}."]
     broken = sum(1 for v, _ in verdicts if v in ("error", "failure"))
     if gates:
@@ -220,7 +222,7 @@ def markdown_summary(
             names[i],
             *(_cell(row.get(c)) for c in inputs),
             str(row.get("status", "")),
-            f"**{verdict}**: {said}" if verdict in ("error", "failure") and said else verdict,
+            f"**{verdict}**: {said}" if verdict in ("error", "failure") and said else _SAID.get(verdict, verdict),
             *(_cell(row.get(m)) for m in shown),
             _clip(str(row.get("reason", "") or "")),
         ]
@@ -286,7 +288,7 @@ def _clip(text: str) -> str:
 
 def _md(text: str) -> str:
     """``text`` for a Markdown table cell: one line, pipes escaped, no HTML."""
-    one = " ".join(text.split())
+    one = " ".join(_CONTROL.sub("", text).split())
     return one.replace("\\", "\\\\").replace("|", "\\|").replace("<", "&lt;").replace(">", "&gt;")
 
 
