@@ -8,6 +8,7 @@ plugin's ``junit-10.xsd``).
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import shlex
@@ -217,10 +218,11 @@ def test_bad_gates_say_what_is_wrong_in_one_line(text: str, said: str) -> None:
     assert "\n" not in message
 
 
-def test_an_unknown_metric_lists_every_metric() -> None:
+def test_an_unknown_metric_lists_every_metric_once() -> None:
     with pytest.raises(ConfigError) as caught:
-        gate("nothing>1")
-    assert all(name in str(caught.value) for name in METRIC_NAMES)
+        parse_gate("nothing>1", [*METRIC_NAMES, "status"], INPUTS)  # as the command passes them
+    listed = str(caught.value).split("use one of ")[1].split(", ")
+    assert listed == ["status", *METRIC_NAMES]
 
 
 def test_an_ordering_condition_on_a_name_column_is_refused_when_judged() -> None:
@@ -635,6 +637,26 @@ def test_morris_indices_are_drawn() -> None:
     assert stem == "sensitivity-morris-error_rms"
     widths = sorted(p.get_width() for p in fig.axes[0].patches if isinstance(p, Rectangle))
     assert widths == [0.1, 0.5]
+
+
+def test_indices_with_gaps_draw_and_unavailable_ones_do_not() -> None:
+    rows = [row(i, **{"a": float(i), "b": 1.0 - i}, error_rms=1.0 + i) for i in range(5)]
+    axes = [Axis("a", (), kind="random"), Axis("b", (), kind="random")]
+    gaps = {"method": "sobol", "parameters": ["a", "b"], "S1": [0.5, None], "ST": [0.6, 0.1], "S1_conf": [None, None]}
+    stem, fig = build_figures(rows, axes, "error_rms", gaps)[-1]
+    assert stem == "sensitivity-sobol-error_rms"
+    widths = [p.get_width() for p in fig.axes[0].patches if isinstance(p, Rectangle)]
+    assert sorted(w for w in widths if not math.isnan(w)) == [0.1, 0.5, 0.6]
+    unavailable = {
+        "method": "sobol",
+        "parameters": ["a", "b"],
+        "points": 5,
+        "unavailable": "1 of 5 points have no value",
+    }
+    assert [stem for stem, _ in build_figures(rows, axes, "error_rms", unavailable)] == [
+        "error_rms-histogram",
+        "error_rms-scatter",
+    ]
 
 
 @pytest.mark.parametrize(

@@ -88,7 +88,9 @@ def draw_figures(
         The folder to write to (made if missing).
     sensitivity : mapping, optional
         Sensitivity indices: ``parameters`` and either ``S1``, ``ST`` (optional ``S1_conf``, ``ST_conf``)
-        or ``mu_star``, ``sigma`` (optional ``mu_star_conf``); ``method`` and ``metric`` name them.
+        or ``mu_star``, ``sigma`` (optional ``mu_star_conf``), None where an index has no value;
+        ``method`` and ``metric`` name them (``metric`` defaults to ``metric``).  Indices that say
+        ``unavailable`` (:func:`cosim.sweep.sampling.indices`) draw no figure.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
@@ -125,7 +127,7 @@ def _build(
         figures.append((f"{m}-scatter", _scatter(rows, random_axes, metric, group)))
     else:
         figures += _grid_figures(rows, varying, metric)
-    if sensitivity is not None:
+    if sensitivity is not None and "unavailable" not in sensitivity:
         method = str(sensitivity.get("method") or ("sobol" if "S1" in sensitivity else "morris"))
         of = str(sensitivity.get("metric") or metric)
         figures.append((f"sensitivity-{_slug(method)}-{_slug(of)}", _sensitivity(sensitivity, method, of)))

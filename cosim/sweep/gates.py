@@ -306,7 +306,8 @@ def _number(raw: str, after: str, given: str) -> float:
     return value
 
 
-def _unknown(what: str, name: str, given: str, valid: Sequence[str]) -> ConfigError:
+def _unknown(what: str, name: str, given: str, names: Sequence[str]) -> ConfigError:
+    valid = list(dict.fromkeys(names))  # a caller may name status among the metrics too
     close = [v for v in valid if v.endswith(f".{name}")] or difflib.get_close_matches(name, valid, n=1)
     hint = f" (did you mean {close[0]}?)" if close else ""
     return ConfigError(

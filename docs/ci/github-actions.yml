@@ -25,8 +25,8 @@ jobs:
         with:
           python-version: "3.11"
 
-      # `pip install .` is enough for grids and random draws; the package's extras add Sobol'/Morris
-      # sensitivity analysis (SALib) and Dask clusters (--scheduler): see pyproject.toml.
+      # `pip install .` is enough for grids and random draws; extras: '.[sensitivity]' (SALib: --method
+      # sobol, morris), '.[cluster]' (Dask: --scheduler), '.[parquet]' (points.parquet), '.[sweep]' (all three).
       - name: Install mk-cosim
         run: pip install .
 

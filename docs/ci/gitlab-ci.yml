@@ -9,8 +9,8 @@ sweep:
   stage: test
   timeout: 30 minutes
   script:
-    # `pip install .` is enough for grids and random draws; the package's extras add Sobol'/Morris
-    # sensitivity analysis (SALib) and Dask clusters (--scheduler): see pyproject.toml.
+    # `pip install .` is enough for grids and random draws; extras: '.[sensitivity]' (SALib: --method
+    # sobol, morris), '.[cluster]' (Dask: --scheduler), '.[parquet]' (points.parquet), '.[sweep]' (all three).
     - pip install .
     - cosim sweep --grid controller.Ts=0.005,0.01,0.02 --fail-if 'error_rms_window>0.01' --window 10:24 --junit sweep-junit.xml --out sweep
   artifacts:
