@@ -178,9 +178,7 @@ def build_study(args: argparse.Namespace, toml: dict[str, Any]) -> Any:
     for item in args.grid:
         name, values = _split("--grid", item)
         grid[target(name).column] = parse_axis(name, values)
-    zips = [
-        [parse_axis(name, values, zipped=True) for name, values in group.items()] for group in toml.get("zip", [])
-    ]
+    zips = [[parse_axis(name, values, zipped=True) for name, values in group.items()] for group in toml.get("zip", [])]
     for item in args.zip:
         parts = item.split()
         if len(parts) < 2:

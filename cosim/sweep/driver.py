@@ -259,14 +259,20 @@ def finish(
         from .figures import draw_figures
 
         for metric in metrics:
-            figures += draw_figures(outcome.rows, study.axes, metric, folder.path, outcome.sensitivity)
+            indices = outcome.sensitivity if metric == metrics[0] else None  # computed for the first metric only
+            figures += draw_figures(outcome.rows, study.axes, metric, folder.path, indices)
     outcome.files += figures
     outcome.failures = evaluate(gates, outcome.rows)
     title = f"cosim sweep: {study.name}"
-    text = markdown_summary(outcome.rows, study.axes, gates, outcome.failures, figures, title, folder.path)
+    text = markdown_summary(
+        outcome.rows, study.axes, gates, outcome.failures, figures, title, folder.path, metrics=metrics
+    )
     (folder.path / "summary.md").write_text(text)
     outcome.files.append(folder.path / "summary.md")
-    append_step_summary(text)
+    # the job's summary page has no files beside it: no images there (they are in the output folder)
+    append_step_summary(
+        markdown_summary(outcome.rows, study.axes, gates, outcome.failures, [], title, folder.path, metrics=metrics)
+    )
     if junit is not None:
         data = junit_xml(outcome.rows, gates, outcome.failures, study.name)
         temporary = junit.with_name(f".{junit.name}.tmp")

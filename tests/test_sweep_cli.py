@@ -1,0 +1,264 @@
+"""``cosim sweep`` end to end, in subprocesses, on the real FMUs: the table against ``cosim run``, locally and on a
+Dask LocalCluster; a sweep killed half-way and resumed; a changed FMU; gates, JUnit; every bad input as one line.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from cosim.build import ensure_fmus, source_dir
+from cosim.mk_metrics import METRIC_NAMES
+from cosim.sweep.point import flatten
+from cosim.sweep.table import read_rows
+
+pytestmark = pytest.mark.pythonfmu_binary
+
+#: Four short points (4 s of the circle): two controller periods x two encoder resolutions.
+SMALL = (
+    "--grid",
+    "controller.Ts=0.01,0.02",
+    "--grid",
+    "controller.encoder_counts=0,256",
+    "--set",
+    "controller.feedback=odometry",
+    "--stop-time",
+    "4",
+    "--no-plot",
+)
+
+
+def _cosim(*args: str, env: dict[str, str] | None = None, timeout: float = 600) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "cosim.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, **(env or {})},
+    )
+
+
+def _rows(folder: Path) -> list[dict[str, Any]]:
+    _, rows, cut = read_rows(folder / "points.csv")
+    assert not cut
+    return rows
+
+
+def _run_metrics(tmp: Path, name: str, *args: str) -> dict[str, Any]:
+    out = tmp / name
+    proc = _cosim("run", "--no-plot", "--out", str(out), *args)
+    assert proc.returncode in (0, 1), proc.stderr
+    metrics = flatten(json.loads((out / "metrics.json").read_text()))
+    return {k: metrics.get(k) for k in METRIC_NAMES if k != "error_rms_window"}
+
+
+def _same_as_cosim_run(rows: list[dict[str, Any]], tmp: Path, fmus: dict[str, Path]) -> None:
+    assert sorted((r["controller.Ts"], r["controller.encoder_counts"]) for r in rows) == [
+        (0.01, 0),
+        (0.01, 256),
+        (0.02, 0),
+        (0.02, 256),
+    ]
+    for r in rows:
+        assert r["status"] == "ok", r
+        ts, counts = r["controller.Ts"], r["controller.encoder_counts"]
+        expected = _run_metrics(
+            tmp,
+            f"run-{ts}-{counts}",
+            *("--step", f"controller={ts!r}", "--set", f"controller.encoder_counts={counts}"),
+            *("--set", "controller.feedback=odometry", "--stop-time", "4"),
+        )
+        got = {k: r[k] for k in expected}
+        assert got == expected  # metric for metric, to the bit (the table writes repr: it round-trips)
+
+
+def test_a_small_sweep_equals_cosim_run_point_by_point(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    out = tmp_path / "sweep"
+    proc = _cosim("sweep", *SMALL, "--workers", "2", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    rows = _rows(out)
+    assert [r["point"] for r in rows] != []
+    _same_as_cosim_run(rows, tmp_path, fmus)
+    assert len({r["digest"] for r in rows}) == 4
+    study = json.loads((out / "study.json").read_text())
+    assert study["study_digest"]
+    assert (out / "summary.md").is_file()
+    assert (out / "points.parquet").is_file()
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(out / "points.parquet").to_pylist()
+    assert sorted(table, key=lambda r: r["point"]) == sorted(rows, key=lambda r: r["point"])
+
+
+def test_the_same_sweep_on_a_dask_local_cluster(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        out = tmp_path / "sweep"
+        proc = _cosim("sweep", *SMALL, "--scheduler", cluster.scheduler_address, "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    _same_as_cosim_run(_rows(out), tmp_path, fmus)
+
+
+def _slow_sweep(out: Path, *extra: str) -> subprocess.Popen[str]:
+    """Eight points of about 0.3 s each on one worker (8 s of the circle at a 1 ms base step)."""
+    args = ["--grid", "controller.encoder_counts=0:7:8", "--dt", "0.001", "--stop-time", "8", "--no-plot"]
+    return subprocess.Popen(
+        [sys.executable, "-m", "cosim.cli", "sweep", *args, "--workers", "1", *extra],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def _wait_rows(table: Path, n: int, proc: subprocess.Popen[str], limit: float = 120.0) -> None:
+    deadline = time.monotonic() + limit
+    while time.monotonic() < deadline:
+        if table.exists() and table.read_bytes().count(b"\n") > n:  # the header and n rows
+            return
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    raise AssertionError(f"{table}: fewer than {n} rows after {limit} s")
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGKILL])
+def test_killed_half_way_and_resumed(tmp_path: Path, fmus: dict[str, Path], signum: int) -> None:
+    out = tmp_path / "sweep"
+    proc = _slow_sweep(out, "--out", str(out))
+    _wait_rows(out / "points.csv", 3, proc)
+    proc.send_signal(signum)
+    _stdout, stderr = proc.communicate(timeout=60)
+    if signum == signal.SIGTERM:
+        assert proc.returncode == 128 + signum, stderr
+        assert "--resume" in stderr
+        assert "Traceback" not in stderr
+    else:
+        assert proc.returncode == -signum
+    before = _rows(out)  # the CSV parses, whole rows only
+    assert 3 <= len(before) < 8
+    time.sleep(0.5)  # a worker of the killed sweep exits when its pipe closes
+    resumed = _cosim("sweep", "--resume", str(out))
+    assert resumed.returncode == 0, resumed.stderr
+    after = _rows(out)
+    assert sorted(r["point"] for r in after) == list(range(8))  # none lost, none twice
+    assert after[: len(before)] == before  # the finished ones were kept, not run again
+    assert f"{8 - len(before)} run now" in resumed.stdout
+    assert f"{len(before)} kept from before" in resumed.stdout
+
+    # one FMU source changed: other digests, every point runs again; the old rows are kept aside
+    src = tmp_path / "fmu_src"
+    shutil.copytree(source_dir(), src)
+    (src / "mk_controller.py").write_text((src / "mk_controller.py").read_text() + "\n# changed\n")
+    changed = ensure_fmus(tmp_path / "changed", src=src)
+    again = _cosim(
+        "sweep",
+        "--resume",
+        str(out),
+        "--fmu",
+        f"plant={changed['plant']}",
+        "--fmu",
+        f"controller={changed['controller']}",
+    )
+    assert again.returncode == 0, again.stderr
+    rerun = _rows(out)
+    assert sorted(r["point"] for r in rerun) == list(range(8))
+    assert not {r["digest"] for r in rerun} & {r["digest"] for r in after}
+    assert "8 run now" in again.stdout
+    _, superseded, _ = read_rows(out / "superseded.csv")
+    assert sorted(r["digest"] for r in superseded) == sorted(r["digest"] for r in after)
+    assert [r["error_rms"] for r in rerun] == [r["error_rms"] for r in after]  # a comment changes no number
+
+
+def test_gates_exit_codes_and_junit(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    import xmlschema
+
+    out = tmp_path / "hold"
+    ok = _cosim("sweep", *SMALL, "--fail-if", "error_rms>1", "--junit", str(tmp_path / "hold.xml"), "--out", str(out))
+    assert ok.returncode == 0, ok.stderr
+    rows = _rows(out)
+    bound = sorted(r["error_max"] for r in rows)[1]  # two points above it, when Ts = 0.01 is excluded: fewer
+    out = tmp_path / "fail"
+    junit = tmp_path / "fail.xml"
+    failing = _cosim(
+        "sweep",
+        *SMALL,
+        "--fail-if",
+        f"error_max>{bound!r}",
+        "--fail-if",
+        "error_rms>0.5 when controller.Ts<=0.01",
+        "--junit",
+        str(junit),
+        "--out",
+        str(out),
+    )
+    assert failing.returncode == 1, failing.stderr
+    above = [r["name"] for r in rows if r["error_max"] > bound]
+    assert len(above) == 2
+    for name in above:
+        assert name in failing.stdout
+    for r in rows:
+        if r["name"] not in above:
+            assert f"FAIL {r['name']}" not in failing.stdout
+    xmlschema.XMLSchema(str(Path(__file__).parent / "data" / "junit-jenkins.xsd")).validate(junit)
+    assert junit.read_text().count("<testcase") == 4
+
+
+BAD = [
+    (["--grid", "plant.nope=1,2"], "not a parameter of MKRobotPlant"),
+    (["--grid", "controller.Ts=0.01:0.02"], "START:STOP:COUNT"),
+    (["--grid", "controller.Ts="], "no values"),
+    (["--grid", "plant.mc=1:2:0"], "count"),
+    (["--draw", "plant.mc=gaussian(1,2)", "--samples", "4"], "plant.mc"),
+    (["--draw", "plant.mc=uniform(2,1)", "--samples", "4"], "plant.mc"),
+    (["--grid", "plant.mc=4,5", "--metric", "error_rmss"], "not a metric"),
+    (["--grid", "plant.mc=4,5", "--fail-if", "error_rmss>1"], "error_rmss"),
+    (["--grid", "plant.mc=4,5", "--fail-if", "error_rms>>1"], "error_rms>>1"),
+    (["--grid", "plant.mc=4,5", "--scheduler", "tcp://127.0.0.1:1"], "127.0.0.1:1"),
+    (["--grid", "plant.mc=4,5", "--workers", "0"], "--workers"),
+    (["--grid", "plant.mc=4,5", "--point-timeout", "-1"], "--point-timeout"),
+]
+
+
+@pytest.mark.parametrize(("args", "match"), BAD)
+def test_bad_input_is_one_line_exit_2_nothing_written(
+    tmp_path: Path, fmus: dict[str, Path], args: list[str], match: str
+) -> None:
+    out = tmp_path / "out"
+    start = time.monotonic()
+    proc = _cosim("sweep", *args, "--stop-time", "1", "--out", str(out), timeout=60)
+    assert proc.returncode == 2, (proc.stdout, proc.stderr)
+    assert time.monotonic() - start < 30  # an unreachable scheduler is said within a few seconds, never a hang
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert match in lines[0]
+    assert not out.exists()
+
+
+def test_bad_study_file_and_a_resume_of_another_study(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    study = tmp_path / "study.toml"
+    study.write_text('[grid]\n"plant.mc" = [4, 5]\n[run]\nstop_time = 1\nspeed = 3\n')
+    proc = _cosim("sweep", str(study), "--out", str(tmp_path / "a"))
+    assert proc.returncode == 2
+    assert "unknown key 'speed'" in proc.stderr
+    assert not (tmp_path / "a").exists()
+    out = tmp_path / "b"
+    first = _cosim("sweep", "--grid", "plant.mc=4,5", "--stop-time", "1", "--no-plot", "--out", str(out))
+    assert first.returncode == 0, first.stderr
+    table = (out / "points.csv").read_bytes()
+    other = _cosim("sweep", "--grid", "plant.mc=4,6", "--stop-time", "1", "--resume", str(out))
+    assert other.returncode == 2
+    assert "another study" in other.stderr
+    assert len(other.stderr.strip().splitlines()) == 1
+    assert (out / "points.csv").read_bytes() == table  # untouched
+    not_empty = _cosim("sweep", "--grid", "plant.mc=4,5", "--stop-time", "1", "--out", str(out))
+    assert not_empty.returncode == 2
+    assert "not empty" in not_empty.stderr
