@@ -16,7 +16,7 @@ from typing import Any
 from .build import built_module, ensure_fmus
 from .config import RunConfig, check_value
 from .errors import ConfigError
-from .fmu import FmuError, FmuInstance
+from .fmu import ExtractedFmu, FmuError, FmuInstance
 from .master import SimulationResult, simulate
 
 __all__ = ["RunResult", "run"]
@@ -75,9 +75,16 @@ def _start(text: str | None) -> float | int | None:
     return int(number) if number.is_integer() and "." not in text and "e" not in text.lower() else number
 
 
+def _source(fmu: Path | ExtractedFmu) -> tuple[str, str]:
+    """The FMU's path and the entry module built into it, as ``metrics.json`` names them."""
+    if isinstance(fmu, ExtractedFmu):
+        return fmu.shown_path, fmu.module or ""
+    return str(fmu), built_module(fmu) or ""
+
+
 def run(
     config: RunConfig,
-    fmus: Mapping[str, Path] | None = None,
+    fmus: Mapping[str, Path | ExtractedFmu] | None = None,
     should_stop: Callable[[], bool] | None = None,
     progress: Callable[[int], None] | None = None,
 ) -> RunResult:
@@ -88,8 +95,10 @@ def run(
     config : RunConfig
         Steps, stop time, parameters, exchange order and the system.
     fmus : mapping, optional
-        Component name to its ``.fmu`` (``{"plant": path, "controller": path}``); default:
-        this installation's FMUs, built first if missing or stale.
+        Component name to its ``.fmu`` (``{"plant": path, "controller": path}``), or to the
+        FMU extracted already (:class:`cosim.fmu.ExtractedFmu`: a sweep worker's, reused for
+        many runs and left as it is); default: this installation's FMUs, built first if
+        missing or stale.
     should_stop : callable, optional
         Asked before every communication step; ``True`` raises
         :class:`cosim.master.Interrupted` (for signal handlers and cancellation).
@@ -104,7 +113,7 @@ def run(
     if not isinstance(config, RunConfig):
         raise ConfigError(f"config = {config!r:.80} is not a RunConfig", parameter="config", value=config)
     system = config.system
-    paths = ensure_fmus() if fmus is None else dict(fmus)
+    paths: dict[str, Path | ExtractedFmu] = dict(ensure_fmus()) if fmus is None else dict(fmus)
     missing = [name for name in system.names if name not in paths]
     if missing:
         raise ConfigError(
@@ -131,14 +140,9 @@ def run(
             should_stop=should_stop,
             progress=progress,
         )
-        used = {
-            name: {
-                "path": str(paths[name]),
-                "guid": inst.guid,
-                "model": inst.model_name,
-                "module": built_module(paths[name]) or "",
-            }
-            for name, inst in instances.items()
-        }
+        used = {}
+        for name, inst in instances.items():
+            path, module = _source(paths[name])
+            used[name] = {"path": path, "guid": inst.guid, "model": inst.model_name, "module": module}
     metrics = system.rules.metrics(sim, config.values())
     return RunResult(config, sim, metrics, used)

@@ -32,7 +32,7 @@ from fmpy.fmi2 import (
     fmi2ValueReference,
 )
 
-__all__ = ["FmuError", "FmuInstance", "RealPort", "Variable"]
+__all__ = ["ExtractedFmu", "FmuError", "FmuInstance", "RealPort", "Variable"]
 
 _STATUS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
 _WARNING = 1  # fmi2Warning: statuses above it are failures
@@ -142,39 +142,114 @@ class Variable:
     description: str | None
 
 
-class FmuInstance:
-    """An instantiated co-simulation FMU, freed (with its extracted files) by :meth:`close`.
+def _variables(md: Any) -> dict[str, Variable]:
+    """The model description's variables by name."""
+    variables = {}
+    for v in md.modelVariables:
+        unit = v.unit if v.unit is not None else (v.declaredType.unit if v.declaredType else None)
+        variables[v.name] = Variable(
+            v.name, v.valueReference, v.type, v.causality, v.variability, unit, v.start, v.description
+        )
+    return variables
+
+
+def _extract(path: Path, folder: str) -> None:
+    try:
+        extract(str(path), folder)
+    except OSError as err:  # a full or unwritable temporary folder: say what was being done
+        raise OSError(err.errno, f"cannot extract {path.name} into {folder} ({err.strerror or err})") from None
+
+
+class ExtractedFmu:
+    """An FMU extracted once and its model description read once, for many instances (:class:`FmuInstance`).
+
+    Reading the model description and extracting the archive cost about 3.5 ms per
+    FMU (measured, 0.7 MB each); a sweep worker that runs many points keeps one of
+    these per FMU and passes it to :class:`FmuInstance` instead of the path.  The
+    instances load the FMU's library from the one folder; :meth:`close` (after the
+    last of them is closed) removes it.
 
     Parameters
     ----------
     path : Path
         The ``.fmu`` file.
+    folder : Path, optional
+        An empty or new folder to extract into (default: a new temporary folder).
+    shown_path : str, optional
+        The FMU's path as the runs report it (``metrics.json``'s ``fmus``); default: ``path``.
+        A Dask worker extracts its own copy of a file that the client named.
+    """
+
+    def __init__(self, path: Path, folder: Path | None = None, shown_path: str | None = None) -> None:
+        self.path = Path(path)
+        self.shown_path = str(self.path) if shown_path is None else shown_path
+        md = read_model_description(str(self.path))
+        self.guid: str = md.guid
+        self.model_name: str = md.modelName
+        self.model_identifier: str = md.coSimulation.modelIdentifier
+        self.variables: dict[str, Variable] = _variables(md)
+        if folder is None:
+            self.folder = tempfile.mkdtemp(prefix=f"mk-{self.model_name}-")
+        else:
+            Path(folder).mkdir(parents=True, exist_ok=True)
+            self.folder = str(folder)
+        try:
+            _extract(self.path, self.folder)
+            module = Path(self.folder, "resources", "slavemodule.txt")
+            #: the entry module recorded in the FMU (as :func:`cosim.build.built_module` reads it), or None
+            self.module: str | None = module.read_text().strip() if module.is_file() else None
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        """Remove the extracted files (no instance of them may be alive)."""
+        shutil.rmtree(self.folder, ignore_errors=True)
+
+    def __enter__(self) -> ExtractedFmu:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+
+class FmuInstance:
+    """An instantiated co-simulation FMU, freed (with its extracted files) by :meth:`close`.
+
+    Parameters
+    ----------
+    path : Path or ExtractedFmu
+        The ``.fmu`` file (read and extracted into a temporary folder of this instance's,
+        removed by :meth:`close`), or an FMU extracted already (its folder is left as it is).
     instance_name : str
         Name of the instance, used in messages.
     """
 
-    def __init__(self, path: Path, instance_name: str) -> None:
+    def __init__(self, path: Path | ExtractedFmu, instance_name: str) -> None:
         self.name = instance_name
-        self.path = Path(path)
-        md = read_model_description(str(self.path))
-        self.guid: str = md.guid
-        self.model_name: str = md.modelName
-        self.variables: dict[str, Variable] = {}
-        for v in md.modelVariables:
-            unit = v.unit if v.unit is not None else (v.declaredType.unit if v.declaredType else None)
-            self.variables[v.name] = Variable(
-                v.name, v.valueReference, v.type, v.causality, v.variability, unit, v.start, v.description
-            )
         self.messages = _Log()
         self._initialized = False
-        self._unzipdir = tempfile.mkdtemp(prefix=f"mk-{instance_name}-")
         self._fmu: FMU2Slave | None = None
+        if isinstance(path, ExtractedFmu):
+            self.path = path.path
+            self.guid: str = path.guid
+            self.model_name: str = path.model_name
+            model_identifier = path.model_identifier
+            self.variables: dict[str, Variable] = path.variables
+            self._unzipdir, self._owns_folder = path.folder, False
+        else:
+            self.path = Path(path)
+            md = read_model_description(str(self.path))
+            self.guid = md.guid
+            self.model_name = md.modelName
+            model_identifier = md.coSimulation.modelIdentifier
+            self.variables = _variables(md)
+            self._unzipdir, self._owns_folder = tempfile.mkdtemp(prefix=f"mk-{instance_name}-"), True
         try:
-            try:
-                extract(str(self.path), self._unzipdir)
-            except OSError as err:  # a full or unwritable temporary folder: say what was being done
-                what = f"cannot extract {self.path.name} into {self._unzipdir} ({err.strerror or err})"
-                raise OSError(err.errno, what) from None
+            if self._owns_folder:
+                _extract(self.path, self._unzipdir)
             self._resources = str(Path(self._unzipdir, "resources"))
             self._key = next(_KEYS)
             _LIVE[self._key] = self.messages
@@ -186,9 +261,9 @@ class FmuInstance:
 
             addLoggerProxy(ctypes.byref(self._callbacks))
             fmu = FMU2Slave(
-                guid=md.guid,
+                guid=self.guid,
                 unzipDirectory=self._unzipdir,
-                modelIdentifier=md.coSimulation.modelIdentifier,
+                modelIdentifier=model_identifier,
                 instanceName=instance_name,
             )
             _hold_library(fmu)
@@ -261,7 +336,7 @@ class FmuInstance:
             raise FmuError(self.error_message("initialisation logged an error"), instance=self.name)
 
     def close(self) -> None:
-        """Terminate, free the instance and unload the library; remove the extracted files.
+        """Terminate, free the instance and unload the library; remove the extracted files (if its own).
 
         The last instance of a library also releases PythonFMU's interpreter state
         before the library is unloaded (see ``_release_library``).
@@ -282,7 +357,8 @@ class FmuInstance:
         # pythonfmu prepends the resources folder to sys.path at each instantiation.
         while getattr(self, "_resources", None) in sys.path:
             sys.path.remove(self._resources)
-        shutil.rmtree(self._unzipdir, ignore_errors=True)
+        if self._owns_folder:
+            shutil.rmtree(self._unzipdir, ignore_errors=True)
 
     def __enter__(self) -> FmuInstance:
         return self
