@@ -112,7 +112,9 @@ def _expected(config: RunConfig, fmus: dict[str, Path], window: tuple[float, flo
     return metrics
 
 
-def _collect(executor: LocalExecutor | DaskExecutor, tasks: list[PointTask], **kwargs: object) -> dict[int, PointResult]:
+def _collect(
+    executor: LocalExecutor | DaskExecutor, tasks: list[PointTask], **kwargs: object
+) -> dict[int, PointResult]:
     results: dict[int, PointResult] = {}
 
     def done(result: PointResult) -> None:
@@ -129,9 +131,7 @@ def _collect(executor: LocalExecutor | DaskExecutor, tasks: list[PointTask], **k
 def test_local_and_dask_give_the_metrics_of_run_to_the_bit(
     fmus: dict[str, Path], cluster: str, tmp_path: Path, private_tmp: Path
 ) -> None:
-    tasks = [
-        PointTask(i, c.to_dict(), keep=(i == 0), window=WINDOW if i != 1 else None) for i, c in enumerate(CONFIGS)
-    ]
+    tasks = [PointTask(i, c.to_dict(), keep=(i == 0), window=WINDOW if i != 1 else None) for i, c in enumerate(CONFIGS)]
     local = _collect(LocalExecutor(fmus, workers=2), tasks)
     with DaskExecutor(cluster, fmus) as executor:
         dask = _collect(executor, tasks)
@@ -188,7 +188,8 @@ def _check_hostile(results: dict[int, PointResult], timeout: float) -> None:
     assert results[2].reason == f"ran past the point timeout of {timeout:g} s; worker killed"
     assert results[2].wall_time >= timeout
     assert "non-finite" in results[3].reason
-    assert results[3].metrics["final_time"] is not None and results[3].metrics["final_time"] < 2.0
+    assert results[3].metrics["final_time"] is not None
+    assert results[3].metrics["final_time"] < 2.0
     assert results[4].reason.startswith("plant.mc = -7.0 is not allowed")
     assert "unknown configuration key 'no such key'" in results[5].reason
     for i in (1, 2, 4, 5):
@@ -298,3 +299,54 @@ def test_an_unreachable_scheduler_is_one_line_within_seconds(fmus: dict[str, Pat
     assert time.monotonic() - t0 < 4.0  # the connect timeout (1 s) and the client's start-up
     assert says in str(caught.value)
     assert "\n" not in str(caught.value)
+
+
+_KILLED_PARENT = """
+import sys
+from pathlib import Path
+from cosim.config import RunConfig
+from cosim.sweep.local import LocalExecutor
+from cosim.sweep.point import PointTask
+
+fmus = {"plant": Path(sys.argv[1]), "controller": Path(sys.argv[2])}
+config = RunConfig(dt=0.01, stop_time=1.0, parameters={"controller": {"K0_1": float(sys.argv[3])}})
+executor = LocalExecutor(fmus, workers=2)
+started = []
+
+def on_start(index):
+    started.append(index)
+    if len(started) == 2:
+        print(*executor.points_by_pid, flush=True)
+
+executor.run([PointTask(i, config.to_dict()) for i in range(4)], print, on_start=on_start)
+"""
+
+
+def test_workers_of_a_killed_sweep_exit_and_remove_their_folders(sabotaged: dict[str, Path], tmp_path: Path) -> None:
+    import signal
+    import subprocess
+    import sys
+
+    folder = tmp_path / "tmp"
+    folder.mkdir()
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _KILLED_PARENT, str(sabotaged["plant"]), str(sabotaged["controller"]), str(HANG)],
+        stdout=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "TMPDIR": str(folder)},
+    )
+    try:
+        assert proc.stdout is not None
+        pids = [int(pid) for pid in proc.stdout.readline().split()]  # both workers hang in a point now
+        assert len(pids) == 2
+        assert all(_alive(pid) for pid in pids)
+        assert len(list(folder.iterdir())) == 1  # the sweep's folder, with the workers' in it
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        proc.stdout.close()  # type: ignore[union-attr]
+    deadline = time.monotonic() + 5.0  # each worker looks at its parent every 0.5 s
+    while any(_alive(pid) for pid in pids) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(_alive(pid) for pid in pids)
+    assert list(folder.iterdir()) == []

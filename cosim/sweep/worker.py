@@ -36,6 +36,7 @@ import argparse
 import hashlib
 import numbers
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -215,24 +216,38 @@ class _Cache:
             self._entries.popitem()[1].close()
 
 
-def _watch_parent(parent: int) -> None:
-    """Exit the child at once when its parent process is gone (a SIGKILLed sweep leaves no worker behind)."""
+def _orphaned(folder: Path) -> None:
+    """The parent is gone and cannot remove the child's folder: the child does, and exits.
+
+    Also the folder above it, if that is left empty (a local sweep's, when this is its last worker).
+    """
+    shutil.rmtree(folder, ignore_errors=True)
+    try:
+        folder.parent.rmdir()
+    except OSError:
+        pass  # not empty: other workers' folders, or not ours
+    os._exit(70)  # EX_SOFTWARE; nobody is left to tell
+
+
+def _watch_parent(parent: int, folder: Path) -> None:
+    """Exit the child when its parent process is gone, even in the middle of a point (a hang)."""
     while True:
         time.sleep(_WATCH_PARENT)
         if os.getppid() != parent:
-            os._exit(70)  # EX_SOFTWARE; nothing to tell anyone
+            _orphaned(folder)
 
 
-def _serve(receive: Connection, send: Connection, folder: Path) -> None:
+def _serve(receive: Connection, send: Connection, folder: Path) -> bool:
+    """Run points until told to exit (True) or until the parent is gone (False)."""
     cache = _Cache(folder)
     try:
         while True:
             try:
                 message = receive.recv()
-            except EOFError:  # the parent closed its end (or is gone)
-                return
+            except (EOFError, OSError):  # the parent closed its end, or is gone
+                return False
             if message is None:
-                return
+                return True
             fmus, task = message
             t0 = time.perf_counter()
             try:
@@ -240,7 +255,10 @@ def _serve(receive: Connection, send: Connection, folder: Path) -> None:
             except Exception as err:  # an FMU that cannot be read or extracted
                 result = PointResult(task.index, "failed", _error_text(err))
             result.wall_time = time.perf_counter() - t0
-            send.send(("result", result))
+            try:
+                send.send(("result", result))
+            except OSError:  # BrokenPipeError: the parent is gone
+                return False
     finally:
         cache.close()
 
@@ -253,12 +271,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--folder", type=Path, required=True, help="a folder of this worker's (the parent removes it)")
     args = parser.parse_args(argv)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    threading.Thread(target=_watch_parent, args=(os.getppid(),), daemon=True, name="watch-parent").start()
+    watch = threading.Thread(target=_watch_parent, args=(os.getppid(), args.folder), daemon=True, name="watch-parent")
+    watch.start()
     receive, send = Connection(args.receive, writable=False), Connection(args.send, readable=False)
     from .. import experiment, results  # noqa: F401  (the imports, before the worker says it is ready)
 
-    send.send(("ready", os.getpid()))
-    _serve(receive, send, args.folder)
+    try:
+        send.send(("ready", os.getpid()))
+    except OSError:
+        _orphaned(args.folder)
+    if not _serve(receive, send, args.folder):
+        _orphaned(args.folder)
     return 0
 
 
