@@ -350,3 +350,24 @@ def test_workers_of_a_killed_sweep_exit_and_remove_their_folders(sabotaged: dict
         time.sleep(0.05)
     assert not any(_alive(pid) for pid in pids)
     assert list(folder.iterdir()) == []
+
+
+def test_dask_should_stop_kills_the_running_points_on_the_workers(sabotaged: dict[str, Path], cluster: str) -> None:
+    from distributed import Client
+
+    from cosim.sweep.cluster import worker_children
+
+    done: list[PointResult] = []
+    t0 = time.monotonic()
+    with DaskExecutor(cluster, sabotaged) as executor:  # no point timeout: the hangs would run forever
+        tasks = [_task(i, controller={"K0_1": HANG}) for i in range(6)]
+        executor.run(tasks, done.append, should_stop=lambda: time.monotonic() > t0 + 2.0)
+    assert done == []
+    with Client(cluster, set_as_default=False) as client:
+        deadline = time.monotonic() + 5.0  # the workers look every 0.5 s whether their task was cancelled
+        while time.monotonic() < deadline:
+            busy = [pid for children in client.run(worker_children).values() for pid in children["busy"]]
+            if not busy:
+                break
+            time.sleep(0.1)
+        assert busy == []

@@ -33,7 +33,7 @@ from .worker import FmuFile, WorkerProcess, file_digest
 if TYPE_CHECKING:
     from distributed import Client, Future
 
-__all__ = ["DaskExecutor"]
+__all__ = ["AHEAD_PER_THREAD", "DaskExecutor", "worker_children"]
 
 #: Tasks in flight per worker thread of the cluster: one running, one queued on the worker (no idle gap).
 AHEAD_PER_THREAD = 2
@@ -111,7 +111,8 @@ class DaskExecutor:
         should_stop : callable, optional
             Asked at least every :data:`~cosim.sweep.local.POLL_INTERVAL` seconds; ``True``: the
             points in flight are cancelled and not reported, and ``run`` returns.  A point already
-            running on a worker runs on there to its end (or its timeout); its result is dropped.
+            running on a worker has its worker child killed there within about a second (see
+            ``_cancelled``).
 
         Raises
         ------
@@ -309,6 +310,15 @@ class _WorkerState:
             shutil.rmtree(worker.folder, ignore_errors=True)
 
 
+def worker_children() -> dict[str, list[int]]:
+    """On a Dask worker: the process ids of its cosim worker children, ``busy`` and ``idle`` (for tests)."""
+    state = _STATE
+    if state is None:
+        return {"busy": [], "idle": []}
+    with state.lock:
+        return {"busy": sorted(w.pid for w in state.busy), "idle": sorted(w.pid for w in state.idle)}
+
+
 _STATE: _WorkerState | None = None
 _STATE_LOCK = threading.Lock()
 
@@ -331,6 +341,30 @@ def _run_on_worker(
     refs = {name: state.file(data, digest, shown) for name, (data, digest, shown) in fmus.items()}
     worker = state.take()
     try:
-        return worker.run(refs, task, point_timeout)
+        return worker.run(refs, task, point_timeout, abandoned=_cancelled())
     finally:
         state.give_back(worker, recycle_after)
+
+
+def _cancelled() -> Callable[[], bool]:
+    """Whether the running task was cancelled by its client (so that its worker child is killed).
+
+    Dask does not stop a running task when the client cancels it: the worker keeps the task
+    in the state ``cancelled`` (or forgets it) and lets its thread run on.  That state is read
+    from the worker's ``state.tasks`` (distributed's worker state machine, 2022.08 and later);
+    where that cannot be read, a cancelled point runs on to its end or its timeout.
+    """
+    try:
+        from distributed import get_worker
+
+        worker = get_worker()
+        key = worker.get_current_task()
+        tasks = worker.state.tasks
+    except Exception:  # not on a Dask worker, or another distributed: no way to know
+        return lambda: False
+
+    def cancelled() -> bool:
+        task = tasks.get(key)
+        return task is None or task.state in ("cancelled", "released", "forgotten")
+
+    return cancelled

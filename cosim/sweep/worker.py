@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import math
 import numbers
 import os
 import shutil
@@ -43,7 +44,7 @@ import sys
 import threading
 import time
 from collections import OrderedDict
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -71,6 +72,8 @@ CACHED_FMUS = 8
 START_TIMEOUT = 120.0
 #: Seconds a worker asked to exit has before it is killed.
 EXIT_TIMEOUT = 10.0
+#: Seconds between two calls of :meth:`WorkerProcess.run`'s ``abandoned``.
+ABANDON_POLL = 0.5
 _WATCH_PARENT = 0.5  # seconds between two looks of the child at its parent process
 
 
@@ -399,16 +402,35 @@ class WorkerProcess:
         assert kind == "result", kind
         return result  # type: ignore[no-any-return]
 
-    def run(self, fmus: Mapping[str, FmuFile], task: PointTask, timeout: float | None = None) -> PointResult:
-        """Run one point and wait for it: a result, or ``crashed``/``timeout`` (then the worker is gone)."""
+    def run(
+        self,
+        fmus: Mapping[str, FmuFile],
+        task: PointTask,
+        timeout: float | None = None,
+        abandoned: Callable[[], bool] | None = None,
+    ) -> PointResult:
+        """Run one point and wait for it: a result, or ``crashed``/``timeout`` (then the worker is gone).
+
+        ``abandoned`` is asked every :data:`ABANDON_POLL` seconds while the point runs; ``True``
+        kills the worker (the point's result, ``crashed``, is for nobody: its caller has gone).
+        """
         self.wait_ready()
         t0 = time.perf_counter()
+        deadline = math.inf if timeout is None else t0 + timeout
         try:
             self.submit(fmus, task)
-            if not self.connection.poll(timeout):
-                self.kill()
-                return PointResult(task.index, "timeout", timeout_reason(timeout), wall_time=time.perf_counter() - t0)
-            return self.result()
+            while True:
+                left = deadline - time.perf_counter()
+                if left <= 0.0:
+                    self.kill()
+                    return PointResult(
+                        task.index, "timeout", timeout_reason(timeout), wall_time=time.perf_counter() - t0
+                    )
+                if self.connection.poll(left if abandoned is None else min(left, ABANDON_POLL)):
+                    return self.result()
+                if abandoned is not None and abandoned():
+                    self.kill()
+                    return PointResult(task.index, "crashed", "abandoned", wall_time=time.perf_counter() - t0)
         except WorkerDied as err:
             return PointResult(task.index, "crashed", str(err), wall_time=time.perf_counter() - t0)
 
