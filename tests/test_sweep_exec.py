@@ -14,12 +14,14 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from cosim.build import ensure_fmus, source_dir
 from cosim.config import RunConfig
 from cosim.errors import ConfigError
 from cosim.experiment import run
+from cosim.fmu import ExtractedFmu
 from cosim.mk_metrics import METRIC_NAMES, window_rms
 from cosim.results import metrics_document, write_csv, write_json
 from cosim.sweep.cluster import DaskExecutor
@@ -126,6 +128,23 @@ def _collect(
 
 
 # -- the same numbers everywhere -----------------------------------------------------------------------
+
+
+def test_an_extracted_fmu_serves_many_runs_and_is_removed_by_close(fmus: dict[str, Path], private_tmp: Path) -> None:
+    config = CONFIGS[1]
+    reference = run(config, fmus)  # each instance extracts its own copy, and removes it
+    extracted = {name: ExtractedFmu(path) for name, path in fmus.items()}
+    try:
+        folders = [Path(fmu.folder) for fmu in extracted.values()]
+        for _ in range(2):
+            again = run(config, extracted)
+            assert all(folder.is_dir() for folder in folders)  # the runs leave the extracted files
+            assert np.array_equal(again.simulation.data, reference.simulation.data)
+            assert again.fmus == reference.fmus  # same path, guid, model, module in metrics.json
+    finally:
+        for fmu in extracted.values():
+            fmu.close()
+    assert list(private_tmp.iterdir()) == []
 
 
 def test_local_and_dask_give_the_metrics_of_run_to_the_bit(

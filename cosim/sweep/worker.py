@@ -27,7 +27,7 @@ Per FMU path and content digest, the child extracts the FMU once and reads its
 model description once (:class:`cosim.fmu.ExtractedFmu`, in the folder the parent
 gave it, which the parent removes after the child is reaped, even after a
 SIGKILL); a point then costs the instantiation, initialisation and freeing of the
-two FMUs (about 4 ms, measured in ``benchmarks/bench_sweep.py``) beyond its simulation.
+two FMUs and its metrics (about 4.5 ms, measured by ``benchmarks/bench_sweep.py``) beyond its simulation.
 """
 
 from __future__ import annotations

@@ -1,0 +1,186 @@
+"""Speed of running sweep points in worker processes, locally and on Dask, in one run.
+
+    python benchmarks/bench_sweep.py [--points N] [--overhead-points N] [--repeat N]
+
+Prints, side by side:
+
+- the per-point cost beyond the simulation with warm workers: ``--overhead-points``
+  points of one base step (``stop_time = dt``) through a ``LocalExecutor`` with one
+  worker, the time between consecutive results (scheduling, the pipe both ways,
+  instantiate, initialise, free, metrics) minus the simulation itself (``simulate()``
+  of one step on initialised FMUs, measured in this process); and of that the time in
+  the worker (``PointResult.wall_time``);
+- the same points on a 2-worker ``LocalCluster`` (one thread each), as points per second;
+- the paper's circle at ``dt = 0.01`` (32 s, 3200 steps), ``--points`` points: in this
+  process (``cosim.experiment.run`` with extracted FMUs, one after the other), with 1 and
+  2 local workers (end to end, worker start-up included; and steady state, from the
+  first result of each worker to the last result), and on the 2-worker LocalCluster
+  (its worker children kept from a warm-up run); the parallel efficiency of 2 local
+  workers against 1 (rate with 2 / (2 x rate with 1)).
+
+Best (minimum time) of ``--repeat`` interleaved rounds; the machine is shared and
+noisy.  The load average at the start and the end is printed with the results.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+from collections.abc import Callable
+from contextlib import ExitStack
+from pathlib import Path
+
+from cosim.build import ensure_fmus
+from cosim.config import RunConfig
+from cosim.experiment import run
+from cosim.fmu import ExtractedFmu, FmuInstance
+from cosim.master import simulate
+from cosim.mk_system import MK
+from cosim.sweep.cluster import DaskExecutor
+from cosim.sweep.local import LocalExecutor
+from cosim.sweep.point import PointResult, PointTask
+
+DT = 0.01
+CIRCLE = RunConfig(dt=DT)  # the paper's circle: 32 s at 10 ms
+ONE_STEP = RunConfig(dt=DT, stop_time=DT)
+
+
+class Timeline:
+    """When each result came (perf_counter), and the results."""
+
+    def __init__(self) -> None:
+        self.t0 = time.perf_counter()
+        self.times: list[float] = []
+        self.results: list[PointResult] = []
+
+    def done(self, result: PointResult) -> None:
+        if result.status != "ok":
+            raise SystemExit(f"point {result.index}: {result.status}: {result.reason}")
+        self.times.append(time.perf_counter())
+        self.results.append(result)
+
+    def end_to_end(self) -> float:
+        """Points per second from the call of ``run`` to the last result."""
+        return len(self.times) / (self.times[-1] - self.t0)
+
+    def steady(self, workers: int) -> float:
+        """Points per second from the first result of each worker to the last result."""
+        return (len(self.times) - workers) / (self.times[-1] - self.times[workers - 1])
+
+    def gap(self) -> float:
+        """Median time between consecutive results [s] (one worker: the per-point time)."""
+        return statistics.median(b - a for a, b in zip(self.times, self.times[1:], strict=False))
+
+
+def tasks(config: RunConfig, n: int) -> list[PointTask]:
+    return [PointTask(i, config.to_dict()) for i in range(n)]
+
+
+def one_step_simulation(fmus: dict[str, Path], repeat: int = 200) -> float:
+    """Minimum wall time [s] of ``simulate()`` for one base step on initialised FMUs."""
+    best = float("inf")
+    with ExitStack() as stack:
+        extracted = {name: stack.enter_context(ExtractedFmu(path)) for name, path in fmus.items()}
+        for _ in range(repeat):
+            with (
+                FmuInstance(extracted["plant"], "plant") as plant,
+                FmuInstance(extracted["controller"], "controller") as ctl,
+            ):
+                plant.initialize({}, 0.0, DT)
+                ctl.initialize({"Ts": DT}, 0.0, DT)
+                t0 = time.perf_counter()
+                simulate(
+                    {"plant": plant, "controller": ctl},
+                    MK.connections,
+                    dt=DT,
+                    n_steps=1,
+                    step_counts={"plant": 1, "controller": 1},
+                    order=MK.order,
+                )
+                best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def in_process(fmus: dict[str, Path], n: int) -> float:
+    """Points per second of the circle run one after the other in this process (FMUs extracted once)."""
+    with ExitStack() as stack:
+        extracted = {name: stack.enter_context(ExtractedFmu(path)) for name, path in fmus.items()}
+        run(ONE_STEP, extracted)  # warm
+        t0 = time.perf_counter()
+        for _ in range(n):
+            run(CIRCLE, extracted)
+        return n / (time.perf_counter() - t0)
+
+
+def timed(execute: Callable[[list[PointTask], Callable[[PointResult], None]], None], todo: list[PointTask]) -> Timeline:
+    line = Timeline()
+    execute(todo, line.done)
+    return line
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--points", type=int, default=16, help="circle points per measurement")
+    parser.add_argument("--overhead-points", type=int, default=200, help="one-step points per measurement")
+    parser.add_argument("--repeat", type=int, default=3)
+    args = parser.parse_args()
+    from distributed import LocalCluster
+
+    fmus = ensure_fmus()
+    load = os.getloadavg()
+    sim_1 = one_step_simulation(fmus)
+    best: dict[str, float] = {}
+    worker_1: list[float] = []
+
+    def keep(key: str, value: float, larger: bool = True) -> None:
+        best[key] = max(best.get(key, value), value) if larger else min(best.get(key, value), value)
+
+    with (
+        LocalCluster(n_workers=2, processes=True, threads_per_worker=1, dashboard_address=None) as cluster,
+        DaskExecutor(cluster.scheduler_address, fmus) as dask,
+    ):
+        dask.run(tasks(ONE_STEP, 4), lambda r: None)  # start the children of both Dask workers
+        for _ in range(args.repeat):
+            local_1 = LocalExecutor(fmus, workers=1)
+            line = timed(local_1.run, tasks(ONE_STEP, args.overhead_points))
+            keep("per point", line.gap(), larger=False)
+            worker_1.extend(r.wall_time for r in line.results[1:])
+            keep("dask 1-step", timed(dask.run, tasks(ONE_STEP, args.overhead_points)).end_to_end())
+            keep("in process", in_process(fmus, args.points))
+            for workers in (1, 2):
+                line = timed(LocalExecutor(fmus, workers=workers).run, tasks(CIRCLE, args.points))
+                keep(f"local {workers} e2e", line.end_to_end())
+                keep(f"local {workers} steady", line.steady(workers))
+            keep("dask", timed(dask.run, tasks(CIRCLE, args.points)).end_to_end())
+    load_end = os.getloadavg()
+    per_point, in_worker = best["per point"], statistics.median(worker_1)
+    print(f"machine: {os.cpu_count()} CPUs; load average {load[0]:.2f} at the start, {load_end[0]:.2f} at the end")
+    print(
+        f"per-point cost, warm worker, one-step points (dt = {DT} s), {args.overhead_points} points, "
+        f"best of {args.repeat}"
+    )
+    print(f"  time per point, 1 local worker         {per_point * 1e3:8.2f} ms (median gap between results)")
+    print(f"    of which in the worker                {in_worker * 1e3:8.2f} ms (PointResult.wall_time, median)")
+    print(f"    of which the simulation (1 step)      {sim_1 * 1e3:8.3f} ms (simulate(), in this process)")
+    print(f"  overhead beyond the simulation          {(per_point - sim_1) * 1e3:8.2f} ms")
+    print(f"  one-step points, 2-worker LocalCluster  {best['dask 1-step']:8.1f} points/s")
+    print(f"the paper's circle, dt = {DT} s (3200 steps), {args.points} points, best of {args.repeat}")
+    print(f"  in this process, one after the other    {best['in process']:8.2f} points/s")
+    for workers in (1, 2):
+        print(
+            f"  local, {workers} worker{'s' if workers > 1 else ' '}                        "
+            f"{best[f'local {workers} e2e']:8.2f} points/s end to end, "
+            f"{best[f'local {workers} steady']:.2f} steady"
+        )
+    print(f"  2-worker LocalCluster (warm children)   {best['dask']:8.2f} points/s end to end")
+    eff_e2e = best["local 2 e2e"] / (2 * best["local 1 e2e"])
+    eff_steady = best["local 2 steady"] / (2 * best["local 1 steady"])
+    print(
+        f"  parallel efficiency, 2 local vs 1       {100 * eff_e2e:8.1f} % end to end, {100 * eff_steady:.1f} % steady"
+    )
+
+
+if __name__ == "__main__":
+    main()
