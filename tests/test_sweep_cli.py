@@ -185,14 +185,14 @@ def test_gates_exit_codes_and_junit(tmp_path: Path, fmus: dict[str, Path]) -> No
     ok = _cosim("sweep", *SMALL, "--fail-if", "error_rms>1", "--junit", str(tmp_path / "hold.xml"), "--out", str(out))
     assert ok.returncode == 0, ok.stderr
     rows = _rows(out)
-    bound = sorted(r["error_max"] for r in rows)[1]  # two points above it, when Ts = 0.01 is excluded: fewer
+    bound = sorted(r["error_final"] for r in rows)[1]  # two of the four points are above it
     out = tmp_path / "fail"
     junit = tmp_path / "fail.xml"
     failing = _cosim(
         "sweep",
         *SMALL,
         "--fail-if",
-        f"error_max>{bound!r}",
+        f"error_final>{bound!r}",
         "--fail-if",
         "error_rms>0.5 when controller.Ts<=0.01",
         "--junit",
@@ -201,7 +201,7 @@ def test_gates_exit_codes_and_junit(tmp_path: Path, fmus: dict[str, Path]) -> No
         str(out),
     )
     assert failing.returncode == 1, failing.stderr
-    above = [r["name"] for r in rows if r["error_max"] > bound]
+    above = [r["name"] for r in rows if r["error_final"] > bound]
     assert len(above) == 2
     for name in above:
         assert name in failing.stdout
