@@ -28,7 +28,10 @@ from pathlib import Path
 
 import pytest
 
-from cosim.build import FMU_DIR_VARIABLE, ensure_fmus
+from cosim.build import FMU_DIR_VARIABLE, ensure_fmus, source_dir
+
+#: K0_1 values at which the controller of the ``sabotaged`` FMUs segfaults or hangs in do_step
+SEGFAULT, HANG = 666.0, 777.0
 
 
 def _no_pythonfmu_binary() -> str | None:
@@ -102,3 +105,28 @@ def fmus(fmu_dir: Path) -> dict[str, Path]:
     if reason is not None:
         pytest.skip(reason)
     return ensure_fmus(fmu_dir)
+
+
+@pytest.fixture(scope="session")
+def sabotaged(fmus: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """The MK FMUs built from a copy of fmu_src whose controller segfaults (K0_1 = 666) or hangs (K0_1 = 777)."""
+    root = tmp_path_factory.mktemp("sabotaged")
+    src = root / "src"
+    shutil.copytree(source_dir(), src, ignore=shutil.ignore_patterns("__pycache__"))
+    module = src / "mk_controller.py"
+    anchor = "        assert onboard is not None  # do_step refuses to step a rejected instance\n"
+    text = module.read_text()
+    assert anchor in text
+    module.write_text(
+        text.replace(
+            anchor,
+            anchor
+            + f"        if self.K0_1 == {SEGFAULT}:\n"
+            + "            import ctypes\n\n"
+            + "            ctypes.string_at(0)\n"
+            + f"        if self.K0_1 == {HANG}:\n"
+            + "            import time\n\n"
+            + "            time.sleep(1e6)\n",
+        )
+    )
+    return ensure_fmus(out_dir=root / "fmus", src=src)

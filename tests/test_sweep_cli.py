@@ -262,3 +262,40 @@ def test_bad_study_file_and_a_resume_of_another_study(tmp_path: Path, fmus: dict
     not_empty = _cosim("sweep", "--grid", "plant.mc=4,5", "--stop-time", "1", "--out", str(out))
     assert not_empty.returncode == 2
     assert "not empty" in not_empty.stderr
+
+
+def test_a_segfault_a_hang_and_a_divergence_are_recorded_and_reported(
+    tmp_path: Path, sabotaged: dict[str, Path]
+) -> None:
+    """With the sabotaged controller (tests/conftest.py): K0_1 = 666 segfaults, 777 hangs; K1 = 1e4 diverges."""
+    from conftest import HANG, SEGFAULT
+
+    out, junit = tmp_path / "hostile", tmp_path / "hostile.xml"
+    zipped = f"controller.K0_1=10,{SEGFAULT},{HANG},10 controller.K1_1=5,5,5,1e4 controller.K1_2=5,5,5,1e4"
+    proc = _cosim(
+        "sweep",
+        "--zip",
+        zipped,
+        *("--set", "controller.u_max=1e300", "--set", "plant.u_max=1e300", "--stop-time", "1"),
+        *("--fmu", f"plant={sabotaged['plant']}", "--fmu", f"controller={sabotaged['controller']}"),
+        *("--point-timeout", "3", "--workers", "2", "--fail-if", "error_rms>1", "--junit", str(junit)),
+        *("--out", str(out)),
+    )
+    assert proc.returncode == 1, proc.stderr
+    rows = {r["controller.K0_1"] if r["controller.K1_1"] == 5 else "diverged": r for r in _rows(out)}
+    assert rows[10.0]["status"] == "ok"
+    assert rows[SEGFAULT]["status"] == "crashed"
+    assert "SIGSEGV" in rows[SEGFAULT]["reason"]
+    assert rows[HANG]["status"] == "timeout"
+    assert "3 s" in rows[HANG]["reason"]
+    assert rows["diverged"]["status"] == "failed"
+    assert "non-finite" in rows["diverged"]["reason"]
+    for key in (SEGFAULT, HANG, "diverged"):
+        assert f"FAIL {rows[key]['name']}" in proc.stdout
+    assert f"FAIL {rows[10.0]['name']}" not in proc.stdout
+    text = junit.read_text()
+    assert text.count("<testcase") == 4
+    assert text.count("<error") == 3
+    assert "SIGSEGV" in text
+    summary = (out / "summary.md").read_text()
+    assert summary.index("crashed") < summary.index("| ok")  # failures first

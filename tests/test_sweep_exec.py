@@ -28,7 +28,7 @@ from cosim.sweep.cluster import DaskExecutor
 from cosim.sweep.local import LocalExecutor
 from cosim.sweep.point import PointResult, PointTask, flatten
 
-SEGFAULT, HANG = 666.0, 777.0  # K0_1 values at which the sabotaged controller crashes or hangs
+from conftest import HANG, SEGFAULT  # K0_1 values at which the sabotaged controller crashes or hangs
 
 #: Small runs (2-4 s) that differ in what a sweep varies: the controller's period, the encoders, the exchange.
 CONFIGS = [
@@ -58,31 +58,6 @@ def _alive(pid: int) -> bool:
     except ProcessLookupError:
         return False
     return True
-
-
-@pytest.fixture(scope="module")
-def sabotaged(fmus: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """The MK FMUs built from a copy of fmu_src whose controller segfaults (K0_1 = 666) or hangs (K0_1 = 777)."""
-    root = tmp_path_factory.mktemp("sabotaged")
-    src = root / "src"
-    shutil.copytree(source_dir(), src, ignore=shutil.ignore_patterns("__pycache__"))
-    module = src / "mk_controller.py"
-    anchor = "        assert onboard is not None  # do_step refuses to step a rejected instance\n"
-    text = module.read_text()
-    assert anchor in text
-    module.write_text(
-        text.replace(
-            anchor,
-            anchor
-            + f"        if self.K0_1 == {SEGFAULT}:\n"
-            + "            import ctypes\n\n"
-            + "            ctypes.string_at(0)\n"
-            + f"        if self.K0_1 == {HANG}:\n"
-            + "            import time\n\n"
-            + "            time.sleep(1e6)\n",
-        )
-    )
-    return ensure_fmus(out_dir=root / "fmus", src=src)
 
 
 @pytest.fixture(scope="module")

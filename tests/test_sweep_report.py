@@ -739,3 +739,47 @@ def test_ci_examples_are_valid_yaml() -> None:
     command = next(line for line in job["script"] if line.startswith("cosim sweep"))
     assert job["artifacts"]["reports"]["junit"] == shlex.split(command)[shlex.split(command).index("--junit") + 1]
     assert job["artifacts"]["when"] == "always"
+
+
+def test_zipped_axes_draw_one_line_per_combination_and_a_repeated_value_once(tmp_path: Path) -> None:
+    """A zip group with a value repeated (1024 with two estimators): one line per pair, each value once."""
+    from cosim.sweep.figures import build_figures
+
+    counts = (0, 1024, 1024)
+    estimators = ("backward", "backward", "least_squares")
+    axes = [
+        Axis("controller.Ts", (0.01, 0.02)),
+        Axis("controller.encoder_counts", counts, kind="zip"),
+        Axis("controller.velocity_estimator", estimators, kind="zip"),
+    ]
+    rows = []
+    for ts in (0.01, 0.02):
+        for c, e in zip(counts, estimators, strict=True):
+            rows.append(
+                {
+                    "point": len(rows),
+                    "name": f"p{len(rows)}",
+                    "controller.Ts": ts,
+                    "controller.encoder_counts": c,
+                    "controller.velocity_estimator": e,
+                    "status": "ok",
+                    "error_rms": ts * (1 + c),
+                }
+            )
+    figures = dict(build_figures(rows, axes, "error_rms"))
+    (stem,) = [s for s in figures if "-vs-" in s]
+    labels = figures[stem].axes[0].get_legend_handles_labels()[1]
+    assert len(labels) == 3
+    assert labels[2].endswith("1024, least_squares")
+    # a zipped axis whose value repeats (Ts with delays) is one line per distinct value
+    rows2 = [
+        {"point": i, "name": f"q{i}", "controller.delay": d, "controller.Ts": ts, "status": "ok", "error_rms": d + ts}
+        for i, (d, ts) in enumerate([(0.0, 0.01), (0.005, 0.01), (0.0, 0.04), (0.02, 0.04)])
+    ]
+    axes2 = [
+        Axis("controller.delay", (0.0, 0.005, 0.0, 0.02), kind="zip"),
+        Axis("controller.Ts", (0.01, 0.01, 0.04, 0.04), kind="zip"),
+    ]
+    figures2 = dict(build_figures(rows2, axes2, "error_rms"))
+    (stem2,) = [s for s in figures2 if "-vs-" in s]
+    assert len(figures2[stem2].axes[0].get_legend_handles_labels()[1]) == 2

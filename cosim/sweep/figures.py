@@ -150,7 +150,7 @@ def _finished(row: Mapping[str, Any]) -> bool:
 def _levels(axis: Axis, rows: Sequence[Mapping[str, Any]]) -> list[Any]:
     """The values of ``axis`` that the rows take: in the axis' order, then any others in the rows' order."""
     seen = [row.get(axis.name) for row in rows]
-    levels = [v for v in axis.values if v in seen]
+    levels = [v for v in dict.fromkeys(axis.values) if v in seen]  # a zipped axis may repeat a value
     levels += [v for v in dict.fromkeys(seen) if v not in levels and v is not None]
     return levels
 
@@ -212,6 +212,11 @@ def _grid_figures(rows: Sequence[Mapping[str, Any]], varying: list[Axis], metric
     along = [axis for axis in varying if axis is not x and _determines(rows, x, axis)]
     others = [axis for axis in varying if axis is not x and axis not in along]
     line = others[0] if others else None
+    if line is not None and line.kind == "zip":  # its zipped partners too: a line per combination of the group
+        group = [line, *(axis for axis in others[1:] if axis.kind == "zip")]
+        if len(group) > 1:
+            rows, line = _compound(rows, group)
+            others = [line, *(axis for axis in others if axis not in group)]
     rest = [axis for axis in others[1:] if not (line is not None and _determines(rows, line, axis))]
     combos = list(dict.fromkeys(tuple(row.get(axis.name) for axis in rest) for row in rows))
     figures = []
@@ -226,6 +231,14 @@ def _grid_figures(rows: Sequence[Mapping[str, Any]], varying: list[Axis], metric
                 (f"{m}-map-{_slug(x.name)}-{_slug(line.name)}{suffix}", _heatmap(subset, x, line, metric, fixed))
             )
     return figures
+
+
+def _compound(rows: Sequence[Mapping[str, Any]], group: Sequence[Axis]) -> tuple[list[dict[str, Any]], Axis]:
+    """Rows with one more column, the values of the zipped axes ``group`` together, and the axis of it."""
+    name = ", ".join(axis.name for axis in group)
+    joined = [{**row, name: ", ".join(_label(row.get(axis.name)) for axis in group)} for row in rows]
+    levels = tuple(dict.fromkeys(row[name] for row in joined))
+    return joined, Axis(name, levels, kind="zip")
 
 
 def _positions(axis: Axis, levels: list[Any]) -> tuple[bool, dict[Any, float]]:
