@@ -8,7 +8,6 @@ real ``LocalCluster`` with two worker processes.
 from __future__ import annotations
 
 import os
-import shutil
 import tempfile
 import time
 from collections.abc import Iterator
@@ -16,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import HANG, SEGFAULT  # K0_1 values at which the sabotaged controller crashes or hangs
 
-from cosim.build import ensure_fmus, source_dir
 from cosim.config import RunConfig
 from cosim.errors import ConfigError
 from cosim.experiment import run
@@ -27,8 +26,6 @@ from cosim.results import metrics_document, write_csv, write_json
 from cosim.sweep.cluster import DaskExecutor
 from cosim.sweep.local import LocalExecutor
 from cosim.sweep.point import PointResult, PointTask, flatten
-
-from conftest import HANG, SEGFAULT  # K0_1 values at which the sabotaged controller crashes or hangs
 
 #: Small runs (2-4 s) that differ in what a sweep varies: the controller's period, the encoders, the exchange.
 CONFIGS = [
