@@ -299,3 +299,77 @@ def test_a_segfault_a_hang_and_a_divergence_are_recorded_and_reported(
     assert "SIGSEGV" in text
     summary = (out / "summary.md").read_text()
     assert summary.index("crashed") < summary.index("| ok")  # failures first
+
+
+def test_sobol_indices_of_a_metric_that_depends_on_one_drawn_parameter(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    """The plant's torque limit, drawn far above the controller's own (1.5 N·m), clips nothing: it cannot
+    change a single bit of any run, so its Sobol' indices are exactly 0, and the body mass explains all of
+    the variance (S1 = ST = 1 within SALib's 95 % interval)."""
+    out = tmp_path / "sobol"
+    draws = ("--draw", "plant.mc=±10%", "--draw", "plant.u_max=uniform(1e6,2e6)")
+    proc = _cosim("sweep", *draws, "--method", "sobol", "--samples", "64", "--stop-time", "2", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    rows = _rows(out)
+    assert len(rows) == 64 * (2 + 2)  # Saltelli without second order: N (D + 2)
+    s = json.loads((out / "sensitivity.json").read_text())
+    assert s["parameters"] == ["plant.mc", "plant.u_max"]
+    assert s["metric"] == "error_rms"
+    assert s["S1"][1] == 0.0
+    assert s["ST"][1] == 0.0
+    for index in ("S1", "ST"):
+        assert abs(s[index][0] - 1.0) <= s[f"{index}_conf"][0], s
+        assert s[f"{index}_conf"][0] < 0.5  # the interval says something at N = 64
+    assert (out / "sensitivity-sobol-error_rms.png").is_file()
+
+
+def test_random_draws_are_seeded_and_keep_runs_are_cosim_runs(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    """The plant's masses ±10 % (the controller keeps its nominal model): the same seed gives the same table;
+    a kept run is the same files as ``cosim run`` of that point."""
+    args = ("--draw", "plant.mc=±10%", "--draw", "plant.mo=uniform(-10%,10%)", "--samples", "3", "--stop-time", "2")
+    a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
+    assert _cosim("sweep", *args, "--seed", "7", "--keep-runs", "--no-plot", "--out", str(a)).returncode == 0
+    assert _cosim("sweep", *args, "--seed", "7", "--no-plot", "--out", str(b)).returncode == 0
+    assert _cosim("sweep", *args, "--seed", "8", "--no-plot", "--out", str(c)).returncode == 0
+
+    def key(rows: list[dict[str, Any]]) -> list[tuple[Any, ...]]:
+        return sorted((r["point"], r["plant.mc"], r["plant.mo"], r["error_rms"]) for r in rows)
+
+    assert key(_rows(a)) == key(_rows(b))
+    assert [k[1] for k in key(_rows(a))] != [k[1] for k in key(_rows(c))]
+    for r in _rows(a):
+        assert 6.3 <= r["plant.mc"] <= 7.7
+        kept = a / "runs" / f"{r['point']:04d}"
+        metrics = json.loads((kept / "metrics.json").read_text())
+        assert metrics["config"]["parameters"]["plant"] == {"mc": r["plant.mc"], "mo": r["plant.mo"]}
+        assert "controller" not in metrics["config"]["parameters"]  # the controller's model: nominal
+        mine = tmp_path / f"run-{r['point']}"
+        proc = _cosim(
+            "run", "--no-plot", "--stop-time", "2", "--out", str(mine),
+            "--set", f"plant.mc={r['plant.mc']!r}", "--set", f"plant.mo={r['plant.mo']!r}",
+        )  # fmt: skip
+        assert proc.returncode == 0, proc.stderr
+        assert (kept / "results.csv").read_bytes() == (mine / "results.csv").read_bytes()
+
+
+def test_categorical_axes_and_the_step_summary(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    out, summary = tmp_path / "cat", tmp_path / "step-summary.md"
+    summary.write_text("earlier step\n")
+    proc = _cosim(
+        "sweep",
+        *("--grid", "exchange=gauss-seidel,jacobi", "--grid", "trajectory=circle,lissajous", "--stop-time", "2"),
+        *("--fail-if", "error_rms>1 when trajectory==circle", "--out", str(out)),
+        env={"GITHUB_STEP_SUMMARY": str(summary)},
+    )
+    assert proc.returncode == 0, proc.stderr
+    rows = _rows(out)
+    assert sorted((r["exchange"], r["trajectory"]) for r in rows) == [
+        ("gauss-seidel", "circle"),
+        ("gauss-seidel", "lissajous"),
+        ("jacobi", "circle"),
+        ("jacobi", "lissajous"),
+    ]
+    text = summary.read_text()
+    assert text.startswith("earlier step\n")  # appended, not replaced
+    assert "cosim sweep" in text
+    assert "](" not in text.split("earlier step\n", 1)[1]  # no image links: the job summary has no files
+    assert any(p.suffix == ".png" for p in out.iterdir())
