@@ -117,6 +117,7 @@ def _slow_sweep(out: Path, *extra: str) -> subprocess.Popen[str]:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        start_new_session=True,  # its own process group, as a terminal's foreground job
     )
 
 
@@ -130,14 +131,21 @@ def _wait_rows(table: Path, n: int, proc: subprocess.Popen[str], limit: float = 
     raise AssertionError(f"{table}: fewer than {n} rows after {limit} s")
 
 
-@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGKILL])
-def test_killed_half_way_and_resumed(tmp_path: Path, fmus: dict[str, Path], signum: int) -> None:
+@pytest.mark.parametrize(
+    ("signum", "group"), [(signal.SIGTERM, False), (signal.SIGINT, True), (signal.SIGKILL, False)]
+)
+def test_killed_half_way_and_resumed(tmp_path: Path, fmus: dict[str, Path], signum: int, group: bool) -> None:
+    """SIGTERM to the sweep, Ctrl-C (SIGINT to the whole process group, workers too, as a terminal sends it),
+    SIGKILL to the sweep alone."""
     out = tmp_path / "sweep"
     proc = _slow_sweep(out, "--out", str(out))
     _wait_rows(out / "points.csv", 3, proc)
-    proc.send_signal(signum)
+    if group:
+        os.killpg(proc.pid, signum)
+    else:
+        proc.send_signal(signum)
     _stdout, stderr = proc.communicate(timeout=60)
-    if signum == signal.SIGTERM:
+    if signum != signal.SIGKILL:
         assert proc.returncode == 128 + signum, stderr
         assert "--resume" in stderr
         assert "Traceback" not in stderr
