@@ -380,7 +380,8 @@ def _sweep(args: argparse.Namespace, caught: list[int]) -> int:
     stopped = lambda: bool(caught)  # noqa: E731
     progress = Progress(sys.stderr)
     start = time.monotonic()
-    _say(f"cosim sweep: {study.name}: {len(study.points)} points, dt = {study.base['dt']:g} s, {where}; writing {out}/")
+    named = "" if study.name == "sweep" else f"{study.name}: "
+    _say(f"cosim sweep: {named}{len(study.points)} points, dt = {study.base['dt']:g} s, {where}; writing {out}/")
     try:
         outcome = run_sweep(
             study,
