@@ -7,7 +7,7 @@ Prints, side by side:
 - the per-point cost beyond the simulation with warm workers: ``--overhead-points``
   points of one base step (``stop_time = dt``) through a ``LocalExecutor`` with one
   worker, the time between consecutive results (scheduling, the pipe both ways,
-  instantiate, initialise, free, metrics) minus the simulation itself (``simulate()``
+  instantiate, initialise, free, metrics, the row written to a table) minus the simulation itself (``simulate()``
   of one step on initialised FMUs, measured in this process); and of that the time in
   the worker (``PointResult.wall_time``);
 - the same points on a 2-worker ``LocalCluster`` (one thread each), as points per second;
@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import tempfile
 import time
 from collections.abc import Callable
 from contextlib import ExitStack
@@ -41,6 +42,7 @@ from cosim.mk_system import MK
 from cosim.sweep.cluster import DaskExecutor
 from cosim.sweep.local import LocalExecutor
 from cosim.sweep.point import PointResult, PointTask
+from cosim.sweep.table import TableWriter, columns_for
 
 DT = 0.01
 CIRCLE = RunConfig(dt=DT)  # the paper's circle: 32 s at 10 ms
@@ -48,16 +50,20 @@ ONE_STEP = RunConfig(dt=DT, stop_time=DT)
 
 
 class Timeline:
-    """When each result came (perf_counter), and the results."""
+    """When each result came (perf_counter), and the results; each written as a row of a sweep's table."""
 
     def __init__(self) -> None:
         self.t0 = time.perf_counter()
         self.times: list[float] = []
         self.results: list[PointResult] = []
+        self._folder = tempfile.TemporaryDirectory()
+        self._table = TableWriter(Path(self._folder.name) / "points.csv", columns_for([]), new=True)
 
     def done(self, result: PointResult) -> None:
         if result.status != "ok":
             raise SystemExit(f"point {result.index}: {result.status}: {result.reason}")
+        row = {"point": result.index, "name": f"point {result.index}", "status": result.status}
+        self._table.append({**row, "reason": "", "wall_time": result.wall_time, "digest": "-", **result.metrics})
         self.times.append(time.perf_counter())
         self.results.append(result)
 
