@@ -131,9 +131,7 @@ def _wait_rows(table: Path, n: int, proc: subprocess.Popen[str], limit: float = 
     raise AssertionError(f"{table}: fewer than {n} rows after {limit} s")
 
 
-@pytest.mark.parametrize(
-    ("signum", "group"), [(signal.SIGTERM, False), (signal.SIGINT, True), (signal.SIGKILL, False)]
-)
+@pytest.mark.parametrize(("signum", "group"), [(signal.SIGTERM, False), (signal.SIGINT, True), (signal.SIGKILL, False)])
 def test_killed_half_way_and_resumed(tmp_path: Path, fmus: dict[str, Path], signum: int, group: bool) -> None:
     """SIGTERM to the sweep, Ctrl-C (SIGINT to the whole process group, workers too, as a terminal sends it),
     SIGKILL to the sweep alone."""
@@ -381,3 +379,21 @@ def test_categorical_axes_and_the_step_summary(tmp_path: Path, fmus: dict[str, P
     assert "cosim sweep" in text
     assert "](" not in text.split("earlier step\n", 1)[1]  # no image links: the job summary has no files
     assert any(p.suffix == ".png" for p in out.iterdir())
+
+
+def test_a_sweep_being_written_is_not_resumed_or_reused_by_another(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    out = tmp_path / "busy"
+    proc = _slow_sweep(out, "--out", str(out))
+    try:
+        _wait_rows(out / "points.csv", 1, proc)
+        other = _cosim("sweep", "--resume", str(out), timeout=60)
+        assert other.returncode == 2
+        assert "being written by another sweep" in other.stderr
+        assert len(other.stderr.strip().splitlines()) == 1
+        again = _cosim("sweep", "--grid", "plant.mc=4,5", "--out", str(out), timeout=60)
+        assert again.returncode == 2
+        assert "not empty" in again.stderr
+    finally:
+        proc.terminate()
+        proc.communicate(timeout=60)
+    assert sorted(r["point"] for r in _rows(out)) == sorted({r["point"] for r in _rows(out)})  # no row twice

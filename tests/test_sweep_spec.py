@@ -134,6 +134,9 @@ def test_bad_studies_are_one_line_errors() -> None:
         )
     with pytest.raises(ConfigError, match="needs at least one --draw"):
         _study(method="sobol")
+    big = [parse_axis("plant.mc", "1:10:1000"), parse_axis("plant.mo", "1:10:1000")]
+    with pytest.raises(ConfigError, match="1000 x 1000 = 1,000,000 points, more than 100,000"):
+        _study(grid=big)  # refused before a single configuration is made (that would take minutes)
     with pytest.raises(ConfigError, match="window"):
         _study(window=(24.0, 10.0))
     with pytest.raises(ConfigError, match="not allowed with exchange = 'jacobi'"):

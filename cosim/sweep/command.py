@@ -280,6 +280,7 @@ def replay_args(argv: Sequence[str], study: str | None) -> list[str]:
 def cmd_sweep(args: argparse.Namespace, caught: list[int]) -> int:
     """``cosim sweep`` (see the module's docstring for the exit codes)."""
     from ..build import BuildError
+    from .worker import WorkerDied
 
     try:
         return _sweep(args, caught)
@@ -289,6 +290,13 @@ def cmd_sweep(args: argparse.Namespace, caught: list[int]) -> int:
     except BuildError as err:
         _error(f"cosim sweep: error: {err}")
         return 2 if err.environment else 1
+    except WorkerDied as err:  # the machine cannot start a worker process: no point's doing
+        _error(f"cosim sweep: error: {err}; the finished points are in the table, --resume continues")
+        return 1
+    except OSError as err:  # a full disk, a folder removed under us: the rows written so far stay
+        where = f" ({err.filename})" if err.filename else ""
+        _error(f"cosim sweep: error: {err.strerror or err}{where}; the finished points are in the table")
+        return 2
 
 
 def _parse_again(argv: list[str]) -> argparse.Namespace:

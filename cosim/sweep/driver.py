@@ -94,6 +94,17 @@ class SweepFolder:
                 f"(--resume {str(p)!r} continues a sweep)"
             )
 
+    def _lock(self, fd: int) -> None:
+        """Hold an exclusive lock on ``study.json`` for as long as this process runs the sweep."""
+        import fcntl
+
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise ConfigError(f"{str(self.path)!r} is being written by another sweep right now") from None
+        self._lock_fd = fd
+
     def _open(self) -> None:
         p = self.path
         document = read_study_file(p)
@@ -104,6 +115,10 @@ class SweepFolder:
             )
         if not (p / TABLE).is_file():
             raise ConfigError(f"--resume {str(p)!r} has no {TABLE}")
+        try:
+            self._lock(os.open(p / STUDY_FILE, os.O_RDONLY))
+        except OSError as err:
+            raise ConfigError(f"--resume {str(p)!r}: {STUDY_FILE}: {err.strerror}") from None
 
     def create(self) -> None:
         """Make the folder and write ``study.json`` (a new sweep)."""
@@ -114,9 +129,12 @@ class SweepFolder:
             "study": self.study.identity(),
             "replay": self._replay,
         }
-        temporary = self.path / f".{STUDY_FILE}.tmp"
-        temporary.write_text(json.dumps(document, indent=2) + "\n")
-        os.replace(temporary, self.path / STUDY_FILE)
+        try:  # exclusive: of two sweeps given the same new folder, one gets it
+            fd = os.open(self.path / STUDY_FILE, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        except FileExistsError:
+            raise ConfigError(f"--out {str(self.path)!r} is being written by another sweep right now") from None
+        self._lock(fd)
+        os.write(fd, (json.dumps(document, indent=2) + "\n").encode())
 
 
 def read_study_file(folder: Path) -> dict[str, Any]:

@@ -38,12 +38,15 @@ from ..errors import ConfigError
 from ..mk_system import MK
 from .axes import Axis
 
-__all__ = ["METHODS", "Point", "Study", "Target", "load_toml", "parse_axis", "study_from"]
+__all__ = ["MAX_POINTS", "METHODS", "Point", "Study", "Target", "load_toml", "parse_axis", "study_from"]
 
 #: How the draws are sampled: none (a grid only), Monte Carlo, SALib's Sobol' or Morris design.
 METHODS = ("grid", "random", "sobol", "morris")
 _DEFAULT_DT = 0.01
 _MIN_DT = 1e-6  # [s] a smaller common base step means the periods have no usable common grid
+#: The most points a study may have: making one point's configuration takes about 0.3 ms, so 10^5 take
+#: half a minute before the first run (and at 0.1 s a run, the sweep itself some hours on two cores).
+MAX_POINTS = 100_000
 
 
 @dataclass(frozen=True)
@@ -330,12 +333,16 @@ def study_from(
         if samples is None:
             raise ConfigError("--draw needs --samples N")
         from .sampling import design as make_design
+        from .sampling import points as design_points
 
+        _check_size(factors, design_points(method, samples, len(draws)) if samples >= 1 else 1)
         design = make_design(draws, method, samples, seed)
     elif method != "grid":
         raise ConfigError(f"--method {method} needs at least one --draw")
     elif samples is not None:
         raise ConfigError("--samples needs at least one --draw")
+    if design is None:
+        _check_size(factors, 1)
     if window is not None:
         start, stop = window
         if not (math.isfinite(start) and math.isfinite(stop) and 0 <= start < stop):
@@ -352,6 +359,16 @@ def study_from(
         design=design,
     )
     return _with_points(study)
+
+
+def _check_size(factors: Sequence[Sequence[tuple[Axis, tuple[Any, ...]]]], draws: int) -> None:
+    """ConfigError if the product of the factors' lengths times ``draws`` is more than :data:`MAX_POINTS`."""
+    total = draws
+    for factor in factors:
+        total *= len(factor[0][1])
+    if total > MAX_POINTS:
+        sizes = " x ".join([*(str(len(f[0][1])) for f in factors), *([str(draws)] if draws > 1 else [])])
+        raise ConfigError(f"the study has {sizes} = {total:,} points, more than {MAX_POINTS:,}; make it smaller")
 
 
 def _combinations(study: Study) -> list[list[tuple[Axis, Any, Any]]]:
