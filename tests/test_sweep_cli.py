@@ -397,3 +397,23 @@ def test_a_sweep_being_written_is_not_resumed_or_reused_by_another(tmp_path: Pat
         proc.terminate()
         proc.communicate(timeout=60)
     assert sorted(r["point"] for r in _rows(out)) == sorted({r["point"] for r in _rows(out)})  # no row twice
+
+
+@pytest.mark.parametrize("example", ["github-actions.yml", "gitlab-ci.yml"])
+def test_the_ci_examples_command_runs_and_its_gate_holds(tmp_path: Path, fmus: dict[str, Path], example: str) -> None:
+    """The `cosim sweep` line of each example CI job in docs/ci, run as the job would (in a fresh folder)."""
+    import re
+    import shlex
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "ci" / example).read_text()
+    match = re.search(r"cosim sweep(?:\n\s+--[^\n]+)+|cosim sweep [^\n]+", text)
+    assert match is not None
+    args = shlex.split(match.group(0))[2:]
+    assert "--junit" in args
+    proc = subprocess.run(
+        [sys.executable, "-m", "cosim.cli", "sweep", *args], cwd=tmp_path, capture_output=True, text=True, timeout=600
+    )
+    assert proc.returncode == 0, proc.stderr
+    junit = tmp_path / args[args.index("--junit") + 1]
+    assert junit.read_text().count("<testcase") == 3
+    assert (tmp_path / args[args.index("--out") + 1] / "summary.md").is_file()
