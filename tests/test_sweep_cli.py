@@ -417,3 +417,73 @@ def test_the_ci_examples_command_runs_and_its_gate_holds(tmp_path: Path, fmus: d
     junit = tmp_path / args[args.index("--junit") + 1]
     assert junit.read_text().count("<testcase") == 3
     assert (tmp_path / args[args.index("--out") + 1] / "summary.md").is_file()
+
+
+#: Found by trying the sweep as a hostile user: each failed before its fix (a traceback, a hang, an option
+#: silently dropped, or a sweep that ran to the end before saying no).
+HOSTILE = [
+    (["--grid", "controller.encoder_counts=0:1024:³"], "count"),
+    (["--fmu", "plant=/etc/passwd"], "not an FMU that can be read"),
+    (["--grid", "plant.mc=4", "--grid", "plant.mc=5"], "given twice"),
+    (["--set", "plant.mc=5", "--set", "plant.mc=6"], "given twice"),
+    (["--step", "plant=0.01", "--step", "plant=0.02"], "given twice"),
+    (["--draw", "plant.mc=±10%", "--draw", "plant.mc=±50%", "--samples", "2"], "given twice"),
+    (["--grid", "trajectory=circle", "--grid", "controller.trajectory=lissajous"], "given twice"),
+    (["--grid", "exchange=jacobi,gauss-seidel", "--fail-if", "error_rms>100 when exchange<3"], "exchange"),
+    (["--window", "5:10"], "starts at or after the stop time 1 s"),
+]
+
+
+@pytest.mark.parametrize(("args", "match"), HOSTILE)
+def test_hostile_input_is_one_line_exit_2_before_anything_runs(
+    tmp_path: Path, fmus: dict[str, Path], args: list[str], match: str
+) -> None:
+    out = tmp_path / "out"
+    proc = _cosim("sweep", *args, "--stop-time", "1", "--out", str(out), timeout=60)
+    assert proc.returncode == 2, (proc.stdout, proc.stderr)
+    assert "Traceback" not in proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert match in lines[0]
+    assert not out.exists()
+
+
+def test_the_wrong_fmu_and_junit_over_the_sweeps_own_files(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    out = tmp_path / "out"
+    wrong = _cosim("sweep", "--fmu", f"plant={fmus['controller']}", "--stop-time", "1", "--out", str(out))
+    assert wrong.returncode == 2
+    assert "is it the plant's FMU?" in wrong.stderr
+    for name in ("points.csv", "study.json", "summary.md"):
+        proc = _cosim("sweep", "--stop-time", "1", "--out", str(out), "--junit", str(out / name))
+        assert proc.returncode == 2, proc.stderr
+        assert "a file the sweep writes itself" in proc.stderr
+    assert not out.exists()
+    # the common CI layout: the JUnit file in the new output folder
+    ok = _cosim("sweep", "--stop-time", "1", "--no-plot", "--out", str(out), "--junit", str(out / "junit.xml"))
+    assert ok.returncode == 0, ok.stderr
+    assert (out / "junit.xml").read_text().count("<testcase") == 1
+    # a gate and a metric given when resuming judge the saved study (no "another study")
+    resumed = _cosim("sweep", "--resume", str(out), "--fail-if", "error_rms>1e-9", "--metric", "error_max")
+    assert resumed.returncode == 1, resumed.stderr
+    assert "FAIL base" in resumed.stdout
+    assert "0 run now" in resumed.stdout
+
+
+def test_a_scheduler_that_accepts_and_never_answers_is_one_line_in_seconds(tmp_path: Path) -> None:
+    import socket
+    import threading
+
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(8)
+    held: list[Any] = []
+    threading.Thread(target=lambda: held.extend(server.accept() for _ in range(8)), daemon=True).start()
+    address = f"tcp://127.0.0.1:{server.getsockname()[1]}"
+    start = time.monotonic()
+    proc = _cosim("sweep", "--scheduler", address, "--stop-time", "1", "--out", str(tmp_path / "x"), timeout=60)
+    assert time.monotonic() - start < 30
+    assert proc.returncode == 2
+    assert address in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "x").exists()
+    server.close()

@@ -434,10 +434,15 @@ def test_step_summary_appends(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -
     assert target.read_text(encoding="utf-8") == "before\n# one\n# two ζ\n"
 
 
-def test_step_summary_unwritable_is_a_warning(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+def test_step_summary_unwritable_is_a_warning(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     monkeypatch.setenv(SUMMARY_VARIABLE, str(tmp_path))  # a folder: cannot be opened to append
-    with pytest.warns(RuntimeWarning, match=f"{SUMMARY_VARIABLE}=.*cannot append the summary"):
-        assert append_step_summary("# x") is False
+    assert append_step_summary("# x") is False
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1  # one line
+    assert err.startswith(f"cosim sweep: warning: {SUMMARY_VARIABLE}=")
+    assert "cannot append the summary" in err
 
 
 # ------------------------------------------------------------------------------------------------ figures

@@ -200,8 +200,11 @@ def _probe(address: str, timeout: float) -> None:
         comm = await connect(address, timeout=timeout)
         await comm.close()
 
+    async def knock_within() -> None:  # the handshake too: a server that accepts and never answers
+        await asyncio.wait_for(knock(), timeout)
+
     with ThreadPoolExecutor(1, thread_name_prefix="cosim-probe") as pool:
-        pool.submit(asyncio.run, knock()).result()
+        pool.submit(asyncio.run, knock_within()).result()
 
 
 def _connect(address: str, timeout: float) -> Client:

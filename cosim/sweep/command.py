@@ -121,6 +121,13 @@ def _split(option: str, item: str) -> tuple[str, str]:
     return name.strip(), value.strip()
 
 
+def _once(option: str, name: str, seen: set[str]) -> None:
+    """ConfigError if ``name`` was given in ``option`` before (on the command line; it overrides a study file)."""
+    if name in seen:
+        raise ConfigError(f"{option}: {name} is given twice; give it once")
+    seen.add(name)
+
+
 def _window(text: Any) -> tuple[float, float] | None:
     if text is None:
         return None
@@ -147,10 +154,12 @@ def _base(args: argparse.Namespace, toml: dict[str, Any]) -> tuple[dict[str, Any
     steps: dict[str, float] = {}
     for instance, value in run.get("step", {}).items():
         steps[str(instance)] = parse_number(f"{instance} step", str(value))
+    given_steps: set[str] = set()
     for item in args.step:
         instance, value = _split("--step", item)
         if instance not in MK.names:
             raise ConfigError(f"--step {item!r}: unknown instance {instance!r}; choose one of: {', '.join(MK.names)}")
+        _once("--step", instance, given_steps)
         steps[instance] = parse_number(f"{instance} step", value)
     parameters: dict[str, dict[str, Any]] = {}
     for key, value in run.get("set", {}).items():
@@ -159,8 +168,12 @@ def _base(args: argparse.Namespace, toml: dict[str, Any]) -> tuple[dict[str, Any
     trajectory = args.trajectory if args.trajectory is not None else run.get("trajectory")
     if trajectory is not None:
         parameters.setdefault("controller", {})["trajectory"] = parse_value("controller", "trajectory", str(trajectory))
+    given_set: set[str] = set()
     for item in args.set:
         instance, name, code = parse_assignment(item)
+        _once("--set", f"{instance}.{name}", given_set)
+        if (instance, name) == ("controller", "trajectory") and args.trajectory is not None:
+            raise ConfigError(f"--set {item!r}: controller.trajectory is given twice (also by --trajectory)")
         parameters.setdefault(instance, {})[name] = code
     base = {"dt": dt, "stop_time": stop_time, "steps": steps, "parameters": parameters, "exchange": exchange}
     return base, dt_raw is not None
@@ -175,8 +188,10 @@ def build_study(args: argparse.Namespace, toml: dict[str, Any]) -> Any:
     grid: dict[str, Any] = {}
     for name, values in toml.get("grid", {}).items():
         grid[target(name).column] = parse_axis(name, values)
+    given_axes: set[str] = set()
     for item in args.grid:
         name, values = _split("--grid", item)
+        _once("--grid", target(name).column, given_axes)
         grid[target(name).column] = parse_axis(name, values)
     zips = [[parse_axis(name, values, zipped=True) for name, values in group.items()] for group in toml.get("zip", [])]
     for item in args.zip:
@@ -185,8 +200,10 @@ def build_study(args: argparse.Namespace, toml: dict[str, Any]) -> Any:
             raise ConfigError(f"--zip {item!r} needs two or more AXIS=VALUES separated by spaces")
         zips.append([parse_axis(*_split("--zip", part), zipped=True) for part in parts])
     draws_text: dict[str, str] = {str(k): str(v) for k, v in toml.get("draw", {}).items()}
+    given_draws: set[str] = set()
     for item in args.draw:
         name, text = _split("--draw", item)
+        _once("--draw", target(name).column, given_draws)
         draws_text[name] = text
     draws = []
     if draws_text:
@@ -209,6 +226,8 @@ def build_study(args: argparse.Namespace, toml: dict[str, Any]) -> Any:
     seed = _int("--seed", args.seed if args.seed is not None else sample.get("seed"), low=0) or 0
     window = _window(args.window if args.window is not None else toml.get("window"))
     name = str(toml.get("name") or (Path(args.study).stem if args.study else "sweep"))
+    if not name.isprintable():
+        name = repr(name)
     return study_from(
         base,
         dt_given=dt_given,
@@ -236,8 +255,34 @@ def _fmus(items: Sequence[str]) -> dict[str, Path] | None:
         path = Path(value)
         if not path.is_file():
             raise ConfigError(f"--fmu {item!r}: {value!r} is not a file")
+        _once("--fmu", instance, set(given))
+        _check_fmu(item, instance, path)
         given[instance] = path.resolve()
     return given
+
+
+def _check_fmu(item: str, instance: str, path: Path) -> None:
+    """ConfigError unless ``path`` is an FMU with every variable the system connects on ``instance``."""
+    from fmpy import read_model_description
+
+    from ..mk_system import MK
+
+    try:
+        md = read_model_description(str(path))
+    except Exception as err:  # fmpy raises what zipfile and lxml raise: a bad zip, no modelDescription.xml, ...
+        detail = " ".join(str(err).split())[:200]
+        raise ConfigError(f"--fmu {item!r}: not an FMU that can be read ({type(err).__name__}: {detail})") from None
+    if md.coSimulation is None:
+        raise ConfigError(f"--fmu {item!r}: {md.modelName} is not a co-simulation FMU")
+    declared = {v.name: v.causality for v in md.modelVariables}
+    for connection in MK.connections:
+        for end, causality in ((connection.source, "output"), (connection.target, "input")):
+            owner, _, variable = end.partition(".")
+            if owner == instance and declared.get(variable) != causality:
+                raise ConfigError(
+                    f"--fmu {item!r}: {md.modelName} has no {causality} {variable}, which the system connects "
+                    f"({connection.source} -> {connection.target}); is it the {instance}'s FMU?"
+                )
 
 
 def _default_out() -> Path:
@@ -251,10 +296,12 @@ def _default_out() -> Path:
     return candidate
 
 
+#: The options that make the study (what --resume checks); --fail-if and --metric only judge and draw it.
 _SPEC_OPTIONS = (
     *("grid", "zip", "draw", "method", "samples", "seed", "dt", "step", "stop_time", "set", "trajectory"),
-    *("exchange", "window", "metric", "fail_if"),
+    *("exchange", "window"),
 )
+_REPORT_OPTIONS = ("metric", "fail_if")
 
 
 def replay_args(argv: Sequence[str], study: str | None) -> list[str]:
@@ -295,8 +342,31 @@ def cmd_sweep(args: argparse.Namespace, caught: list[int]) -> int:
         return 1
     except OSError as err:  # a full disk, a folder removed under us: the rows written so far stay
         where = f" ({err.filename})" if err.filename else ""
-        _error(f"cosim sweep: error: {err.strerror or err}{where}; the finished points are in the table")
+        _error(
+            f"cosim sweep: error: {err.strerror or err}{where}; the rows written so far are kept "
+            "(cosim sweep --resume continues)"
+        )
         return 2
+
+
+def _junit_path(text: str, out: Path) -> Path:
+    """The ``--junit`` file: in a folder that exists or in the output folder, and none of the sweep's own files."""
+    import os.path
+
+    from .driver import OWN_FILES
+
+    junit = Path(text)
+    if not text or junit.is_dir():
+        raise ConfigError(f"--junit {text!r}: give a file")
+    parent = Path(os.path.abspath(junit.parent))
+    inside = parent == Path(os.path.abspath(out))
+    if inside and (junit.name in OWN_FILES or junit.suffix == ".png"):
+        raise ConfigError(f"--junit {text!r} is a file the sweep writes itself; give another name")
+    if not inside and not parent.is_dir():
+        raise ConfigError(f"--junit {text!r}: its folder {str(parent)!r} does not exist")
+    if parent.is_dir() and not os.access(parent, os.W_OK | os.X_OK):
+        raise ConfigError(f"--junit {text!r}: its folder {str(parent)!r} cannot be written")
+    return junit
 
 
 def _parse_again(argv: list[str]) -> argparse.Namespace:
@@ -321,11 +391,20 @@ def _sweep(args: argparse.Namespace, caught: list[int]) -> int:
     toml_text: str | None = None
     replay_argv = replay_args(getattr(args, "argv", []), args.study)
     if args.resume is not None and not _given_spec(args):
-        saved = read_study_file(Path(args.resume)).get("replay", {})
-        toml_text = saved.get("toml")
-        replay_argv = list(saved.get("argv", []))
-        again = _parse_again([*replay_argv, "--resume", args.resume])
-        for option in ("workers", "point_timeout", "recycle", "scheduler", "fmu", "junit", "keep_runs", "no_plot"):
+        saved = read_study_file(Path(args.resume)).get("replay")
+        argv = saved.get("argv") if isinstance(saved, dict) else None
+        toml_text = saved.get("toml") if isinstance(saved, dict) else None
+        if not (isinstance(argv, list) and all(isinstance(a, str) for a in argv)) or not (
+            toml_text is None or isinstance(toml_text, str)
+        ):
+            raise ConfigError(f"--resume {args.resume!r}: study.json does not say how the sweep was made")
+        replay_argv = list(argv)
+        try:
+            again = _parse_again([*replay_argv, "--resume", args.resume])
+        except SystemExit:
+            raise ConfigError(f"--resume {args.resume!r}: the options saved in study.json are not valid") from None
+        later = ("workers", "point_timeout", "recycle", "scheduler", "fmu", "junit", "keep_runs", "no_plot")
+        for option in (*later, *_REPORT_OPTIONS):
             if getattr(args, option) in (None, [], False):
                 setattr(args, option, getattr(again, option))
         for option in _SPEC_OPTIONS:
@@ -356,19 +435,27 @@ def _sweep(args: argparse.Namespace, caught: list[int]) -> int:
     inputs = [axis.name for axis in study.axes]
     gate_texts = [*toml.get("fail_if", []), *args.fail_if]
     gates = [parse_gate(text, [*METRIC_NAMES, "status"], inputs) for text in gate_texts]
-    for gate_text in gate_texts:
-        if "error_rms_window" in gate_text and study.window is None:
-            raise ConfigError(f"--fail-if {gate_text!r}: error_rms_window needs --window START:STOP")
+    for gate in gates:
+        if gate.metric == "error_rms_window" and study.window is None:
+            raise ConfigError(f"--fail-if {gate.text!r}: error_rms_window needs --window START:STOP")
+        for point in study.points:  # a condition that cannot judge these inputs (exchange<3): now, not at the end
+            gate.applies({"point": point.index, "name": point.name, **point.inputs})
+    if study.window is not None:
+        for point in study.points:
+            stop = point.config.resolved_stop_time
+            if study.window[0] >= stop:
+                raise ConfigError(
+                    f"--window {study.window[0]:g}:{study.window[1]:g} starts at or after the stop time {stop:g} s "
+                    f"of point {point.name}; error_rms_window would have no rows"
+                )
     workers = _int("--workers", args.workers, low=1) or (os.cpu_count() or 1)
     timeout = _seconds("--point-timeout", args.point_timeout)
     recycle = _int("--recycle", args.recycle, low=1) or 200
-    junit = None if args.junit is None else Path(args.junit)
-    if junit is not None and (junit.is_dir() or not junit.parent.is_dir()):
-        raise ConfigError(f"--junit {args.junit!r}: give a file in a folder that exists")
     resume = args.resume is not None
-    out = Path(args.resume) if resume else (Path(args.out) if args.out is not None else _default_out())
     if args.out is not None and not str(args.out):
         raise ConfigError("--out '' is empty; give a folder")
+    out = Path(args.resume) if resume else (Path(args.out) if args.out is not None else _default_out())
+    junit = None if args.junit is None else _junit_path(args.junit, out)
     replay = {"argv": replay_argv, "toml": toml_text}
     sweep_folder = SweepFolder(out, study, replay, resume=resume)
     fmus = _fmus(args.fmu) or {}
@@ -385,6 +472,14 @@ def _sweep(args: argparse.Namespace, caught: list[int]) -> int:
 
         executor = LocalExecutor(fmus, workers=workers, point_timeout=timeout, recycle_after=recycle)
         where = f"{workers} local worker{'s' if workers > 1 else ''}"
+    try:
+        if not resume:
+            sweep_folder.create()
+    except OSError as err:
+        close = getattr(executor, "close", None)
+        if close is not None:
+            close()
+        raise ConfigError(f"--out {str(out)!r} cannot be written: {err.strerror or err}; nothing written") from None
     stopped = lambda: bool(caught)  # noqa: E731
     progress = Progress(sys.stderr)
     start = time.monotonic()

@@ -14,9 +14,11 @@ The folder of a sweep::
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
+import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -24,6 +26,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from ..errors import ConfigError
+from ..mk_metrics import METRIC_NAMES
 from .point import PointResult, PointTask
 from .spec import Point, Study
 from .table import (
@@ -41,6 +44,8 @@ from .table import (
 __all__ = ["Outcome", "SweepFolder", "run_sweep"]
 
 STUDY_FILE = "study.json"
+#: The files a sweep writes into its folder (besides its figures, *.png, and runs/)
+OWN_FILES = frozenset((STUDY_FILE, TABLE, "points.parquet", "superseded.csv", "sensitivity.json", "summary.md"))
 _FORMAT = 1
 
 
@@ -162,6 +167,7 @@ def _row(point: Point, digest: str, result: PointResult) -> dict[str, Any]:
         "reason": " ".join(result.reason.split()),  # one line
         "wall_time": round(result.wall_time, 6),
         "digest": digest,
+        **dict.fromkeys(METRIC_NAMES),
         **result.metrics,
     }
 
@@ -200,7 +206,7 @@ def run_sweep(
         if stale or len(kept) != len(rows):
             append_superseded(folder.path, columns, stale)
             rewrite(path, columns, sorted(kept.values(), key=lambda r: r["point"]))
-    else:
+    elif not (folder.path / STUDY_FILE).exists():
         folder.create()
     by_index = {p.index: p for p in study.points}
     todo = [p for p in study.points if p.index not in kept]
@@ -265,8 +271,12 @@ def finish(
 
     inputs = [axis.name for axis in study.axes]
     columns = columns_for(inputs)
-    if write_parquet(folder.path / "points.parquet", columns, outcome.rows):
-        outcome.files.append(folder.path / "points.parquet")
+    try:
+        if write_parquet(folder.path / "points.parquet", columns, outcome.rows):
+            outcome.files.append(folder.path / "points.parquet")
+    except (OSError, ValueError) as err:  # pyarrow's own errors are of these kinds; points.csv has every row
+        with contextlib.suppress(OSError, ValueError):
+            print(f"cosim sweep: warning: no points.parquet: {' '.join(str(err).split())}", file=sys.stderr)
     if study.method in ("sobol", "morris") and not outcome.stopped:
         outcome.sensitivity = _sensitivity(study, outcome.rows, metrics[0])
         target = folder.path / "sensitivity.json"

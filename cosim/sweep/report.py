@@ -26,10 +26,11 @@ the job's result: the exit status of ``cosim sweep`` does.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import re
-import warnings
+import sys
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -241,7 +242,7 @@ def append_step_summary(text: str) -> bool:
     """Append ``text`` to the file ``$GITHUB_STEP_SUMMARY`` names; True if it did.
 
     Does nothing (False) when the variable is unset or empty; a file that cannot be written is a
-    :class:`RuntimeWarning` (False), not an error: the summary is a courtesy, the gate is the exit status.
+    one warning line on stderr (False), not an error: the summary is a courtesy, the gate is the exit status.
     """
     target = os.environ.get(SUMMARY_VARIABLE, "")
     if not target:
@@ -250,11 +251,13 @@ def append_step_summary(text: str) -> bool:
         with open(target, "a", encoding="utf-8") as summary:
             summary.write(text if text.endswith("\n") else text + "\n")
     except OSError as error:
-        warnings.warn(
-            f"{SUMMARY_VARIABLE}={target}: cannot append the summary: {error.strerror or error}",
-            RuntimeWarning,
-            stacklevel=2,
-        )
+        with contextlib.suppress(OSError, ValueError):
+            print(
+                f"cosim sweep: warning: {SUMMARY_VARIABLE}={target}: cannot append the summary: "
+                f"{error.strerror or error}",
+                file=sys.stderr,
+                flush=True,
+            )
         return False
     return True
 

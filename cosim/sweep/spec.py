@@ -105,7 +105,7 @@ def _range(name: str, text: str) -> tuple[list[float], bool]:
             raise ConfigError(f"{name}: range {text!r}: {part!r} is not a finite number", parameter=name)
         numbers.append(number)
     start, stop = numbers
-    if not parts[2].isdigit() or int(parts[2]) < 1:
+    if not (parts[2].isascii() and parts[2].isdigit()) or int(parts[2]) < 1:
         raise ConfigError(f"{name}: range {text!r}: the count {parts[2]!r} must be an integer >= 1", parameter=name)
     count = int(parts[2])
     if count > 100_000:
@@ -265,8 +265,8 @@ def _common_step(periods: Sequence[float]) -> float:
         numerator = math.gcd(numerator, f.numerator * (denominator // f.denominator))
     step = numerator / denominator
     if step < _MIN_DT:
-        shown = ", ".join(f"{p:g}" for p in periods)
-        raise ConfigError(f"the controller periods {shown} s have no common base step of 1 µs or more; give --dt")
+        shown = ", ".join(f"{p:g}" for p in dict.fromkeys(periods))
+        raise ConfigError(f"the steps {shown} s have no common base step of 1 µs or more; give --dt")
     return step
 
 
@@ -491,15 +491,26 @@ def load_toml(path: Path) -> dict[str, Any]:
     _unknown("[run]", list(data.get("run", {})), _RUN_KEYS, path)
     _unknown("[sample]", list(data.get("sample", {})), _SAMPLE_KEYS, path)
     for group in data.get("zip", []):
-        if not isinstance(group, dict) or not group:
-            raise ConfigError(f"{path}: each [[zip]] must be a table of axes")
+        if not isinstance(group, dict) or len(group) < 2:
+            raise ConfigError(f"{path}: each [[zip]] must be a table of two or more axes that vary together")
+    if "name" in data and not (isinstance(data["name"], str) and data["name"].strip()):
+        raise ConfigError(f"{path}: name must be a non-empty string")
+    for key in ("samples", "seed"):
+        value = data.get("sample", {}).get(key)
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int)):
+            raise ConfigError(f"{path}: sample.{key} must be an integer")
+    method = data.get("sample", {}).get("method")
+    if method is not None and not isinstance(method, str):
+        raise ConfigError(f"{path}: sample.method must be a string")
     for key in ("metrics", "fail_if"):
         value = data.get(key, [])
         if not (isinstance(value, list) and all(isinstance(v, str) for v in value)):
             raise ConfigError(f"{path}: {key} must be a list of strings")
     window = data.get("window")
     if window is not None and not (
-        isinstance(window, list) and len(window) == 2 and all(isinstance(v, int | float) for v in window)
+        isinstance(window, list)
+        and len(window) == 2
+        and all(isinstance(v, int | float) and not isinstance(v, bool) for v in window)
     ):
         raise ConfigError(f"{path}: window must be [START, STOP] in seconds")
     for key in ("set", "step"):
