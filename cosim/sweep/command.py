@@ -179,7 +179,7 @@ def _base(args: argparse.Namespace, toml: dict[str, Any]) -> tuple[dict[str, Any
     return base, dt_raw is not None
 
 
-def build_study(args: argparse.Namespace, toml: dict[str, Any]) -> Any:
+def build_study(args: argparse.Namespace, toml: dict[str, Any], should_stop: Any = None) -> Any:
     """The :class:`~.spec.Study` of the options and the study file (the command line wins)."""
     from ..mk_system import MK
     from .spec import parse_axis, study_from, target
@@ -239,6 +239,7 @@ def build_study(args: argparse.Namespace, toml: dict[str, Any]) -> Any:
         seed=seed,
         window=window,
         name=name,
+        should_stop=should_stop,
     )
 
 
@@ -327,6 +328,7 @@ def replay_args(argv: Sequence[str], study: str | None) -> list[str]:
 def cmd_sweep(args: argparse.Namespace, caught: list[int]) -> int:
     """``cosim sweep`` (see the module's docstring for the exit codes)."""
     from ..build import BuildError
+    from ..master import Interrupted
     from .worker import WorkerDied
 
     try:
@@ -337,6 +339,10 @@ def cmd_sweep(args: argparse.Namespace, caught: list[int]) -> int:
     except BuildError as err:
         _error(f"cosim sweep: error: {err}")
         return 2 if err.environment else 1
+    except Interrupted as err:  # while making the points: nothing written
+        signum = caught[0] if caught else 2
+        _error(f"cosim sweep: interrupted by signal {signum} ({err}); nothing written")
+        return 128 + signum
     except WorkerDied as err:  # the machine cannot start a worker process: no point's doing
         _error(f"cosim sweep: error: {err}; the finished points are in the table, --resume continues")
         return 1
@@ -421,7 +427,7 @@ def _sweep(args: argparse.Namespace, caught: list[int]) -> int:
             saved_path = Path(folder) / "study.toml"
             saved_path.write_text(toml_text, encoding="utf-8")
             toml = load_toml(saved_path)
-    study = build_study(args, toml)
+    study = build_study(args, toml, lambda: bool(caught))
     if not study.points:
         raise ConfigError("the study has no points")
     metric_names = (

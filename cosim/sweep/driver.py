@@ -238,7 +238,8 @@ def run_sweep(
             state["done"] += 1
             state["running"] = max(0, state["running"] - 1)
             state["failed"] += result.status != "ok"
-            report()
+            if state["done"] + state["running"] >= total:  # else the next point starts at once: report then
+                report()
 
         report()
         if tasks:

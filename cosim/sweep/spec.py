@@ -27,7 +27,7 @@ import hashlib
 import itertools
 import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
@@ -292,8 +292,12 @@ def study_from(
     seed: int = 0,
     window: tuple[float, float] | None = None,
     name: str = "sweep",
+    should_stop: Callable[[], bool] | None = None,
 ) -> Study:
     """Resolve a study: the base step, the draws' design, and every point's :class:`RunConfig` (checked).
+
+    ``should_stop`` is asked every thousand points (making them takes about 0.3 ms each):
+    ``True`` raises :class:`cosim.master.Interrupted`.
 
     ``base`` is :meth:`RunConfig.to_dict` data; ``dt_given`` says whether the user gave the base step.
     """
@@ -358,7 +362,7 @@ def study_from(
         name=name,
         design=design,
     )
-    return _with_points(study)
+    return _with_points(study, should_stop)
 
 
 def _check_size(factors: Sequence[Sequence[tuple[Axis, tuple[Any, ...]]]], draws: int) -> None:
@@ -400,11 +404,15 @@ def _point_name(items: Sequence[tuple[str, Any]], draw: int | None) -> str:
     return " ".join(parts) or "base"
 
 
-def _with_points(study: Study) -> Study:
+def _with_points(study: Study, should_stop: Callable[[], bool] | None = None) -> Study:
     points: list[Point] = []
     draws = [None] if study.design is None else list(range(len(study.design)))
     for combo in _combinations(study):
         for d in draws:
+            if should_stop is not None and len(points) % 1000 == 999 and should_stop():
+                from ..master import Interrupted
+
+                raise Interrupted(f"while making the points ({len(points) + 1} made)")
             data = json.loads(json.dumps(study.base))
             data.setdefault("steps", {})
             data.setdefault("parameters", {})
