@@ -86,7 +86,6 @@ def test_a_small_sweep_equals_cosim_run_point_by_point(tmp_path: Path, fmus: dic
     proc = _cosim("sweep", *SMALL, "--workers", "2", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     rows = _rows(out)
-    assert [r["point"] for r in rows] != []
     _same_as_cosim_run(rows, tmp_path, fmus)
     assert len({r["digest"] for r in rows}) == 4
     study = json.loads((out / "study.json").read_text())
@@ -131,10 +130,13 @@ def _wait_rows(table: Path, n: int, proc: subprocess.Popen[str], limit: float = 
     raise AssertionError(f"{table}: fewer than {n} rows after {limit} s")
 
 
-@pytest.mark.parametrize(("signum", "group"), [(signal.SIGTERM, False), (signal.SIGINT, True), (signal.SIGKILL, False)])
+@pytest.mark.parametrize(
+    ("signum", "group"),
+    [(signal.SIGTERM, False), (signal.SIGINT, True), (signal.SIGTERM, True), (signal.SIGKILL, False)],
+)
 def test_killed_half_way_and_resumed(tmp_path: Path, fmus: dict[str, Path], signum: int, group: bool) -> None:
-    """SIGTERM to the sweep, Ctrl-C (SIGINT to the whole process group, workers too, as a terminal sends it),
-    SIGKILL to the sweep alone."""
+    """SIGTERM to the sweep; Ctrl-C (SIGINT to the whole process group, workers too, as a terminal sends it);
+    SIGTERM to the group (a CI runner or batch system stopping a job); SIGKILL to the sweep alone."""
     out = tmp_path / "sweep"
     proc = _slow_sweep(out, "--out", str(out))
     _wait_rows(out / "points.csv", 3, proc)
@@ -151,6 +153,7 @@ def test_killed_half_way_and_resumed(tmp_path: Path, fmus: dict[str, Path], sign
         assert proc.returncode == -signum
     before = _rows(out)  # the CSV parses, whole rows only
     assert 3 <= len(before) < 8
+    assert {r["status"] for r in before} == {"ok"}  # the point the stop cut short is not a "crash"
     time.sleep(0.5)  # a worker of the killed sweep exits when its pipe closes
     resumed = _cosim("sweep", "--resume", str(out))
     assert resumed.returncode == 0, resumed.stderr
@@ -487,3 +490,32 @@ def test_a_scheduler_that_accepts_and_never_answers_is_one_line_in_seconds(tmp_p
     assert len(proc.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "x").exists()
     server.close()
+
+
+def test_a_resume_after_a_cut_line_leaves_whole_rows(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    """A machine crash can leave half a row; resuming drops it and must not append to it."""
+    out = tmp_path / "cut"
+    first = _cosim("sweep", "--grid", "plant.mc=4,5,6", "--stop-time", "1", "--no-plot", "--out", str(out))
+    assert first.returncode == 0, first.stderr
+    table = out / "points.csv"
+    data = table.read_bytes()
+    table.write_bytes(data[: data.rstrip(b"\n").rfind(b"\n") + 20])  # the last row cut after 19 bytes
+    for _ in range(2):  # the second resume reads what the first wrote
+        resumed = _cosim("sweep", "--resume", str(out))
+        assert resumed.returncode == 0, resumed.stderr
+    assert sorted(r["point"] for r in _rows(out)) == [0, 1, 2]
+    assert "0 run now" in resumed.stdout
+
+
+def test_fmus_rebuilt_from_the_same_sources_are_the_same_fmus_to_resume(tmp_path: Path, fmus: dict[str, Path]) -> None:
+    """PythonFMU writes a new GUID and time at every build: neither makes a point run again."""
+    out = tmp_path / "same"
+    first = _cosim("sweep", "--grid", "plant.mc=4,5", "--stop-time", "1", "--no-plot", "--out", str(out))
+    assert first.returncode == 0, first.stderr
+    again = ensure_fmus(tmp_path / "rebuilt")  # the same sources, another build
+    assert again["plant"].read_bytes() != fmus["plant"].read_bytes()
+    fmu_options = ("--fmu", f"plant={again['plant']}", "--fmu", f"controller={again['controller']}")
+    resumed = _cosim("sweep", "--resume", str(out), *fmu_options)
+    assert resumed.returncode == 0, resumed.stderr
+    assert "0 run now" in resumed.stdout
+    assert not (out / "superseded.csv").exists()

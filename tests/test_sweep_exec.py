@@ -362,3 +362,25 @@ def test_dask_should_stop_kills_the_running_points_on_the_workers(sabotaged: dic
                 break
             time.sleep(0.1)
         assert busy == []
+
+
+def test_dask_losing_the_machinery_is_no_result_of_the_point(fmus: dict[str, Path]) -> None:
+    """Dask workers whose cosim worker process cannot start (a broken Python for it): the executor raises
+    ClusterError (the sweep stops; ``--resume`` retries) rather than recording the points as crashes."""
+    distributed = pytest.importorskip("distributed")
+    from cosim.sweep.cluster import ClusterError
+
+    with (
+        distributed.LocalCluster(
+            n_workers=1,
+            processes=True,
+            threads_per_worker=1,
+            dashboard_address=None,
+            env={"PYTHONHOME": "/nonexistent"},
+        ) as broken,
+        DaskExecutor(broken.scheduler_address, fmus, point_timeout=60) as executor,
+    ):
+        got: list[PointResult] = []
+        with pytest.raises(ClusterError, match="WorkerDied"):
+            executor.run([_task(0), _task(1)], got.append)
+    assert got == []

@@ -221,15 +221,33 @@ def test_a_cut_last_line_is_dropped(tmp_path: Path) -> None:
 def test_fmu_digest_sees_any_member_change(tmp_path: Path) -> None:
     import zipfile
 
-    def make(name: str, source: bytes, stamp: str) -> Path:
+    def make(name: str, source: bytes, stamp: str, unit: str = "m") -> Path:
         path = tmp_path / name
         with zipfile.ZipFile(path, "w") as zf:
-            zf.writestr("modelDescription.xml", f'<fmiModelDescription generationDateAndTime="{stamp}" guid="g"/>')
+            md = f'<fmiModelDescription guid="{{{stamp}}}" generationDateAndTime="{stamp}"><Unit name="{unit}"/>'
+            zf.writestr("modelDescription.xml", md + "</fmiModelDescription>")
             zf.writestr("resources/model.py", source)
         return path
 
     a = fmu_digest({"plant": make("a.fmu", b"x = 1\n", "2026-01-01")})
-    b = fmu_digest({"plant": make("b.fmu", b"x = 1\n", "2026-12-16")})  # rebuilt later from the same sources
+    b = fmu_digest({"plant": make("b.fmu", b"x = 1\n", "2026-12-16")})  # rebuilt later: a new time and GUID
     c = fmu_digest({"plant": make("c.fmu", b"x = 2\n", "2026-01-01")})
+    d = fmu_digest({"plant": make("d.fmu", b"x = 1\n", "2026-01-01", unit="rad")})
     assert a == b
-    assert a != c
+    assert len({a, c, d}) == 3
+
+
+def test_indices_take_no_value_from_a_point_that_did_not_finish() -> None:
+    """A failed run keeps the metrics of the part that ran: they must not enter the Sobol' indices."""
+    pytest.importorskip("SALib")
+    from cosim.sweep.driver import _sensitivity
+    from cosim.sweep.sampling import parse_draw
+
+    draws = [parse_draw("plant.mc", "±10%", 7.0), parse_draw("plant.mo", "±10%", 3.0)]
+    study = study_from(dict(BASE), dt_given=False, draws=draws, method="sobol", samples=8, seed=1)
+    rows = [{"point": p.index, "status": "ok", "error_rms": 1.0 + p.inputs["plant.mc"]} for p in study.points]
+    assert "S1" in _sensitivity(study, rows, "error_rms")
+    rows[3]["status"] = "failed"  # its error_rms is of the part that ran
+    indices = _sensitivity(study, rows, "error_rms")
+    assert "S1" not in indices
+    assert indices["unavailable"] == f"1 of {len(rows)} points have no value"

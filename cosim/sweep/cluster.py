@@ -239,8 +239,16 @@ def _connect(address: str, timeout: float) -> Client:
         ) from None
 
 
+class ClusterError(RuntimeError):
+    """Dask lost a point's task, or the task itself failed (its worker process would not start, ...).
+
+    Not a result of the point (a point that crashes its worker process comes back as a ``crashed``
+    :class:`PointResult`): the sweep stops with the rows it has, and ``--resume`` retries the point.
+    """
+
+
 def _result(future: Future, index: int) -> PointResult:
-    """The point's result; a task that Dask itself lost (its worker gone, cancelled) as ``crashed``."""
+    """The point's result; ClusterError if Dask has none (its worker gone, cancelled, the task failed)."""
     if future.status == "finished":
         result = future.result()
         assert isinstance(result, PointResult)
@@ -250,7 +258,7 @@ def _result(future: Future, index: int) -> PointResult:
     except Exception as err:  # cancelled, or the exception itself cannot be fetched
         error = err
     text = " ".join(str(error).split())
-    return PointResult(index, "crashed", f"dask task {future.status}: {type(error).__name__}: {text}".rstrip(": "))
+    raise ClusterError(f"point {index}: dask task {future.status}: {type(error).__name__}: {text}".rstrip(": "))
 
 
 # -- on the Dask worker ---------------------------------------------------------------------------------

@@ -1,8 +1,11 @@
 """``cosim sweep``: the options, the study they make, and the run from start to exit code.
 
 Exit codes: 0 every gate holds (or there is none); 1 a gate fails (the failing points
-are listed); 2 bad input (one line, nothing written); 128 + N stopped by signal N
-(the finished points are in the table; ``--resume`` continues).
+are listed); 2 bad input (one line, nothing written), or a machine that cannot hold the
+results (a full disk: the rows written so far are kept); 3 the sweep could not run its
+points (the FMUs would not build, a worker process would not start, Dask lost a task:
+the rows so far are kept, ``--resume`` continues); 128 + N stopped by signal N (the
+finished points are in the table; ``--resume`` continues).
 """
 
 from __future__ import annotations
@@ -329,6 +332,7 @@ def cmd_sweep(args: argparse.Namespace, caught: list[int]) -> int:
     """``cosim sweep`` (see the module's docstring for the exit codes)."""
     from ..build import BuildError
     from ..master import Interrupted
+    from .cluster import ClusterError
     from .worker import WorkerDied
 
     try:
@@ -338,14 +342,14 @@ def cmd_sweep(args: argparse.Namespace, caught: list[int]) -> int:
         return 2
     except BuildError as err:
         _error(f"cosim sweep: error: {err}")
-        return 2 if err.environment else 1
+        return 2 if err.environment else 3
     except Interrupted as err:  # while making the points: nothing written
         signum = caught[0] if caught else 2
         _error(f"cosim sweep: interrupted by signal {signum} ({err}); nothing written")
         return 128 + signum
-    except WorkerDied as err:  # the machine cannot start a worker process: no point's doing
+    except (WorkerDied, ClusterError) as err:  # no point's doing: a worker that cannot start, a task Dask lost
         _error(f"cosim sweep: error: {err}; the finished points are in the table, --resume continues")
-        return 1
+        return 3
     except OSError as err:  # a full disk, a folder removed under us: the rows written so far stay
         where = f" ({err.filename})" if err.filename else ""
         _error(
@@ -471,7 +475,7 @@ def _sweep(args: argparse.Namespace, caught: list[int]) -> int:
     if args.scheduler is not None:
         from .cluster import DaskExecutor
 
-        executor: Any = DaskExecutor(args.scheduler, fmus, point_timeout=timeout)
+        executor: Any = DaskExecutor(args.scheduler, fmus, point_timeout=timeout, recycle_after=recycle)
         where = f"on {args.scheduler}"
     else:
         from .local import LocalExecutor
@@ -515,6 +519,9 @@ def _sweep(args: argparse.Namespace, caught: list[int]) -> int:
         )
         return 128 + signum
     finish(study, sweep_folder, outcome, gates=gates, metrics=metric_names, plot=not args.no_plot, junit=junit)
+    if caught:  # while drawing or writing the reports: every point is in the table; some reports may be missing
+        _error(f"cosim sweep: stopped by signal {caught[0]} after every point was written to {out / 'points.csv'}")
+        return 128 + caught[0]
     counts: dict[str, int] = {}
     for row in outcome.rows:
         counts[row["status"]] = counts.get(row["status"], 0) + 1

@@ -120,6 +120,9 @@ class SweepFolder:
             )
         if not (p / TABLE).is_file():
             raise ConfigError(f"--resume {str(p)!r} has no {TABLE}")
+        columns, _, _ = _read_table(p / TABLE)
+        if columns != columns_for([axis.name for axis in self.study.axes]):
+            raise ConfigError(f"--resume {str(p)!r}: {TABLE} has other columns than this study's")
         try:
             self._lock(os.open(p / STUDY_FILE, os.O_RDONLY))
         except OSError as err:
@@ -193,7 +196,7 @@ def run_sweep(
     path = folder.path / TABLE
     kept: dict[int, dict[str, Any]] = {}
     if folder.resume:
-        old_columns, rows, _ = _read_table(path)
+        old_columns, rows, cut = _read_table(path)
         if old_columns != columns:
             raise ConfigError(f"--resume {str(folder.path)!r}: {TABLE} has other columns than this study's")
         stale = []
@@ -203,7 +206,7 @@ def run_sweep(
                 kept[index] = row
             else:
                 stale.append(row)
-        if stale or len(kept) != len(rows):
+        if stale or cut or len(kept) != len(rows):  # cut: the next row must not continue a half line
             append_superseded(folder.path, columns, stale)
             rewrite(path, columns, sorted(kept.values(), key=lambda r: r["point"]))
     elif not (folder.path / STUDY_FILE).exists():
@@ -226,6 +229,8 @@ def run_sweep(
     with TableWriter(path, columns, new=not folder.resume) as table:
 
         def done(result: PointResult) -> None:
+            if result.status in ("crashed", "timeout") and should_stop():
+                return  # killed by the stop itself (a signal to the process group, or our own kill): not a result
             point = by_index[result.index]
             row = _row(point, digests[point.index], result)
             if result.files:
@@ -241,9 +246,13 @@ def run_sweep(
             if state["done"] + state["running"] >= total:  # else the next point starts at once: report then
                 report()
 
+        def stop_or_report() -> bool:
+            report()  # throttled by the progress itself
+            return should_stop()
+
         report()
         if tasks:
-            executor.run(tasks, done, started, should_stop)
+            executor.run(tasks, done, started, stop_or_report)
     stopped = should_stop() or len(rows_now) < total
     rows = [rows_now[i] for i in sorted(rows_now)]
     return Outcome(rows=rows, ran=len(rows_now) - len(kept), kept=len(kept), stopped=stopped)
@@ -315,7 +324,7 @@ def _sensitivity(study: Study, rows: Sequence[Mapping[str, Any]], metric: str) -
 
     from .sampling import indices
 
-    values: dict[int, Any] = {r["point"]: r.get(metric) for r in rows}
+    values: dict[int, Any] = {r["point"]: r.get(metric) if r["status"] == "ok" else None for r in rows}
     y = np.array([math.nan if values.get(i) is None else float(values[i]) for i in range(len(study.points))])
     result = indices(list(study.draws), study.method, study.samples, study.seed, study.design, y)
     return {"metric": metric, **result}
@@ -335,11 +344,11 @@ class Progress:
         self._first_done: int | None = None
         self._shown = False
 
-    def __call__(self, done: int, failed: int, running: int, total: int, *, final: bool = False) -> None:
+    def __call__(self, done: int, failed: int, running: int, total: int) -> None:
         now = time.monotonic()
         if self._first_done is None:
             self._first_done = done  # rows kept from before a resume do not count in the rate
-        if not final and now - self._last < (self._EVERY_TTY if self._tty else self._EVERY_LOG):
+        if now - self._last < (self._EVERY_TTY if self._tty else self._EVERY_LOG):
             return
         self._last = now
         ran = done - self._first_done
@@ -354,7 +363,7 @@ class Progress:
                 filled = int(width * done / total) if total else width
                 self._stream.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {text} {eta}".ljust(79))
                 self._shown = True
-            elif done or final:
+            elif done:
                 self._stream.write(f"cosim sweep: {text}{', ' + eta if eta else ''} ({elapsed:.0f} s)\n")
             self._stream.flush()
         except (OSError, ValueError):

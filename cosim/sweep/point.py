@@ -9,14 +9,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["FINISHED", "STATUSES", "PointResult", "PointTask", "flatten"]
+__all__ = ["STATUSES", "PointResult", "PointTask", "flatten"]
 
 #: ``ok``: the run finished; ``failed``: the simulation failed (diverged, an FMU error during a step);
 #: ``rejected``: the configuration was refused before the first step (an FMU rejected a parameter);
 #: ``crashed``: the worker process died (a segfault, an abort); ``timeout``: it ran past ``--point-timeout``.
 STATUSES = ("ok", "failed", "rejected", "crashed", "timeout")
-#: Statuses a resumed sweep keeps (every recorded status: a crash or a timeout is a result too).
-FINISHED = frozenset(STATUSES)
 
 
 @dataclass(frozen=True)

@@ -41,7 +41,8 @@ SUPERSEDED = "superseded.csv"
 _HEAD = ("point", "name")
 _TAIL = ("status", "reason", "wall_time", "digest")
 _TEXT = frozenset(("name", "status", "reason", "digest"))
-_GENERATED = re.compile(rb'\s+generationDateAndTime="[^"]*"')
+#: What PythonFMU writes anew at every build of the same sources: the time, and a GUID made from it
+_GENERATED = re.compile(rb'\s+(?:generationDateAndTime|guid)="[^"]*"')
 
 
 def columns_for(inputs: Sequence[str]) -> list[str]:
@@ -52,9 +53,9 @@ def columns_for(inputs: Sequence[str]) -> list[str]:
 def fmu_digest(fmus: Mapping[str, Path]) -> str:
     """A digest of the FMUs' contents: every member of every archive (its name and bytes), by instance.
 
-    The archives' own timestamps and the model description's generation time do not
-    enter, so FMUs rebuilt from the same sources digest alike, and any change to a
-    source, the binary or the model description changes it.
+    The archives' own timestamps and the model description's generation time and GUID (PythonFMU
+    makes a new one at every build) do not enter, so FMUs rebuilt from the same sources digest
+    alike, and any change to a source, the binary or the rest of the model description changes it.
     """
     h = hashlib.sha256()
     for instance in sorted(fmus):

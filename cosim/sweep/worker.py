@@ -273,7 +273,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--send", type=int, required=True, help="file descriptor of the pipe to the parent")
     parser.add_argument("--folder", type=Path, required=True, help="a folder of this worker's (the parent removes it)")
     args = parser.parse_args(argv)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # The stop signals a terminal, a CI runner or a batch system sends to the whole process group are the
+    # sweep's to handle (it abandons the running points and kills its workers): a worker killed by one
+    # first would be recorded as a crash.  A worker whose sweep is gone exits by itself (_watch_parent).
+    for name in ("SIGINT", "SIGTERM", "SIGHUP"):
+        signal.signal(getattr(signal, name), signal.SIG_IGN)
     watch = threading.Thread(target=_watch_parent, args=(os.getppid(), args.folder), daemon=True, name="watch-parent")
     watch.start()
     receive, send = Connection(args.receive, writable=False), Connection(args.send, readable=False)
