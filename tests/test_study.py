@@ -18,7 +18,7 @@ import pytest
 from cosim.config import RunConfig
 from cosim.experiment import run
 from cosim.mk_metrics import window_rms
-from cosim.sweep.table import read_rows
+from cosim.sweep.table import fmu_digest, point_digest, read_rows
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 TEXT = (DOCS / "study.md").read_text()
@@ -149,6 +149,8 @@ def test_a_committed_row_is_what_this_code_gives(fmus: dict[str, Path], sweep: s
         if name != "Ts":
             parameters.setdefault(instance, {})[name] = estimator.get(value, value)
     config = RunConfig(dt=base["dt"], steps={"controller": pick["controller.Ts"]}, parameters=parameters)
+    # the very configuration and FMUs the row was made with: its digest covers both (and the window)
+    assert point_digest(fmu_digest(fmus), config.digest(), tuple(study["window"])) == row["digest"]
     result = run(config, fmus)
     start, stop = study["window"]
     assert window_rms(result.simulation, config.values(), start, stop) == row["error_rms_window"]  # to the bit
