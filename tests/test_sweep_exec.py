@@ -364,6 +364,7 @@ def test_dask_should_stop_kills_the_running_points_on_the_workers(sabotaged: dic
         assert busy == []
 
 
+@pytest.mark.filterwarnings("ignore:Port .* is already in use:UserWarning")  # distributed's, of its dashboard
 def test_dask_losing_the_machinery_is_no_result_of_the_point(fmus: dict[str, Path]) -> None:
     """Dask workers whose cosim worker process cannot start (a broken Python for it): the executor raises
     ClusterError (the sweep stops; ``--resume`` retries) rather than recording the points as crashes."""
