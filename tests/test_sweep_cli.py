@@ -519,3 +519,26 @@ def test_fmus_rebuilt_from_the_same_sources_are_the_same_fmus_to_resume(tmp_path
     assert resumed.returncode == 0, resumed.stderr
     assert "0 run now" in resumed.stdout
     assert not (out / "superseded.csv").exists()
+
+
+@pytest.mark.parametrize(
+    ("module", "args", "says"),
+    [
+        ("distributed", ["--scheduler", "tcp://127.0.0.1:8786"], "pip install 'mk-cosim[cluster]'"),
+        ("SALib", ["--draw", "plant.mc=±10%", "--method", "sobol", "--samples", "4"], "mk-cosim[sensitivity]"),
+    ],
+)
+def test_an_extra_that_is_not_installed_is_one_line(tmp_path: Path, module: str, args: list[str], says: str) -> None:
+    """Without the extra (its import fails as it does when the package is missing): exit 2, nothing written."""
+    out = tmp_path / "x"
+    code = f"import sys; sys.modules[{module!r}] = None; from cosim.cli import main; sys.exit(main(sys.argv[1:]))"
+    proc = subprocess.run(
+        [sys.executable, "-c", code, "sweep", *args, "--stop-time", "1", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert says in proc.stderr
+    assert not out.exists()

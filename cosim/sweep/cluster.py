@@ -209,8 +209,13 @@ def _probe(address: str, timeout: float) -> None:
 
 def _connect(address: str, timeout: float) -> Client:
     """A client of the scheduler at ``address``; ConfigError (one line) if it cannot be reached in ``timeout`` s."""
-    from distributed import Client
-
+    try:
+        from distributed import Client
+    except ImportError:
+        reason = "it needs Dask distributed: pip install 'mk-cosim[cluster]'"
+        raise ConfigError(
+            f"--scheduler {address}: {reason}", parameter="scheduler", value=address, reason=reason
+        ) from None
     try:
         _probe(address, timeout)
         return Client(address, timeout=timeout, set_as_default=False)
