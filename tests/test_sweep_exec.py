@@ -385,3 +385,22 @@ def test_dask_losing_the_machinery_is_no_result_of_the_point(fmus: dict[str, Pat
         with pytest.raises(ClusterError, match="WorkerDied"):
             executor.run([_task(0), _task(1)], got.append)
     assert got == []
+
+
+def test_a_worker_that_never_starts_is_said_not_waited_for(
+    fmus: dict[str, Path], private_tmp: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A worker stuck before it is ready (here its interpreter sleeps in sitecustomize, as on a hung file
+    system): the executor gives up after START_TIMEOUT (1 s here, 120 s as shipped) with WorkerDied."""
+    from cosim.sweep import worker as worker_module
+    from cosim.sweep.worker import WorkerDied
+
+    slow = private_tmp / "slow"
+    slow.mkdir()
+    (slow / "sitecustomize.py").write_text("import time\ntime.sleep(60)\n")
+    monkeypatch.setenv("PYTHONPATH", str(slow))
+    monkeypatch.setattr(worker_module, "START_TIMEOUT", 1.0)
+    start = time.monotonic()
+    with pytest.raises(WorkerDied, match="did not start within 1 s"):
+        LocalExecutor(fmus, workers=1).run([_task(0)], lambda result: None)
+    assert time.monotonic() - start < 20

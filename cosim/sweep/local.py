@@ -21,6 +21,7 @@ from multiprocessing.connection import wait
 from pathlib import Path
 
 from ..errors import ConfigError
+from . import worker as worker_module
 from .point import PointResult, PointTask
 from .worker import FmuFile, WorkerDied, WorkerProcess, timeout_reason
 
@@ -57,6 +58,7 @@ class _Slot:
         self.worker: WorkerProcess | None = None
         self.task: PointTask | None = None
         self.sent = 0.0  # perf_counter when the task was given to the worker (0: not yet)
+        self.born = 0.0  # perf_counter when its worker was started
 
 
 class LocalExecutor:
@@ -204,6 +206,7 @@ class _Run:
             if slot.task is not None and not slot.sent:
                 if slot.worker is None:
                     slot.worker = self._start()
+                    slot.born = time.perf_counter()
                 elif slot.worker.ready:
                     self._give(slot)
 
@@ -226,8 +229,14 @@ class _Run:
             by_connection = {slot.worker.connection: slot for slot in busy if slot.worker is not None}
             for connection in wait(list(by_connection), wait_for):
                 self._read(by_connection[connection])  # type: ignore[index]
+            now = time.perf_counter()
+            for slot in busy:  # a worker stuck in its imports (a hung file system): not a point's doing
+                if slot.worker is not None and not slot.worker.ready and now - slot.born > worker_module.START_TIMEOUT:
+                    slot.worker.kill()
+                    self._gone(slot.worker)
+                    slot.worker = None
+                    raise WorkerDied(f"a sweep worker process did not start within {worker_module.START_TIMEOUT:g} s")
             if timeout is not None:
-                now = time.perf_counter()
                 for slot in busy:
                     if slot.task is not None and slot.sent and now - slot.sent > timeout:
                         self._time_out(slot, timeout, now)
