@@ -283,6 +283,9 @@ def _lines(
     drawn += _mark_failed(ax, rows, lambda row: where[row.get(x.name)], metric)
     if numeric and (x.log or log_spaced(levels)) and min(where.values()) > 0:
         ax.set_xscale("log")
+        if len(levels) <= 12:  # the values themselves as ticks (0.002, 0.005, ...), not powers of ten
+            ax.set_xticks(list(where.values()), [_label(v) for v in levels])
+            ax.minorticks_off()
     if not numeric:
         ax.set_xticks(list(where.values()), [_label(v) for v in levels], rotation=30 if len(levels) > 4 else 0)
     if _log_y(drawn):
