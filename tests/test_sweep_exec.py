@@ -404,3 +404,22 @@ def test_a_worker_that_never_starts_is_said_not_waited_for(
     with pytest.raises(WorkerDied, match="did not start within 1 s"):
         LocalExecutor(fmus, workers=1).run([_task(0)], lambda result: None)
     assert time.monotonic() - start < 20
+
+
+def test_a_dask_worker_keeps_only_the_fmu_files_used_last(tmp_path: Path) -> None:
+    """Every FMU version of every sweep reaches a long-lived Dask worker: only FILES_KEPT stay on its disk."""
+    from cosim.sweep.cluster import FILES_KEPT, _WorkerState
+    from cosim.sweep.worker import file_digest
+
+    state = _WorkerState(tmp_path)
+    blobs = [f"fmu {i}".encode() for i in range(FILES_KEPT + 5)]
+    first = state.file(blobs[0], file_digest(blobs[0]), "/client/plant.fmu")
+    for i, blob in enumerate(blobs[1:], 1):
+        state.file(blob, file_digest(blob), "/client/plant.fmu")
+        if i % 4 == 0:  # used again: kept
+            assert state.file(blobs[0], file_digest(blobs[0]), "/client/plant.fmu").path == first.path
+    on_disk = sorted(tmp_path.glob("fmus/*/plant.fmu"))
+    assert len(on_disk) == FILES_KEPT
+    assert Path(first.path).read_bytes() == blobs[0]
+    assert {p.read_bytes() for p in on_disk} == {blobs[0], *blobs[-(FILES_KEPT - 1) :]}
+    state.close()

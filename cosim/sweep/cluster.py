@@ -37,6 +37,8 @@ __all__ = ["AHEAD_PER_THREAD", "DaskExecutor", "worker_children"]
 
 #: Tasks in flight per worker thread of the cluster: one running, one queued on the worker (no idle gap).
 AHEAD_PER_THREAD = 2
+#: FMU files a Dask worker keeps (by content digest), the most recently used.
+FILES_KEPT = 16
 
 
 class DaskExecutor:
@@ -282,10 +284,19 @@ class _WorkerState:
         atexit.register(self.close)
 
     def file(self, data: bytes, digest: str, shown: str) -> FmuFile:
-        """The FMU ``data`` (of ``digest``) as a file of this worker's, written at its first use."""
+        """The FMU ``data`` (of ``digest``) as a file of this worker's, written at its first use.
+
+        The :data:`FILES_KEPT` most recently used are kept; older ones are removed (a long-lived
+        cluster sees every FMU version of every sweep).  A worker child has extracted what it
+        runs, and a file asked for again is written again.
+        """
         with self.lock:
-            path = self.files.get(digest)
+            path = self.files.pop(digest, None)
+            if path is not None:
+                self.files[digest] = path  # the most recently used last
             if path is None:
+                while len(self.files) >= FILES_KEPT:  # the least recently used first
+                    shutil.rmtree(self.files.pop(next(iter(self.files))).parent, ignore_errors=True)
                 if file_digest(data) != digest:
                     raise RuntimeError(f"{shown} arrived damaged (its content digest differs)")
                 folder = self.folder / "fmus" / digest[:16]
