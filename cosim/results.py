@@ -47,8 +47,9 @@ def _identity(folder: Path) -> tuple[int, int]:
     return st.st_dev, st.st_ino
 
 
-def _default_names(base: Path) -> Iterator[Path]:
-    stamp = datetime.datetime.now().strftime("run-%Y%m%d-%H%M%S")
+def default_names(base: Path, kind: str = "run") -> Iterator[Path]:
+    """``base/KIND-YYYYmmdd-HHMMSS``, then the same with ``-2``, ``-3``, ... (the default output folders)."""
+    stamp = datetime.datetime.now().strftime(f"{kind}-%Y%m%d-%H%M%S")
     yield base / stamp
     for n in itertools.count(2):
         yield base / f"{stamp}-{n}"
@@ -141,7 +142,7 @@ class OutputFolder:
 
     def _claim_default(self, base: Path) -> Path:
         self._mkdirs(Path(os.path.realpath(base)))
-        for candidate in _default_names(base):
+        for candidate in default_names(base):
             try:
                 candidate.mkdir()
             except FileExistsError:

@@ -290,14 +290,9 @@ def _check_fmu(item: str, instance: str, path: Path) -> None:
 
 
 def _default_out() -> Path:
-    stamp = time.strftime("sweep-%Y%m%d-%H%M%S")
-    base = Path("results")
-    candidate = base / stamp
-    n = 2
-    while candidate.exists():
-        candidate = base / f"{stamp}-{n}"
-        n += 1
-    return candidate
+    from ..results import default_names
+
+    return next(p for p in default_names(Path("results"), "sweep") if not p.exists())
 
 
 #: The options that make the study (what --resume checks); --fail-if and --metric only judge and draw it.
@@ -423,14 +418,9 @@ def _sweep(args: argparse.Namespace, caught: list[int]) -> int:
     if args.study is not None:
         path = Path(args.study)
         toml = load_toml(path)
-        toml_text = path.read_text(encoding="utf-8")
+        toml_text = path.read_text(encoding="utf-8")  # load_toml read it: it is UTF-8 text
     elif toml_text is not None:
-        import tempfile
-
-        with tempfile.TemporaryDirectory() as folder:
-            saved_path = Path(folder) / "study.toml"
-            saved_path.write_text(toml_text, encoding="utf-8")
-            toml = load_toml(saved_path)
+        toml = load_toml(Path(args.resume) / "study.json", toml_text)
     study = build_study(args, toml, lambda: bool(caught))
     if not study.points:
         raise ConfigError("the study has no points")
@@ -494,7 +484,8 @@ def _sweep(args: argparse.Namespace, caught: list[int]) -> int:
     progress = Progress(sys.stderr)
     start = time.monotonic()
     named = "" if study.name == "sweep" else f"{study.name}: "
-    _say(f"cosim sweep: {named}{len(study.points)} points, dt = {study.base['dt']:g} s, {where}; writing {out}/")
+    points = f"{len(study.points)} point{'s' if len(study.points) != 1 else ''}"
+    _say(f"cosim sweep: {named}{points}, dt = {study.base['dt']:g} s, {where}; writing {out}/")
     try:
         outcome = run_sweep(
             study,

@@ -448,8 +448,9 @@ def _unknown(where: str, keys: Sequence[str], known: Sequence[str], path: Path) 
             raise ConfigError(f"{path}: unknown key {key!r} in {where}; valid: {', '.join(known)}")
 
 
-def load_toml(path: Path) -> dict[str, Any]:
-    """Read a study file; unknown keys and wrong types are one-line ConfigErrors naming the file.
+def load_toml(path: Path, text: str | None = None) -> dict[str, Any]:
+    """Read a study file (or its ``text``, as a resumed sweep saved it); unknown keys and wrong types
+    are one-line ConfigErrors naming the file.
 
     The keys (all optional)::
 
@@ -484,7 +485,7 @@ def load_toml(path: Path) -> dict[str, Any]:
     else:  # pragma: no cover
         import tomli as tomllib
     try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+        data = tomllib.loads(Path(path).read_text(encoding="utf-8") if text is None else text)
     except OSError as err:
         raise ConfigError(f"cannot read the study file {str(path)!r}: {err.strerror or err}") from None
     except UnicodeDecodeError:
