@@ -262,6 +262,66 @@ def _run_into(config: RunConfig, out: OutputFolder, *, plot: bool, painter: Pain
     return 0 if result.ok else 1
 
 
+#: What ``cosim export`` writes: the module in ``cosim`` of each (``write``, ``limitations``, ``DEFAULT_OUT``).
+EXPORT_FORMATS = ("ssp", "osp")
+
+
+def cmd_export(args: argparse.Namespace, caught: list[int]) -> int:
+    """``cosim export ssp|osp``: the system configured as ``cosim run`` would run it, for another tool.
+
+    What the target cannot do as configured is a warning on stderr; a limitation that
+    changes the results' meaning is refused (exit 2) unless ``--force``.  An existing
+    ``--out`` is never replaced without ``--force``.
+    """
+    import importlib
+
+    from .build import BuildError, ensure_fmus
+    from .config import ConfigError
+
+    prefix = f"cosim export {args.format}"
+    exporter = importlib.import_module(f".{args.format}", __package__)
+    try:
+        config = _config(args)
+        if args.out is not None and not str(args.out):
+            raise ConfigError("--out '' is empty; give a path")
+        out = Path(exporter.DEFAULT_OUT if args.out is None else args.out)
+        if not args.force and (out.exists() or out.is_symlink()):
+            raise ConfigError(f"--out {str(out)!r} exists; give --force to replace it")
+        limits = exporter.limitations(config)
+        for limit in limits:
+            _error(f"{prefix}: warning: {limit.text}")
+        refused = [limit for limit in limits if limit.refuse]
+        if refused and not args.force:
+            raise ConfigError(
+                f"{len(refused)} of the warnings above change what the results mean; "
+                "give --force to export anyway, or change the configuration"
+            )
+        if caught:
+            _error(f"{prefix}: interrupted by signal {caught[0]}; nothing written")
+            return 128 + caught[0]
+        fmus = ensure_fmus()
+        written = exporter.write(config, fmus, out, replace=args.force)
+    except ConfigError as err:
+        _error(f"{prefix}: error: {_phrased(err)}")
+        return 2
+    except BuildError as err:
+        _error(f"{prefix}: error: {err}")
+        return 2 if err.environment else 1
+    except OSError as err:
+        where = f" ({err.filename})" if err.filename else ""
+        _error(f"{prefix}: error: {err.strerror or err}{where}; nothing written")
+        return 2
+    _say(f"{prefix}: wrote {written}")
+    return 128 + caught[0] if caught else 0
+
+
+def cmd_doctor(args: argparse.Namespace, caught: list[int]) -> int:
+    """``cosim doctor``: what a non-Python host needs to load the FMUs here, each need checked."""
+    from .doctor import main as doctor
+
+    return doctor()
+
+
 def _say(text: str) -> None:
     """Print ``text`` on stdout; a reader that has gone (``| head -1``) or a full stdout is not an error."""
     if sys.stdout is None:
@@ -334,12 +394,10 @@ class _Once(argparse.Action):
         setattr(namespace, self.dest, True if self.nargs == 0 else values)
 
 
-def _build_parser() -> argparse.ArgumentParser:
+def _add_run_options(p: argparse.ArgumentParser) -> None:
+    """The options that say what one run is: ``cosim run``'s, and ``cosim export``'s."""
     from .config import EXCHANGES
 
-    parser = _Parser(prog="cosim", description="Co-simulation of the MK mobile robot and its controller.")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    p = sub.add_parser("run", help="run plant and controller FMUs (the paper's simulation by default)")
     p.add_argument("--dt", action=_Once, default="0.01", help="base step [s] (default 0.01)")
     p.add_argument(
         "--step",
@@ -364,12 +422,39 @@ def _build_parser() -> argparse.ArgumentParser:
         default="gauss-seidel",
         help="gauss-seidel: controller first, no delay (default); jacobi: one sample of delay",
     )
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="cosim", description="Co-simulation of the MK mobile robot and its controller.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    p = sub.add_parser("run", help="run plant and controller FMUs (the paper's simulation by default)")
+    p.add_argument(
+        "system",
+        nargs="?",
+        default=None,
+        help="an SSP archive (.ssp) or an unpacked SystemStructure.ssd to run (default: the built-in MK system)",
+    )
+    _add_run_options(p)
     p.add_argument("--out", action=_Once, default=None, help="output folder, new or empty (default: results/run-*)")
     p.add_argument("--no-plot", action=_Once, nargs=0, default=False, help="do not write run.png")
     p.set_defaults(func=cmd_run)
     from .sweep.command import add_parser
 
     add_parser(sub, _Once)
+    p = sub.add_parser("export", help="write the system, configured as for cosim run, for another co-simulation tool")
+    p.add_argument("format", choices=EXPORT_FORMATS, help="ssp: an SSP 1.0 archive; osp: OspSystemStructure.xml")
+    _add_run_options(p)
+    p.add_argument("--out", action=_Once, default=None, help="the file (ssp) or folder (osp) to write")
+    p.add_argument(
+        "--force",
+        action=_Once,
+        nargs=0,
+        default=False,
+        help="replace an existing --out, and export what the target tool cannot run as configured",
+    )
+    p.set_defaults(func=cmd_export)
+    p = sub.add_parser("doctor", help="check what a non-Python host needs to load the FMUs on this machine")
+    p.set_defaults(func=cmd_doctor)
     return parser
 
 
