@@ -1,0 +1,319 @@
+"""The system as an OSP ``OspSystemStructure.xml`` beside its FMUs: ``cosim export osp``.
+
+The folder is what OSP libcosim loads (libcosimpy's
+``CosimExecution.from_osp_config_file(folder)``, OSP's ``cosim run folder``):
+``OspSystemStructure.xml`` and a copy of each FMU it names, by a relative
+``source``.  It says what libcosim's parser reads (``src/cosim/osp_config_parser.cpp``
+and the schema it validates against, ``data/xsd/OspSystemStructure.xsd``, libcosim 0.11):
+
+=================================  ==================================================
+this project                       ``OspSystemStructure.xml``
+=================================  ==================================================
+``RunConfig.dt``                   ``BaseStepSize``; ``StartTime`` 0; ``Algorithm`` fixedStep
+stop time                          ``EndTime`` and a comment: libcosimpy and OSP's ``cosim run``
+                                   do not use it (``simulate_until``, ``cosim run -e``)
+:class:`cosim.system.Component`    ``Simulators/Simulator name source stepSize``
+its communication step             ``stepSize`` (the decimation factor of its step)
+``instance_parameters(name)``      ``InitialValues/InitialValue`` (``Real`` or ``Integer``)
+:class:`cosim.system.Connection`   ``Connections/VariableConnection`` (source, then target)
+=================================  ==================================================
+
+What libcosim's fixed-step algorithm does differently from our master is said by
+:func:`limitations`: it is Jacobi (all simulators step, then the outputs are
+transferred), it never looks at an event-driven component's ``t_next`` (the MK
+controller's delayed torque release and jittered samples), and it counts time in
+whole nanoseconds, truncated.
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+import shutil
+import xml.etree.ElementTree as ET
+from collections.abc import Mapping
+from pathlib import Path
+from urllib.parse import quote
+
+from ._version import __version__
+from .config import RunConfig
+from .errors import ConfigError
+from .system import Component
+from .targets import Limitation
+
+__all__ = ["CONFIG_FILE", "DEFAULT_OUT", "NAMESPACE", "libcosim_step_counts", "limitations", "structure", "write"]
+
+#: Where ``cosim export osp`` writes without ``--out``: a folder.
+DEFAULT_OUT = "MK-osp"
+#: The file in the folder that libcosim looks for when given the folder.
+CONFIG_FILE = "OspSystemStructure.xml"
+#: The namespace of the schema libcosim validates against (its version attribute is fixed at 0.1).
+NAMESPACE = "http://opensimulationplatform.com/MSMI/OSPSystemStructure"
+
+
+def _nanoseconds(seconds: float) -> int:
+    """``seconds`` as libcosim's ``to_duration`` makes it: the double ``seconds·1e9`` truncated to an integer."""
+    return int(seconds * 1e9)  # std::chrono::duration_cast of duration<double> to nanoseconds: truncation
+
+
+def libcosim_step_counts(config: RunConfig) -> dict[str, int]:
+    """Component name to its step in base steps as libcosim's fixed-step algorithm computes it.
+
+    libcosim turns the ``stepSize`` written (``n·dt``) and the base step into integer
+    nanoseconds and steps the simulator every ``max(1, step // base)`` base steps
+    (``calculate_decimation_factor`` in ``fixed_step_algorithm.cpp``: a remainder is
+    dropped with a warning).  Equal to ``config.step_counts`` unless round-off takes
+    a nanosecond off a step.
+    """
+    base = _nanoseconds(config.dt)
+    if base < 1:
+        return dict.fromkeys(config.step_counts, 1)  # libcosim refuses a base step of 0 ns
+    return {name: max(1, _nanoseconds(n * config.dt) // base) for name, n in config.step_counts.items()}
+
+
+def _event_driven(component: Component) -> bool:
+    """Whether the master steps ``component`` to its ``t_next`` output (as :mod:`cosim.master` decides)."""
+    found = component.variable("t_next")
+    return found is not None and found.causality == "output" and found.type == "Real"
+
+
+def limitations(config: RunConfig) -> list[Limitation]:
+    """What libcosim's fixed-step algorithm will do differently from ``cosim run`` with ``config``.
+
+    * ``exchange = "gauss-seidel"``: a warning, libcosim runs it Jacobi; its results
+      are those of ``cosim run --exchange jacobi`` with the same options.
+    * a ``delay`` or ``jitter`` > 0 of an event-driven component (an output
+      ``t_next``: the MK controller): refused, libcosim does not stop at ``t_next``.
+    * a component whose step does not divide an event-driven component's (the MK
+      plant slower than its controller): refused, our master cuts its steps at the
+      ``t_next`` of the other, libcosim holds its inputs over the whole step.
+    * a base step that is not a whole number of nanoseconds, or a step that libcosim's
+      truncation makes a different number of base steps: refused.
+    """
+    found: list[Limitation] = []
+    system, values = config.system, config.values()
+    if config.exchange == "gauss-seidel" and system.connections:
+        found.append(
+            Limitation(
+                "libcosim's fixed-step algorithm is Jacobi (all simulators step, then the outputs are transferred), "
+                f"not Gauss-Seidel in the order {', '.join(system.order)}: each input gets its source's output one "
+                "step of that source later (the MK plant each torque one controller step later); its results are "
+                "those of cosim run --exchange jacobi with the same options"
+            )
+        )
+    for c in system.components:
+        if not _event_driven(c):
+            continue
+        step = config.step_counts[c.name] * config.dt
+        delay = values[c.name].get("delay", 0.0)
+        if delay > 0.0:
+            found.append(
+                Limitation(
+                    f"{c.name}.delay = {delay!r} s: libcosim steps {c.name} from t_k to t_k + {step!r} s without "
+                    "stopping at its t_next, so the torque computed at t_k is released only at the start of its "
+                    f"next step and reaches the plant at t_k + 2 x {step!r} s instead of t_k + {delay!r} s",
+                    refuse=True,
+                )
+            )
+        jitter = values[c.name].get("jitter", 0.0)
+        if jitter > 0.0:
+            found.append(
+                Limitation(
+                    f"{c.name}.jitter = {jitter!r} s: libcosim steps {c.name} on its grid k x {step!r} s without "
+                    "stopping at its t_next, so each jittered sample k x Ts + j_k is taken late, at the next grid "
+                    "point, with the plant's state there: every sample falls on the grid and the jitter is lost",
+                    refuse=True,
+                )
+            )
+    counts = config.step_counts
+    for event in filter(_event_driven, system.components):
+        for other in system.components:
+            if _event_driven(other) or counts[event.name] % counts[other.name] == 0:
+                continue
+            mine, theirs = counts[other.name] * config.dt, counts[event.name] * config.dt
+            found.append(
+                Limitation(
+                    f"the {other.name} step {mine!r} s does not divide the {event.name} step {theirs!r} s: cosim run "
+                    f"cuts the {other.name}'s steps at the {event.name}'s t_next, libcosim does not, so the "
+                    f"{other.name} would hold its inputs over each whole {mine!r} s step and miss the "
+                    f"{event.name}'s outputs in between",
+                    refuse=True,
+                )
+            )
+    base = _nanoseconds(config.dt)
+    if base < 1 or base != config.dt * 1e9:
+        found.append(
+            Limitation(
+                f"dt = {config.dt!r} s is not a whole number of nanoseconds: libcosim counts time in integer "
+                f"nanoseconds and would step {base} ns, so its times and steps would differ from cosim run's",
+                refuse=True,
+            )
+        )
+    else:
+        for name, theirs in libcosim_step_counts(config).items():
+            ours = config.step_counts[name]
+            if theirs != ours:
+                found.append(
+                    Limitation(
+                        f"the {name} step {ours * config.dt!r} s is {ours} base steps, but libcosim truncates it to "
+                        f"{_nanoseconds(ours * config.dt)} ns and would step {name} every {theirs} base steps",
+                        refuse=True,
+                    )
+                )
+    return found
+
+
+def _double(value: float) -> str:
+    """``value`` as an ``xs:double`` (the shortest text that reads back to it; ``NaN``, ``INF``, ``-INF``)."""
+    if value != value:
+        return "NaN"
+    if value in (float("inf"), float("-inf")):
+        return "INF" if value > 0 else "-INF"
+    return repr(value)
+
+
+def structure(config: RunConfig, sources: Mapping[str, str]) -> ET.Element:
+    """The ``OspSystemStructure`` element of ``config``; ``sources`` maps component name to its FMU's file name.
+
+    A file name is written as a relative URI reference (percent-encoded: a space is
+    ``%20``), which libcosim resolves against the XML file's own location.
+    """
+    system, stop = config.system, config.resolved_stop_time
+    root = ET.Element("OspSystemStructure", {"xmlns": NAMESPACE, "version": "0.1"})
+    # no "--" in a comment: XML forbids it
+    root.append(
+        ET.Comment(
+            f" {system.name}: {system.description}.\n"
+            f"     Written by cosim export osp (mk-cosim {__version__}) for libcosim's fixed-step algorithm, which is "
+            "Jacobi.\n"
+            f"     Stop time {stop!r} s: libcosimpy and OSP's cosim run do not read EndTime; run to it with\n"
+            f"     execution.simulate_until({round(stop * 1e9)}) (nanoseconds) or cosim run . -e {stop!r} "
+        )
+    )
+    ET.SubElement(root, "StartTime").text = "0.0"
+    ET.SubElement(root, "EndTime").text = _double(stop)
+    ET.SubElement(root, "BaseStepSize").text = _double(config.dt)
+    ET.SubElement(root, "Algorithm").text = "fixedStep"
+    simulators = ET.SubElement(root, "Simulators")
+    for c in system.components:
+        step = config.step_counts[c.name] * config.dt
+        element = ET.SubElement(
+            simulators, "Simulator", {"name": c.name, "source": quote(sources[c.name]), "stepSize": _double(step)}
+        )
+        given = config.instance_parameters(c.name)
+        if given:
+            initial = ET.SubElement(element, "InitialValues")
+            for name, value in given.items():
+                var = c.variable(name)
+                assert var is not None  # RunConfig checked it
+                item = ET.SubElement(initial, "InitialValue", {"variable": name})
+                text = str(int(value)) if var.type == "Integer" else _double(float(value))
+                ET.SubElement(item, var.type, {"value": text})
+    connections = ET.SubElement(root, "Connections")
+    for connection in system.connections:
+        pair = ET.SubElement(connections, "VariableConnection")
+        for end in (connection.source, connection.target):  # libcosim takes the output's end as the source
+            instance, _, variable = end.partition(".")
+            ET.SubElement(pair, "Variable", {"simulator": instance, "name": variable})
+    ET.indent(root)
+    return root
+
+
+def _sources(config: RunConfig, fmus: Mapping[str, Path]) -> tuple[dict[str, str], dict[str, Path]]:
+    """Component name to its FMU's file name in the folder, and file name to the FMU to copy there."""
+    names: dict[str, str] = {}
+    files: dict[str, Path] = {}
+    by_path: dict[Path, str] = {}
+    for c in config.system.components:
+        if c.name not in fmus:
+            reason = f"no FMU given; give one for each of: {', '.join(config.system.names)}"
+            raise ConfigError(f"fmus: {c.name} has {reason}", instance=c.name, parameter="fmus", reason=reason)
+        path = Path(fmus[c.name])
+        if not path.is_file():
+            reason = f"{str(path)!r} is not a file"
+            raise ConfigError(f"fmus: the FMU of {c.name}, {reason}", instance=c.name, parameter="fmus", reason=reason)
+        key = path.resolve()
+        if key not in by_path:  # one copy of an FMU that several components use (two robots)
+            name = path.name if path.name not in files else f"{c.name}-{path.name}"
+            by_path[key], files[name] = name, path
+        names[c.name] = by_path[key]
+    return names, files
+
+
+def _sibling(out: Path, what: str) -> Path:
+    """A new name beside ``out`` that is not taken (``.OUT.1a2b3c4d.WHAT``)."""
+    while True:
+        candidate = out.parent / f".{out.name}.{secrets.token_hex(4)}.{what}"
+        if not (candidate.exists() or candidate.is_symlink()):
+            return candidate
+
+
+def write(config: RunConfig, fmus: Mapping[str, Path], out: Path, *, replace: bool) -> Path:
+    """Write the folder ``out``: ``OspSystemStructure.xml`` of ``config`` and a copy of each FMU beside it.
+
+    The folder is built as a hidden sibling and renamed into place, so ``out`` is
+    whole or not there; with ``replace``, an existing ``out`` (a previous export, an
+    empty folder or a file) is moved aside, the new one renamed in, then the old one
+    removed.
+
+    Parameters
+    ----------
+    config : RunConfig
+        What to export (its system, steps, parameters).
+    fmus : mapping
+        Component name to its ``.fmu`` (``cosim.build.ensure_fmus()`` for the MK system).
+    out : Path
+        The folder to write.
+    replace : bool
+        Replace an existing ``out`` (the CLI's ``--force``).
+
+    Returns
+    -------
+    Path
+        ``out``.
+
+    Raises
+    ------
+    ConfigError
+        ``out`` exists and ``replace`` is false, or it is a folder with other things in it
+        (never replaced), or a component has no FMU; nothing is written.
+    OSError
+        The folder or a file could not be written; nothing is left of the attempt.
+    """
+    out = Path(out)
+    if out.name in ("", ".", ".."):
+        reason = "is not a folder name"
+        raise ConfigError(f"output folder {str(out)!r} {reason}", parameter="out", value=str(out), reason=reason)
+    exists = out.exists() or out.is_symlink()
+    if exists and not replace:
+        reason = "exists; give --force to replace it"
+        raise ConfigError(f"output folder {str(out)!r} {reason}", parameter="out", value=str(out), reason=reason)
+    if exists and out.is_dir() and not out.is_symlink() and any(out.iterdir()) and not (out / CONFIG_FILE).exists():
+        reason = f"is a folder with no {CONFIG_FILE} in it: not replaced, even with --force"
+        raise ConfigError(f"output folder {str(out)!r} {reason}", parameter="out", value=str(out), reason=reason)
+    sources, files = _sources(config, fmus)
+    document = ET.ElementTree(structure(config, sources))
+    staging = _sibling(out, "partial")
+    os.mkdir(staging)  # the mode the umask gives, as any new folder
+    try:
+        for name, path in files.items():
+            shutil.copyfile(path, staging / name)
+        document.write(staging / CONFIG_FILE, encoding="utf-8", xml_declaration=True)
+        if exists:
+            old = _sibling(out, "old")
+            os.rename(out, old)
+            try:
+                os.rename(staging, out)
+            except BaseException:
+                os.rename(old, out)
+                raise
+            if old.is_dir() and not old.is_symlink():
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                old.unlink()
+        else:
+            os.rename(staging, out)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return out
