@@ -13,7 +13,7 @@ this project                       ``OspSystemStructure.xml``
 stop time                          ``EndTime`` and a comment: libcosimpy and OSP's ``cosim run``
                                    do not use it (``simulate_until``, ``cosim run -e``)
 :class:`cosim.system.Component`    ``Simulators/Simulator name source stepSize``
-its communication step             ``stepSize`` (the decimation factor of its step)
+its communication step             ``stepSize``: read by libcosim as exactly ``n`` base steps
 ``instance_parameters(name)``      ``InitialValues/InitialValue`` (``Real`` or ``Integer``)
 :class:`cosim.system.Connection`   ``Connections/VariableConnection`` (source, then target)
 =================================  ==================================================
@@ -22,11 +22,12 @@ What libcosim's fixed-step algorithm does differently from our master is said by
 :func:`limitations`: it is Jacobi (all simulators step, then the outputs are
 transferred), it never looks at an event-driven component's ``t_next`` (the MK
 controller's delayed torque release and jittered samples), and it counts time in
-whole nanoseconds, truncated.
+whole nanoseconds, truncated (a base step that is not a whole number of them is refused).
 """
 
 from __future__ import annotations
 
+import math
 import os
 import secrets
 import shutil
@@ -41,7 +42,7 @@ from .errors import ConfigError
 from .system import Component
 from .targets import Limitation
 
-__all__ = ["CONFIG_FILE", "DEFAULT_OUT", "NAMESPACE", "libcosim_step_counts", "limitations", "structure", "write"]
+__all__ = ["CONFIG_FILE", "DEFAULT_OUT", "NAMESPACE", "limitations", "step_size", "structure", "write"]
 
 #: Where ``cosim export osp`` writes without ``--out``: a folder.
 DEFAULT_OUT = "MK-osp"
@@ -56,19 +57,24 @@ def _nanoseconds(seconds: float) -> int:
     return int(seconds * 1e9)  # std::chrono::duration_cast of duration<double> to nanoseconds: truncation
 
 
-def libcosim_step_counts(config: RunConfig) -> dict[str, int]:
-    """Component name to its step in base steps as libcosim's fixed-step algorithm computes it.
+def _seconds(nanoseconds: int) -> float:
+    """The shortest-written double that libcosim reads as exactly ``nanoseconds`` (``n/1e9`` may truncate to n - 1)."""
+    seconds = nanoseconds / 1e9
+    while _nanoseconds(seconds) < nanoseconds:
+        seconds = math.nextafter(seconds, math.inf)
+    return seconds
 
-    libcosim turns the ``stepSize`` written (``n·dt``) and the base step into integer
-    nanoseconds and steps the simulator every ``max(1, step // base)`` base steps
-    (``calculate_decimation_factor`` in ``fixed_step_algorithm.cpp``: a remainder is
-    dropped with a warning).  Equal to ``config.step_counts`` unless round-off takes
-    a nanosecond off a step.
+
+def step_size(config: RunConfig, name: str) -> float:
+    """The ``stepSize`` [s] written for component ``name``: libcosim reads it as its step count times the base step.
+
+    libcosim steps a simulator every ``max(1, step // base)`` base steps, both in
+    truncated nanoseconds (``calculate_decimation_factor`` in ``fixed_step_algorithm.cpp``):
+    ``n·dt`` itself may lose a nanosecond there (``dt = 7e-05``, ``n = 3``: 209999 ns, every
+    2 base steps), so the step is written as the double that reads as ``n·base`` ns exactly.
     """
-    base = _nanoseconds(config.dt)
-    if base < 1:
-        return dict.fromkeys(config.step_counts, 1)  # libcosim refuses a base step of 0 ns
-    return {name: max(1, _nanoseconds(n * config.dt) // base) for name, n in config.step_counts.items()}
+    n, base = config.step_counts[name], _nanoseconds(config.dt)
+    return _seconds(n * base) if base >= 1 and base == config.dt * 1e9 else n * config.dt
 
 
 def _event_driven(component: Component) -> bool:
@@ -87,8 +93,8 @@ def limitations(config: RunConfig) -> list[Limitation]:
     * a component whose step does not divide an event-driven component's (the MK
       plant slower than its controller): refused, our master cuts its steps at the
       ``t_next`` of the other, libcosim holds its inputs over the whole step.
-    * a base step that is not a whole number of nanoseconds, or a step that libcosim's
-      truncation makes a different number of base steps: refused.
+    * a base step that is not a whole number of nanoseconds: refused (the steps are
+      written so that libcosim reads each as its number of base steps: :func:`step_size`).
     """
     found: list[Limitation] = []
     system, values = config.system, config.values()
@@ -149,17 +155,6 @@ def limitations(config: RunConfig) -> list[Limitation]:
                 refuse=True,
             )
         )
-    else:
-        for name, theirs in libcosim_step_counts(config).items():
-            ours = config.step_counts[name]
-            if theirs != ours:
-                found.append(
-                    Limitation(
-                        f"the {name} step {ours * config.dt!r} s is {ours} base steps, but libcosim truncates it to "
-                        f"{_nanoseconds(ours * config.dt)} ns and would step {name} every {theirs} base steps",
-                        refuse=True,
-                    )
-                )
     return found
 
 
@@ -196,10 +191,8 @@ def structure(config: RunConfig, sources: Mapping[str, str]) -> ET.Element:
     ET.SubElement(root, "Algorithm").text = "fixedStep"
     simulators = ET.SubElement(root, "Simulators")
     for c in system.components:
-        step = config.step_counts[c.name] * config.dt
-        element = ET.SubElement(
-            simulators, "Simulator", {"name": c.name, "source": quote(sources[c.name]), "stepSize": _double(step)}
-        )
+        attributes = {"name": c.name, "source": quote(sources[c.name]), "stepSize": _double(step_size(config, c.name))}
+        element = ET.SubElement(simulators, "Simulator", attributes)
         given = config.instance_parameters(c.name)
         if given:
             initial = ET.SubElement(element, "InitialValues")
