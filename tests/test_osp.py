@@ -136,6 +136,53 @@ def test_libcosim_holds_a_slower_plants_torque_over_its_whole_step_so_the_export
     assert np.abs(theirs - _ours(config, fmus)).max() > 1e-3  # measured 0.077 m: a refusal, not a warning
 
 
+@pytest.mark.libcosimpy
+@pytest.mark.parametrize(
+    ("controller", "lag", "late"),
+    [({}, 1, 0), ({"delay": 0.004}, 2, 0), ({"jitter": 0.005}, 1, 1)],
+    ids=["periodic", "delay", "jitter"],
+)
+def test_what_libcosim_does_with_the_controllers_samples(
+    fmus: dict[str, Path], tmp_path: Path, controller: dict[str, float], lag: int, late: int
+) -> None:
+    """What the limitations tell the user: libcosim samples on the grid, ``late`` steps late, and the torque
+    of a sample taken at t_k acts on the plant from t_k + lag·Ts (Jacobi: 1; a delay: 2).
+
+    Row r of libcosim's observer is the state after the step [t_r, t_r+1): the controller's
+    ``u1_cmd`` is the law's command of its latest sample, ``n_samples`` counts them, the plant's
+    input ``u1`` is the torque it applied over that step.
+    """
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+
+    log_output_level(CosimLogLevel.ERROR)
+    config = RunConfig(stop_time=2.0, parameters={"controller": controller})
+    assert [limit.refuse for limit in osp.limitations(config)] == [False, *([True] if controller else [])]
+    folder = osp.write(config, fmus, tmp_path / "MK-osp", replace=False)  # what --force writes
+    execution = CosimExecution.from_osp_config_file(str(folder))
+    observer = CosimObserver.create_last_value()
+    execution.add_observer(observer)
+    plant, ctrl = (execution.slave_index_from_instance_name(n) for n in ("plant", "controller"))
+    ref = {i: {v.name.decode(): v.reference for v in execution.slave_variables(i)} for i in (plant, ctrl)}
+    applied, commanded, samples = [], [], []
+    for _ in range(config.n_steps):
+        assert execution.step(1)
+        applied.append(observer.last_real_values(plant, [ref[plant]["u1"]])[0])
+        commanded.append(observer.last_real_values(ctrl, [ref[ctrl]["u1_cmd"]])[0])
+        samples.append(observer.last_integer_values(ctrl, [ref[ctrl]["n_samples"]])[0])
+    assert release_pythonfmu_state() >= 2
+    del execution, observer
+    gc.collect()
+    # the sample due at k·Ts + j_k is taken at the first step start at or after it: late grid steps late
+    assert samples == [r + 1 - late for r in range(config.n_steps)]
+    u_max = MK.component("controller").defaults()["u_max"]
+    torque = np.clip(commanded, -u_max, u_max)  # what the ideal DAC puts out: the clipped command
+    assert np.abs(torque[:-lag]).min() < u_max  # not all saturated: the torques tell the steps apart
+    np.testing.assert_array_equal(np.array(applied)[lag:], torque[:-lag])
+    assert not np.array_equal(np.array(applied)[lag + 1 :], torque[: -lag - 1])
+
+
 def _robot_connections(robot: str) -> tuple[Connection, ...]:
     plant, controller = f"plant_{robot}", f"controller_{robot}"
     return (
@@ -272,10 +319,13 @@ def test_cli_export_osp(fmus: dict[str, Path], tmp_path: Path, capsys: pytest.Ca
     assert _initial_values(_document(out), "plant") == {"mc": ("Real", "8.0")}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["MK osp"]  # no staged or old folder left beside it
 
-    code, stdout, err = _export(capsys, "--out", str(tmp_path / "gauss-seidel"))  # the default exchange: a warning
+    gauss_seidel = tmp_path / "gauss-seidel"
+    code, stdout, err = _export(capsys, "--set", "plant.mc=8", "--out", str(gauss_seidel))  # the default exchange
     assert code == 0
     [warning] = err
     assert warning.startswith("cosim export osp: warning: libcosim's fixed-step algorithm is Jacobi")
+    # the very export of --exchange jacobi, which libcosim runs like our Jacobi master (the tests above)
+    assert (gauss_seidel / osp.CONFIG_FILE).read_bytes() == (out / osp.CONFIG_FILE).read_bytes()
 
     delayed = tmp_path / "delayed"
     before = sorted(p.name for p in tmp_path.iterdir())
