@@ -1,7 +1,7 @@
 """The system as an OSP ``OspSystemStructure.xml`` beside its FMUs: ``cosim export osp``.
 
 The folder is what OSP libcosim loads (libcosimpy's
-``CosimExecution.from_osp_config_file(folder)``, OSP's ``cosim run folder``):
+``CosimExecution.from_osp_config_file(folder)``, OSP's cosim-cli ``cosim run folder``):
 ``OspSystemStructure.xml`` and a copy of each FMU it names, by a relative
 ``source``.  It says what libcosim's parser reads (``src/cosim/osp_config_parser.cpp``
 and the schema it validates against, ``data/xsd/OspSystemStructure.xsd``, libcosim 0.11):
@@ -10,7 +10,7 @@ and the schema it validates against, ``data/xsd/OspSystemStructure.xsd``, libcos
 this project                       ``OspSystemStructure.xml``
 =================================  ==================================================
 ``RunConfig.dt``                   ``BaseStepSize``; ``StartTime`` 0; ``Algorithm`` fixedStep
-stop time                          ``EndTime`` and a comment: libcosimpy and OSP's ``cosim run``
+stop time                          ``EndTime`` and a comment: libcosimpy and OSP's cosim-cli
                                    do not use it (``simulate_until``, ``cosim run -e``)
 :class:`cosim.system.Component`    ``Simulators/Simulator name source stepSize``
 its communication step             ``stepSize``: read by libcosim as exactly ``n`` base steps
@@ -27,6 +27,7 @@ whole nanoseconds, truncated (a base step that is not a whole number of them is 
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import secrets
@@ -175,16 +176,13 @@ def structure(config: RunConfig, sources: Mapping[str, str]) -> ET.Element:
     """
     system, stop = config.system, config.resolved_stop_time
     root = ET.Element("OspSystemStructure", {"xmlns": NAMESPACE, "version": "0.1"})
-    # no "--" in a comment: XML forbids it
-    root.append(
-        ET.Comment(
-            f" {system.name}: {system.description}.\n"
-            f"     Written by cosim export osp (mk-cosim {__version__}) for libcosim's fixed-step algorithm, which is "
-            "Jacobi.\n"
-            f"     Stop time {stop!r} s: libcosimpy and OSP's cosim run do not read EndTime; run to it with\n"
-            f"     execution.simulate_until({round(stop * 1e9)}) (nanoseconds) or cosim run . -e {stop!r} "
-        )
+    text = (
+        f" {system.name}: {system.description}.\n"
+        f"     Written by cosim export osp (mk-cosim {__version__}) for libcosim's fixed-step algorithm (Jacobi).\n"
+        f"     Stop time {stop!r} s: libcosimpy and OSP's cosim-cli do not read EndTime; run to it with\n"
+        f"     execution.simulate_until({round(stop * 1e9)}) (libcosimpy, nanoseconds) or cosim run FOLDER -e {stop!r} "
     )
+    root.append(ET.Comment(text.replace("--", "- -")))  # XML forbids "--" in a comment
     ET.SubElement(root, "StartTime").text = "0.0"
     ET.SubElement(root, "EndTime").text = _double(stop)
     ET.SubElement(root, "BaseStepSize").text = _double(config.dt)
@@ -269,7 +267,8 @@ def write(config: RunConfig, fmus: Mapping[str, Path], out: Path, *, replace: bo
     ------
     ConfigError
         ``out`` exists and ``replace`` is false, or it is a folder with other things in it
-        (never replaced), or a component has no FMU; nothing is written.
+        (never replaced), or its parent folder does not exist, or a component has no FMU;
+        nothing is written.
     OSError
         The folder or a file could not be written; nothing is left of the attempt.
     """
@@ -283,6 +282,9 @@ def write(config: RunConfig, fmus: Mapping[str, Path], out: Path, *, replace: bo
         raise ConfigError(f"output folder {str(out)!r} {reason}", parameter="out", value=str(out), reason=reason)
     if exists and out.is_dir() and not out.is_symlink() and any(out.iterdir()) and not (out / CONFIG_FILE).exists():
         reason = f"is a folder with no {CONFIG_FILE} in it: not replaced, even with --force"
+        raise ConfigError(f"output folder {str(out)!r} {reason}", parameter="out", value=str(out), reason=reason)
+    if not out.parent.is_dir():
+        reason = f"is in no folder: {str(out.parent)!r} does not exist"
         raise ConfigError(f"output folder {str(out)!r} {reason}", parameter="out", value=str(out), reason=reason)
     sources, files = _sources(config, fmus)
     document = ET.ElementTree(structure(config, sources))
@@ -300,10 +302,11 @@ def write(config: RunConfig, fmus: Mapping[str, Path], out: Path, *, replace: bo
             except BaseException:
                 os.rename(old, out)
                 raise
-            if old.is_dir() and not old.is_symlink():
-                shutil.rmtree(old, ignore_errors=True)
-            else:
-                old.unlink()
+            with contextlib.suppress(OSError):  # written: what is left of the old one is only a hidden name
+                if old.is_dir() and not old.is_symlink():
+                    shutil.rmtree(old, ignore_errors=True)
+                else:
+                    old.unlink()
         else:
             os.rename(staging, out)
     except BaseException:

@@ -345,7 +345,7 @@ def test_cli_export_osp(fmus: dict[str, Path], tmp_path: Path, capsys: pytest.Ca
 
 
 @pytest.mark.pythonfmu_binary
-def test_cli_export_osp_never_replaces_a_folder_that_is_no_export(
+def test_cli_export_osp_never_replaces_a_folder_that_is_no_export_nor_writes_into_a_missing_one(
     fmus: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "work"
@@ -358,6 +358,12 @@ def test_cli_export_osp_never_replaces_a_folder_that_is_no_export(
         "not replaced, even with --force"
     ]
     assert _files(out) == {"notes.txt": b"mine"}
+    missing = tmp_path / "missing" / "MK-osp"
+    code, stdout, err = _export(capsys, "--exchange", "jacobi", "--out", str(missing))
+    assert (code, stdout) == (2, "")
+    assert err == [
+        f"cosim export osp: error: --out {str(missing)!r} is in no folder: {str(missing.parent)!r} does not exist"
+    ]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["work"]
 
 
