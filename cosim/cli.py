@@ -292,9 +292,12 @@ def cmd_export(args: argparse.Namespace, caught: list[int]) -> int:
             _error(f"{prefix}: warning: {limit.text}")
         refused = [limit for limit in limits if limit.refuse]
         if refused and not args.force:
+            if len(refused) > 1:
+                which = f"{len(refused)} of the warnings above change"
+            else:
+                which = "the warning above changes" if len(limits) == 1 else "one of the warnings above changes"
             raise ConfigError(
-                f"{len(refused)} of the warnings above change what the results mean; "
-                "give --force to export anyway, or change the configuration"
+                f"{which} what the results mean; give --force to export anyway, or change the configuration"
             )
         if caught:
             _error(f"{prefix}: interrupted by signal {caught[0]}; nothing written")

@@ -332,7 +332,7 @@ def test_cli_export_osp(fmus: dict[str, Path], tmp_path: Path, capsys: pytest.Ca
     code, stdout, err = _export(capsys, "--set", "controller.delay=0.004", "--out", str(delayed))
     assert (code, stdout) == (2, "")
     assert err[-1] == (
-        "cosim export osp: error: 1 of the warnings above change what the results mean; "
+        "cosim export osp: error: one of the warnings above changes what the results mean; "
         "give --force to export anyway, or change the configuration"
     )
     assert all(line.startswith("cosim export osp: warning: ") for line in err[:-1])
