@@ -23,6 +23,7 @@ if TYPE_CHECKING:
     from .errors import ConfigError
     from .painter import Painter
     from .results import OutputFolder
+    from .ssp import SspSystem
 
 __all__ = ["main"]
 
@@ -102,26 +103,39 @@ def cmd_run(args: argparse.Namespace, caught: list[int]) -> int:
             painter.cancel()
 
 
-def _config(args: argparse.Namespace) -> RunConfig:
+def _config(args: argparse.Namespace, ssp: SspSystem | None = None) -> RunConfig:
+    """The run the options say: from the built-in MK system, or from an SSP (the options given win over it)."""
     from .config import ConfigError, RunConfig, parse_assignment, parse_number, parse_value
     from .mk_system import MK
 
+    system = MK if ssp is None else ssp.system
+    given: set[str] = getattr(args, "_given", set())
+    base: dict[str, Any] = {} if ssp is None else ssp.settings
     parameters: dict[str, dict[str, float | int]] = {}
     if args.trajectory is not None:
-        parameters.setdefault("controller", {})["trajectory"] = parse_value("controller", "trajectory", args.trajectory)
+        parameters.setdefault("controller", {})["trajectory"] = parse_value(
+            "controller", "trajectory", args.trajectory, system
+        )
     for item in args.set:
-        instance, name, value = parse_assignment(item)
+        instance, name, value = parse_assignment(item, system)
         if name in parameters.get(instance, {}):
             also = " (or also by --trajectory)" if (instance, name) == ("controller", "trajectory") else ""
             raise ConfigError(f"--set {item!r}: {instance}.{name} is given twice{also}")
         parameters.setdefault(instance, {})[name] = value
-    dt = parse_number("dt", args.dt)
-    stop_time = None if args.stop_time is None else parse_number("stop time", args.stop_time)
-    steps = _parse_steps(args.step)
+    dt = parse_number("dt", args.dt) if ssp is None or "dt" in given else base["dt"]
+    if ssp is not None and "stop_time" not in given:
+        stop_time = base["stop_time"]
+    else:
+        stop_time = None if args.stop_time is None else parse_number("stop time", args.stop_time)
+    steps = {**base.get("steps", {}), **_parse_steps(args.step)}
+    exchange = args.exchange if ssp is None or "exchange" in given else base["exchange"]
+    merged = {i: dict(v) for i, v in base.get("parameters", {}).items()}
+    for instance, values in parameters.items():
+        merged.setdefault(instance, {}).update(values)
     try:
-        return RunConfig(dt=dt, stop_time=stop_time, steps=steps, parameters=parameters, exchange=args.exchange)
+        return RunConfig(dt=dt, stop_time=stop_time, steps=steps, parameters=merged, exchange=exchange, system=system)
     except ConfigError as err:
-        if err.instance is not None and err.parameter == MK.step_parameter(err.instance):
+        if err.instance is not None and err.parameter == system.step_parameter(err.instance):
             # in the options the user typed: a step parameter is given as the component's step
             raise ConfigError(
                 f"{err.target} is the {err.instance}'s step: give it as --step {err.instance}=SECONDS"
@@ -137,24 +151,53 @@ def _phrased(err: ConfigError) -> str:
 
 
 def _cmd_run(args: argparse.Namespace, caught: list[int], painter: Painter | None) -> int:
+    from .config import ConfigError
+    from .results import OutputFolder
+
+    with contextlib.ExitStack() as stack:
+        try:
+            ssp = None
+            if args.system is not None:
+                from .ssp import open_system
+
+                if not str(args.system):
+                    raise ConfigError("SYSTEM '' is empty; give an .ssp archive or a SystemStructure.ssd")
+                ssp = stack.enter_context(open_system(Path(args.system)))
+            config = _config(args, ssp)
+            if args.out is not None and not str(args.out):
+                raise ConfigError("--out '' is empty; give a folder (. for the current one)")
+            out = OutputFolder(None if args.out is None else Path(args.out))
+        except ConfigError as err:
+            _error(f"cosim run: error: {_phrased(err)}")
+            return 2
+        except OSError as err:  # the machine: no room for the SSP's extracted files, ...
+            where = f" ({err.filename})" if err.filename else ""
+            _error(f"cosim run: error: {err.strerror or err}{where}; nothing written")
+            return 2
+        if ssp is not None:
+            for note in ssp.notes:
+                _say(f"cosim run: {args.system}: {note}")
+        return _run_guarded(config, out, args, caught, painter, ssp)
+
+
+def _run_guarded(
+    config: RunConfig,
+    out: OutputFolder,
+    args: argparse.Namespace,
+    caught: list[int],
+    painter: Painter | None,
+    ssp: SspSystem | None,
+) -> int:
+    """Run into ``out``; whatever goes wrong, ``out`` is discarded and the error is one line."""
     from .build import BuildError
     from .config import ConfigError
     from .fmu import FmuError
     from .master import Interrupted
-    from .results import OutputFolder
 
-    try:
-        config = _config(args)
-        if args.out is not None and not str(args.out):
-            raise ConfigError("--out '' is empty; give a folder (. for the current one)")
-        out = OutputFolder(None if args.out is None else Path(args.out))
-    except ConfigError as err:
-        _error(f"cosim run: error: {_phrased(err)}")
-        return 2
     try:
         if caught:
             raise Interrupted("before the first step")
-        return _run_into(config, out, plot=not args.no_plot, painter=painter, caught=caught)
+        return _run_into(config, out, plot=not args.no_plot, painter=painter, caught=caught, ssp=ssp)
     except ConfigError as err:
         out.discard()
         _error(f"cosim run: error: {_phrased(err)}")
@@ -186,7 +229,15 @@ def _cmd_run(args: argparse.Namespace, caught: list[int], painter: Painter | Non
         raise
 
 
-def _run_into(config: RunConfig, out: OutputFolder, *, plot: bool, painter: Painter | None, caught: list[int]) -> int:
+def _run_into(
+    config: RunConfig,
+    out: OutputFolder,
+    *,
+    plot: bool,
+    painter: Painter | None,
+    caught: list[int],
+    ssp: SspSystem | None = None,
+) -> int:
     from .config import ConfigError
     from .experiment import run
     from .master import Interrupted
@@ -198,11 +249,14 @@ def _run_into(config: RunConfig, out: OutputFolder, *, plot: bool, painter: Pain
         return bool(caught)
 
     with _Progress(config) as progress:
-        result = run(config, should_stop=stop, progress=progress)
+        result = run(config, None if ssp is None else ssp.fmus, should_stop=stop, progress=progress)
     assert out.path is not None
+    document = metrics_document(result)
+    if ssp is not None:
+        document["system"] = ssp.describe()  # which SSP ran (its FMUs: "fmus", as the archive names them)
     try:
         write_csv(out.path / "results.csv", result, should_stop=stop)
-        write_json(out.path / "metrics.json", metrics_document(result))
+        write_json(out.path / "metrics.json", document)
     except OSError as err:  # a full disk, a folder removed under us, ...
         raise ConfigError(f"cannot write the results to {str(out.target)!r}: {err.strerror}; nothing written") from None
     if stop():

@@ -13,9 +13,12 @@ from __future__ import annotations
 import ctypes
 import functools
 import itertools
+import re
 import shutil
+import stat
 import sys
 import tempfile
+import zipfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,7 +35,9 @@ from fmpy.fmi2 import (
     fmi2ValueReference,
 )
 
-__all__ = ["ExtractedFmu", "FmuError", "FmuInstance", "RealPort", "Variable"]
+from .errors import ConfigError
+
+__all__ = ["ExtractedFmu", "FmuError", "FmuInstance", "RealPort", "Variable", "check_archive", "unsafe_member"]
 
 _STATUS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
 _WARNING = 1  # fmi2Warning: statuses above it are failures
@@ -153,7 +158,54 @@ def _variables(md: Any) -> dict[str, Variable]:
     return variables
 
 
+_DRIVE = re.compile(r"^[A-Za-z]:")
+
+
+def unsafe_member(info: zipfile.ZipInfo) -> str | None:
+    """Why extracting the archive entry ``info`` would write outside its folder, or None if it would not.
+
+    An absolute path (``/x``, ``\\x``), a drive letter (``C:x``), a ``..`` part, or a
+    symbolic link (Unix mode bits in the entry's external attributes).  Python's
+    ``zipfile`` would silently rewrite the first three and write the link as a file;
+    an archive that has them was not made by an FMU or SSP exporter: refused.
+    """
+    name = info.filename
+    parts = name.replace("\\", "/").split("/")
+    if name.startswith(("/", "\\")):
+        return "is an absolute path"
+    if _DRIVE.match(name):
+        return "names a drive"
+    if ".." in parts:
+        return "climbs out of the folder (..)"
+    if stat.S_ISLNK(info.external_attr >> 16):
+        return "is a symbolic link"
+    return None
+
+
+def check_archive(path: Path) -> None:
+    """Refuse (:class:`ConfigError`) an FMU archive with an entry that would extract outside its folder.
+
+    Checked before anything is read or extracted; an archive that is no zip at all is left
+    to the reader (fmpy), which says so.
+    """
+    try:
+        with zipfile.ZipFile(path) as zf:
+            infos = zf.infolist()
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError):
+        return
+    for info in infos:
+        problem = unsafe_member(info)
+        if problem is not None:
+            raise ConfigError(
+                f"FMU {str(path)!r}: entry {info.filename!r} {problem}; refused, nothing extracted",
+                parameter="fmu",
+                value=str(path),
+                reason=f"entry {info.filename!r} {problem}",
+            )
+
+
 def _extract(path: Path, folder: str) -> None:
+    check_archive(path)
     try:
         extract(str(path), folder)
     except OSError as err:  # a full or unwritable temporary folder: say what was being done
@@ -183,6 +235,7 @@ class ExtractedFmu:
     def __init__(self, path: Path, folder: Path | None = None, shown_path: str | None = None) -> None:
         self.path = Path(path)
         self.shown_path = str(self.path) if shown_path is None else shown_path
+        check_archive(self.path)
         md = read_model_description(str(self.path))
         self.guid: str = md.guid
         self.model_name: str = md.modelName
@@ -241,6 +294,7 @@ class FmuInstance:
             self._unzipdir, self._owns_folder = path.folder, False
         else:
             self.path = Path(path)
+            check_archive(self.path)
             md = read_model_description(str(self.path))
             self.guid = md.guid
             self.model_name = md.modelName
