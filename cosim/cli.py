@@ -200,7 +200,10 @@ def _run_guarded(
         return _run_into(config, out, plot=not args.no_plot, painter=painter, caught=caught, ssp=ssp)
     except ConfigError as err:
         out.discard()
-        _error(f"cosim run: error: {_phrased(err)}")
+        bound = None
+        if ssp is not None and err.instance is not None and err.parameter is not None:
+            bound = ssp.binding(err.instance, err.parameter, config.parameters.get(err.instance, {}).get(err.parameter))
+        _error(f"cosim run: error: {_phrased(err) if bound is None else f'{bound}: {err}'}")
         return 2
     except BuildError as err:  # 2: the machine (an FMU folder that cannot be written), 1: the build itself
         out.discard()

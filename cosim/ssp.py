@@ -360,6 +360,7 @@ class SspSystem:
     fmus: dict[str, ExtractedFmu]
     notes: list[str] = field(default_factory=list)
     sha256: str = ""
+    where: str = ""  # the SSD as errors name it
 
     @property
     def config(self) -> RunConfig:
@@ -367,6 +368,13 @@ class SspSystem:
         from .config import RunConfig
 
         return RunConfig(**self.settings, system=self.system)
+
+    def binding(self, instance: str, parameter: str, value: object) -> str | None:
+        """The SSD element that bound ``instance.parameter`` to ``value``, for an error message; None if none did."""
+        bound = self.settings["parameters"].get(instance, {})
+        if parameter in bound and bound[parameter] == value:
+            return f"{self.where}: ssv:Parameter {instance}.{parameter}"
+        return None
 
     def describe(self) -> dict[str, str]:
         """What ``metrics.json`` records of it: the path and the SHA-256 of the file that was read."""
@@ -770,4 +778,4 @@ def _read(root: Any, base: Path, where: str, *, archive: bool, shown: str, stack
         "parameters": {name: values for name, values in parameters.items() if values},
         "exchange": exchange,
     }
-    return SspSystem(Path(shown), system, settings, fmus, notes)
+    return SspSystem(Path(shown), system, settings, fmus, notes, where=where)
