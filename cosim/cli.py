@@ -174,9 +174,15 @@ def _cmd_run(args: argparse.Namespace, caught: list[int], painter: Painter | Non
             where = f" ({err.filename})" if err.filename else ""
             _error(f"cosim run: error: {err.strerror or err}{where}; nothing written")
             return 2
-        if ssp is not None:
-            for note in ssp.notes:
-                _say(f"cosim run: {args.system}: {note}")
+        if ssp is not None:  # the settings the SSP leaves to defaults, unless the options gave them
+            from .ssp import ANNOTATION_TYPE
+
+            given: set[str] = getattr(args, "_given", set())
+            said = [
+                text for key, text in ssp.defaults.items() if key not in given and not (key == "steps" and args.step)
+            ]
+            if said:
+                _say(f"cosim run: {args.system} has no {ANNOTATION_TYPE} annotation: {'; '.join(said)}")
         return _run_guarded(config, out, args, caught, painter, ssp)
 
 

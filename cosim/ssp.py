@@ -32,7 +32,7 @@ per component.
 the MK plant and controller (matched by instance name and model identifier),
 the connections as the SSD has them, the parameter bindings, the stop time and,
 from the ``org.mk-cosim`` annotation, dt, the steps, the exchange and the order;
-without it, defaults it reports (:attr:`SspSystem.notes`).  Every error is a
+without it, defaults it reports (:attr:`SspSystem.defaults`).  Every error is a
 :class:`cosim.errors.ConfigError` of one line that names the element.
 """
 
@@ -253,7 +253,7 @@ def write(config: RunConfig, fmus: Mapping[str, Path], out: Path, *, replace: bo
     out = Path(out)
     if not replace and (out.exists() or out.is_symlink()):
         raise ConfigError(
-            f"{str(out)!r} exists; replace it only on purpose",
+            f"{str(out)!r} exists; give replace=True to replace it",
             parameter="out",
             value=str(out),
             reason="exists; give --force to replace it",
@@ -350,15 +350,16 @@ class SspSystem:
 
     ``settings`` holds the :class:`cosim.config.RunConfig` fields (``dt``, ``stop_time``,
     ``steps``, ``parameters``, ``exchange``); a step equal to ``dt`` is left out, so that a
-    new ``dt`` moves it along, as it does in ``cosim run``.  ``notes`` says which
-    settings are defaults because the SSD does not give them.
+    new ``dt`` moves it along, as it does in ``cosim run``.  ``defaults`` says, by setting
+    (``dt``, ``steps``, ``exchange``), which are defaults because the SSD has no
+    ``org.mk-cosim`` annotation, and where they come from.
     """
 
     path: Path
     system: System
     settings: dict[str, Any]
     fmus: dict[str, ExtractedFmu]
-    notes: list[str] = field(default_factory=list)
+    defaults: dict[str, str] = field(default_factory=dict)
     sha256: str = ""
     where: str = ""  # the SSD as errors name it
 
@@ -476,37 +477,40 @@ def open_system(path: Path) -> Iterator[SspSystem]:
     if not path.exists():
         raise ConfigError(f"SYSTEM {shown!r} does not exist; give an .ssp archive or a SystemStructure.ssd")
     with contextlib.ExitStack() as stack:
-        if path.is_dir():
-            ssd_path, where = path / SSD_NAME, f"{shown}/{SSD_NAME}"
-            if not ssd_path.is_file():
-                raise ConfigError(f"SYSTEM {shown!r} is a folder without a {SSD_NAME}")
-            digest_of, archive = ssd_path, False
-        elif zipfile.is_zipfile(path):
+        if zipfile.is_zipfile(path) and path.is_file():
+            where, archive, digest_of = f"{shown}: {SSD_NAME}", True, path
             folder = Path(tempfile.mkdtemp(prefix="mk-ssp-"))
             stack.callback(shutil.rmtree, folder, True)
-            where = f"{shown}: {SSD_NAME}"
             try:
                 with zipfile.ZipFile(path) as zf:
                     check_members(zf, shown)
                     if SSD_NAME not in zf.namelist():
                         raise ConfigError(f"{shown}: the archive has no {SSD_NAME}; it is not an SSP")
+                    tree = _parse(zf.read(SSD_NAME), where)
+                    _validate(tree, where)  # before anything is extracted
                     zf.extractall(folder)
+            except ConfigError:
+                raise
             except (zipfile.BadZipFile, OSError, EOFError, ValueError, NotImplementedError) as err:
-                if isinstance(err, ConfigError):
-                    raise
                 raise ConfigError(f"{shown}: the archive cannot be read ({err})") from None
-            ssd_path, digest_of, archive = folder / SSD_NAME, path, True
-        elif path.suffix.lower() == ".ssp":
-            raise ConfigError(f"{shown}: not a zip archive; an .ssp is a zip with a {SSD_NAME}")
+            base = folder
         else:
-            ssd_path, where, digest_of, archive = path, shown, path, False
-        try:
-            data = ssd_path.read_bytes()
-        except OSError as err:
-            raise ConfigError(f"{where}: cannot be read ({err.strerror or err})") from None
-        tree = _parse(data, where)
-        _validate(tree, where)
-        loaded = _read(tree.getroot(), ssd_path.parent, where, archive=archive, shown=shown, stack=stack)
+            if path.is_dir():
+                ssd_path, where = path / SSD_NAME, f"{shown}/{SSD_NAME}"
+                if not ssd_path.is_file():
+                    raise ConfigError(f"SYSTEM {shown!r} is a folder without a {SSD_NAME}")
+            elif path.suffix.lower() == ".ssp":
+                raise ConfigError(f"{shown}: not a zip archive; an .ssp is a zip with a {SSD_NAME}")
+            else:
+                ssd_path, where = path, shown
+            archive, digest_of, base = False, ssd_path, ssd_path.parent
+            try:
+                data = ssd_path.read_bytes()
+            except OSError as err:
+                raise ConfigError(f"{where}: cannot be read ({err.strerror or err})") from None
+            tree = _parse(data, where)
+            _validate(tree, where)
+        loaded = _read(tree.getroot(), base, where, archive=archive, shown=shown, stack=stack)
         loaded.sha256 = _digest(digest_of)
         yield loaded
 
@@ -584,6 +588,11 @@ def _bindings(el: Any, component: Component, base: Path, where: str) -> dict[str
         what = f"{where}: ssd:ParameterBinding of {component.name}"
         if binding.get("prefix"):
             raise ConfigError(f"{what}: prefix {binding.get('prefix')!r} is not supported; bind bare names")
+        kind = binding.get("type", "application/x-ssp-parameter-set")
+        if kind != "application/x-ssp-parameter-set":
+            raise ConfigError(f"{what}: type {kind!r} is not supported; cosim run reads ssv parameter sets")
+        if binding.find(_q(SSD, "ParameterMapping")) is not None:
+            raise ConfigError(f"{what}: ssd:ParameterMapping is not supported; bind the parameters' own names")
         source = binding.get("source")
         if source is not None:
             ssv = base / urllib.parse.unquote(source)
@@ -636,16 +645,21 @@ def _read(root: Any, base: Path, where: str, *, archive: bool, shown: str, stack
     from .fmu import ExtractedFmu
 
     elements = _components(root, where)
-    notes: list[str] = []
+    defaults: dict[str, str] = {}
     components = {c.name: c for c in MK.components}
     sources = {name: _source(el, base, where, archive) for name, el in elements.items()}
     for name, el in elements.items():
         _connector_check(el, components[name], where)
     parameters = {name: _bindings(el, components[name], base, where) for name, el in elements.items()}
 
+    system_el = root.find(_q(SSD, "System"))
+    if system_el.find(_q(SSD, "ParameterBindings")) is not None:
+        raise ConfigError(
+            f"{where}: ssd:System has ssd:ParameterBindings; cosim run reads each ssd:Component's own bindings"
+        )
+
     # connections
     connections = []
-    system_el = root.find(_q(SSD, "System"))
     for c in system_el.iter(_q(SSD, "Connection")):
         start, end = c.get("startElement"), c.get("endElement")
         text = f"{start}.{c.get('startConnector')} -> {end}.{c.get('endConnector')}"
@@ -691,11 +705,8 @@ def _read(root: Any, base: Path, where: str, *, archive: bool, shown: str, stack
     else:
         dt = osp_step if osp_step is not None else 0.01
         exchange = "gauss-seidel"
-        notes.append(
-            f"no {ANNOTATION_TYPE} annotation: dt = {dt:g} s"
-            + (" (osp:FixedStepAlgorithm)" if osp_step is not None else " (default)")
-            + ", exchange = gauss-seidel (default), controller first"
-        )
+        defaults["dt"] = f"dt = {dt:g} s" + (" (osp:FixedStepAlgorithm)" if osp_step is not None else " (default)")
+        defaults["exchange"] = "exchange = gauss-seidel, controller first (default)"
 
     # a step parameter bound in the SSD: the component's step (and it must agree with the annotation's)
     for rule in MK.step_parameters:
@@ -706,7 +717,7 @@ def _read(root: Any, base: Path, where: str, *, archive: bool, shown: str, stack
         if given is None:
             steps[rule.component] = float(bound)
             if ours is None:
-                notes.append(f"{rule.component} step = {float(bound):g} s from its bound {rule.parameter}")
+                defaults["steps"] = f"{rule.component} step = {float(bound):g} s from its bound {rule.parameter}"
         elif bound != given:
             raise ConfigError(
                 f"{where}: ssv:Parameter {rule.component}.{rule.parameter} = {bound!r} s differs from the "
@@ -714,7 +725,7 @@ def _read(root: Any, base: Path, where: str, *, archive: bool, shown: str, stack
                 "remove the other"
             )
     if ours is None and not any(r.component in steps for r in MK.step_parameters):
-        notes.append("every component steps at dt")
+        defaults["steps"] = "every component steps at dt"
 
     stop_time = None
     if experiment is not None:
@@ -778,4 +789,4 @@ def _read(root: Any, base: Path, where: str, *, archive: bool, shown: str, stack
         "parameters": {name: values for name, values in parameters.items() if values},
         "exchange": exchange,
     }
-    return SspSystem(Path(shown), system, settings, fmus, notes, where=where)
+    return SspSystem(Path(shown), system, settings, fmus, defaults, where=where)

@@ -333,6 +333,32 @@ def test_without_our_annotation_the_defaults_are_said(
     # the defaults are what OPTIONS say anyway (gauss-seidel, controller first): the same run
     assert _run_cli(tmp_path / "ours", *OPTIONS) == 0
     assert (tmp_path / "plain" / "results.csv").read_bytes() == (tmp_path / "ours" / "results.csv").read_bytes()
+    # a default the options give is not reported
+    assert _run_cli(tmp_path / "jacobi", str(edited), "--exchange", "jacobi", "--stop-time", "0.1") == 0
+    said = capsys.readouterr().out.splitlines()[0]
+    assert "dt = 0.01 s" in said
+    assert "exchange" not in said
+
+
+def test_a_binding_to_an_ssv_file_is_read(exported: Path, tmp_path: Path) -> None:
+    tree = _ssd(exported)
+    binding = tree.getroot().find(f"{_PLANT}/ssd:ParameterBindings/ssd:ParameterBinding", NS)
+    assert binding is not None
+    values = binding.find("ssd:ParameterValues", NS)
+    assert values is not None
+    (pset,) = list(values)
+    binding.remove(values)
+    binding.set("source", "resources/plant.ssv")
+    edited = _rezip(exported, tmp_path / "ssv.ssp", ET.tostring(tree.getroot(), xml_declaration=True, encoding="UTF-8"))
+    with zipfile.ZipFile(edited, "a") as zf:
+        zf.writestr("resources/plant.ssv", ET.tostring(pset, xml_declaration=True, encoding="UTF-8"))
+    from fmpy.ssp.ssd import read_ssd
+
+    (read,) = [c for c in read_ssd(str(edited)).system.elements if c.name == "plant"]
+    assert [(p.name, p.value) for p in read.parameterBindings[0].parameterValues[0].parameters] == [("mc", "7.5")]
+    assert _run_cli(tmp_path / "ssv", str(edited)) == 0
+    assert _run_cli(tmp_path / "ours", *OPTIONS) == 0
+    assert (tmp_path / "ssv" / "results.csv").read_bytes() == (tmp_path / "ours" / "results.csv").read_bytes()
 
 
 # -- other SSP runners on the export -------------------------------------------------------------
@@ -501,6 +527,12 @@ EDITS = {
     "swapped model": (
         _set(_PLANT, "source", "resources/MKRobotController.fmu"),
         ["ssd:Component 'plant'", "model identifier is MKRobotController, not MKRobotPlant"],
+    ),
+    "system bindings": (
+        lambda root: root.find("ssd:System", NS).insert(  # type: ignore[union-attr]
+            0, root.find(f"{_PLANT}/ssd:ParameterBindings", NS)
+        ),
+        ["ssd:System has ssd:ParameterBindings"],
     ),
     "rejected value": (
         _set(f"{_MC}/ssv:Real", "value", "-1"),
