@@ -68,6 +68,7 @@ __all__ = [
     "SSD_NAME",
     "SspSystem",
     "base_units",
+    "check_members",
     "limitations",
     "open_system",
     "ssd_document",
@@ -382,10 +383,6 @@ class SspSystem:
         return {"ssp": str(self.path), "sha256": self.sha256}
 
 
-def _refuse(where: str, what: str, **fields: Any) -> ConfigError:
-    return ConfigError(f"{where}: {what}", reason=what, **fields)
-
-
 def check_members(zf: zipfile.ZipFile, what: str) -> None:
     """Refuse an archive with an entry that would extract outside its folder (see :func:`cosim.fmu.check_archive`)."""
     from .fmu import unsafe_member
@@ -604,9 +601,8 @@ def _bindings(el: Any, component: Component, base: Path, where: str) -> dict[str
             sets = [ssv_tree.getroot()]
         else:
             sets = list(binding.iter(_q(SSV, "ParameterSet")))
-            for pset in sets:
-                _validate(pset.getroottree() if pset.getparent() is None else _detached(pset), what,
-                          "SystemStructureParameterValues.xsd")  # fmt: skip
+            for pset in sets:  # the SSD's schema leaves inline content unchecked (xs:any, lax)
+                _validate(_detached(pset), what, "SystemStructureParameterValues.xsd")
         for pset in sets:
             for p in pset.iter(_q(SSV, "Parameter")):
                 name = p.get("name")

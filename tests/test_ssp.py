@@ -534,6 +534,10 @@ EDITS = {
         ),
         ["ssd:System has ssd:ParameterBindings"],
     ),
+    "not a number": (
+        _set(f"{_MC}/ssv:Real", "value", "abc"),
+        ["ssd:ParameterBinding of plant line", "'abc' is not a valid value of the atomic type 'xs:double'"],
+    ),
     "rejected value": (
         _set(f"{_MC}/ssv:Real", "value", "-1"),
         ["ssv:Parameter plant.mc: plant.mc = -1.0 is not allowed"],
