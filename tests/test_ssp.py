@@ -238,11 +238,13 @@ def test_run_of_the_export_equals_cosim_run_to_the_bit(
     unpacked = tmp_path / "unpacked"
     zipfile.ZipFile(exported).extractall(unpacked)
     assert _run_cli(tmp_path / "from-ssd", str(unpacked / ssp.SSD_NAME)) == 0
+    assert _run_cli(tmp_path / "from-folder", str(unpacked)) == 0
     assert "no org.mk-cosim annotation" not in capsys.readouterr().out
     expected = (tmp_path / "ours" / "results.csv").read_bytes()
     assert len(expected) > 100_000
     assert (tmp_path / "from-ssp" / "results.csv").read_bytes() == expected
     assert (tmp_path / "from-ssd" / "results.csv").read_bytes() == expected
+    assert (tmp_path / "from-folder" / "results.csv").read_bytes() == expected
     ours = json.loads((tmp_path / "ours" / "metrics.json").read_text())
     theirs = json.loads((tmp_path / "from-ssp" / "metrics.json").read_text())
     assert theirs["system"]["ssp"] == str(exported)
@@ -606,6 +608,7 @@ def test_an_ssp_with_an_entry_outside_its_folder_is_refused(
     assert "nothing extracted" in line
     assert not (tmp_path / "out").exists()
     assert not (tmp_path.parent / "evil-ssp.txt").exists()
+    assert not Path("/tmp/evil-ssp.txt").exists()
 
 
 @pytest.mark.parametrize("entry", range(4), ids=["dotdot", "absolute", "drive", "symlink"])
@@ -640,3 +643,4 @@ def test_an_fmu_with_an_entry_outside_its_folder_is_refused(
     assert repr(info.filename) in line
     assert not (tmp_path / "out").exists()
     assert not (tmp_path.parent / "evil-fmu.txt").exists()
+    assert not Path("/tmp/evil-fmu.txt").exists()
