@@ -1,0 +1,515 @@
+"""``cosim doctor``: what a non-Python host (a C/C++ master) needs on this machine to run the MK FMUs, checked.
+
+The FMUs carry Python source and PythonFMU 0.7.0's binary, which leaves
+Python's C API unresolved (``nm -D``: ``Py_Initialize``, ``_Py_NoneStruct``, ...)
+and starts an interpreter inside the host process (``Py_Initialize`` when none
+runs).  A host that is not Python must therefore put a shared libpython into the
+process (``LD_PRELOAD`` or linking with ``-lpython3.X``), of a Python that can
+run the FMUs' code:
+
+* **3.10 or later.**  PythonFMU's ``fmi2Instantiate`` imports the FMU's entry
+  module with ``PyImport_ImportModule`` (``findClass`` in ``PySlaveInstance.cpp``)
+  and returns NULL when that raises; the binary itself loads into any 3.x (its
+  imports are all stable-ABI functions).  The code it imports needs 3.10:
+  measured here with pyenv's shared builds, Python 3.9 fails with
+  ``TypeError: unsupported operand type(s) for |`` (``float | int`` evaluated at
+  import, PEP 604), 3.8 with ``'type' object is not subscriptable`` (PEP 585),
+  3.7 in the bundled pythonfmu (``typing.Literal``).  The reason is logged only
+  to a host that instantiates with ``loggingOn``.
+* **Its standard library.**  An embedded interpreter finds its prefix from the
+  ``python3`` first on ``PATH``, then its build prefix: measured, pyenv's
+  libpython 3.11.7 took Debian's ``/usr/lib/python3.11`` (3.11.2) when
+  ``/usr/bin`` came first on ``PATH``.  ``PYTHONHOME`` pins it.
+* **The packages the FMU code imports.**  Only the standard library: the
+  model code and PythonFMU's Python part are bundled in each FMU's
+  ``resources/`` (which PythonFMU puts first on ``sys.path``), so no
+  ``PYTHONPATH`` and no virtual environment are needed; an embedded interpreter
+  does not see a venv's site-packages unless told.
+
+:func:`host_requirements` gives the values (the tests use them);
+:func:`check` checks each, really where it is cheap: a 60-line C program,
+compiled with the machine's compiler against the FMI headers FMPy ships, runs
+the embedded interpreter under the reported ``LD_PRELOAD`` and instantiates
+each FMU.  :func:`report` prints them; ``cosim doctor`` exits 0 when every
+check passes, 1 when one fails.
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+import os
+import shlex
+import shutil
+import subprocess
+import sys
+import sysconfig
+import tempfile
+import zipfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TextIO
+
+__all__ = [
+    "MIN_PYTHON",
+    "Check",
+    "HostRequirements",
+    "check",
+    "fmi_headers",
+    "fmu_imports",
+    "host_requirements",
+    "main",
+    "report",
+]
+
+#: Oldest Python the FMUs' code runs in (see the module's docstring for what fails before).
+MIN_PYTHON = (3, 10)
+
+#: Seconds a check program may take (measured: instantiating the plant ~0.1 s, compiling ~0.2 s).
+_TIMEOUT = 60.0
+
+#: The check program: ``check CODE`` runs Python ``CODE`` in an embedded interpreter (the
+#: libpython that LD_PRELOAD put into the process, found with dlsym); ``check BINARY GUID URI``
+#: instantiates and frees an FMU as a C host does, releasing PythonFMU's state before dlclose.
+_CHECK_C = r"""
+#include <dlfcn.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include "fmi2Functions.h"
+
+static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status, fmi2String category,
+                   fmi2String message, ...) {
+    (void)env;
+    fprintf(stderr, "%s [%s] status %d: %s\n", name, category ? category : "", (int)status, message);
+}
+
+int main(int argc, char **argv) {
+    if (argc == 2) {
+        void (*init)(void) = (void (*)(void))dlsym(RTLD_DEFAULT, "Py_Initialize");
+        int (*run)(const char *) = (int (*)(const char *))dlsym(RTLD_DEFAULT, "PyRun_SimpleString");
+        int (*fin)(void) = (int (*)(void))dlsym(RTLD_DEFAULT, "Py_FinalizeEx");
+        if (!init || !run || !fin) {
+            fprintf(stderr, "no libpython in the process (Py_Initialize not found)\n");
+            return 3;
+        }
+        init();
+        int failed = run(argv[1]);
+        fin();
+        return failed ? 4 : 0;
+    }
+    if (argc != 4) {
+        fprintf(stderr, "usage: %s PYTHON-CODE | %s BINARY GUID RESOURCE-URI\n", argv[0], argv[0]);
+        return 2;
+    }
+    void *lib = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
+    if (!lib) {
+        fprintf(stderr, "dlopen: %s\n", dlerror());
+        return 5;
+    }
+    fmi2InstantiateTYPE *instantiate = (fmi2InstantiateTYPE *)dlsym(lib, "fmi2Instantiate");
+    fmi2FreeInstanceTYPE *free_instance = (fmi2FreeInstanceTYPE *)dlsym(lib, "fmi2FreeInstance");
+    void (*finalize)(void) = (void (*)(void))dlsym(lib, "finalizePythonInterpreter");
+    if (!instantiate || !free_instance) {
+        fprintf(stderr, "dlsym: %s\n", dlerror());
+        return 6;
+    }
+    fmi2CallbackFunctions callbacks = {logger, calloc, free, NULL, NULL};
+    fmi2Component c = instantiate("check", fmi2CoSimulation, argv[2], argv[3], &callbacks, fmi2False, fmi2True);
+    if (!c) {
+        fprintf(stderr, "fmi2Instantiate returned NULL\n");
+        return 7;
+    }
+    free_instance(c);
+    if (finalize) finalize();
+    dlclose(lib);
+    return 0;
+}
+"""
+
+#: Run in the embedded interpreter: its version and prefix, and which of the modules in argv fail to import.
+_PROBE = """\
+import importlib, json, sys
+failed = {}
+for name in %s:
+    try:
+        importlib.import_module(name)
+    except Exception as err:
+        failed[name] = f"{type(err).__name__}: {err}"
+print(json.dumps({"version": list(sys.version_info[:3]), "prefix": sys.prefix, "path": sys.path, "failed": failed}))
+"""
+
+
+@dataclass(frozen=True)
+class HostRequirements:
+    """What a host that is not Python needs to run the FMUs in this interpreter's Python.
+
+    Attributes
+    ----------
+    executable : str
+        This interpreter (``sys.executable``).
+    version : tuple of int
+        Its version (major, minor, micro).
+    base_prefix : str
+        Its installation (``sys.base_prefix``: a venv's Python, not the venv); ``PYTHONHOME`` pins it.
+    libdir : str
+        ``sysconfig`` ``LIBDIR``: where its shared libpython is installed.
+    libpython : str or None
+        Full path of the shared libpython (``LIBDIR`` + ``INSTSONAME``), None when
+        none was found (a Python built without ``--enable-shared``).
+    library_name : str
+        For the link flag: ``python3.11`` in ``-lpython3.11``.
+    on_loader_path : bool
+        Whether the dynamic loader finds ``libpython`` by name without ``-Wl,-rpath``
+        (its folder is on ``LD_LIBRARY_PATH`` or holds the copy ``ldconfig`` knows).
+    fmus : dict
+        Component name to its ``.fmu``.
+    imports : tuple of str
+        The modules the FMUs' code imports from outside the FMU (what is not bundled in ``resources/``).
+    bundled : tuple of str
+        The top-level modules and packages the FMUs bundle (pythonfmu, the model code).
+    """
+
+    executable: str
+    version: tuple[int, int, int]
+    base_prefix: str
+    libdir: str
+    libpython: str | None
+    library_name: str
+    on_loader_path: bool
+    fmus: Mapping[str, Path] = field(default_factory=dict)
+    imports: tuple[str, ...] = ()
+    bundled: tuple[str, ...] = ()
+
+    @property
+    def ld_preload(self) -> str:
+        """The ``LD_PRELOAD`` value: the shared libpython's full path ('' if there is none)."""
+        return self.libpython or ""
+
+    @property
+    def link_flags(self) -> str:
+        """The alternative to ``LD_PRELOAD``: link the host with libpython (``-Wl,-rpath`` where needed)."""
+        flags = f"-L{self.libdir} -l{self.library_name}"
+        return flags if self.on_loader_path else f"{flags} -Wl,-rpath,{self.libdir}"
+
+
+@dataclass(frozen=True)
+class Check:
+    """One checked requirement: ``what`` was looked at, and ``None`` (ok) or why it fails and what to do."""
+
+    what: str
+    failure: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.failure is None
+
+    def line(self) -> str:
+        """``what: ok`` or ``what: FAILED: why, and what to do``."""
+        return f"{self.what}: ok" if self.failure is None else f"{self.what}: FAILED: {self.failure}"
+
+
+def _find_libpython(libdir: str) -> str | None:
+    """The shared libpython of this interpreter: ``LIBDIR/INSTSONAME`` (or under ``LIBDIR/MULTIARCH``)."""
+    names = [sysconfig.get_config_var(v) for v in ("INSTSONAME", "LDLIBRARY")]
+    folders = [Path(libdir)]
+    multiarch = sysconfig.get_config_var("MULTIARCH")
+    if multiarch:
+        folders.append(Path(libdir) / multiarch)
+    for name in names:
+        if isinstance(name, str) and ".so" in name:
+            for folder in folders:
+                if (folder / name).is_file():
+                    return str(folder / name)
+    return None
+
+
+def _on_loader_path(libpython: str | None) -> bool:
+    """Whether ``-lpython3.X`` alone finds ``libpython`` at run time (no ``-Wl,-rpath``)."""
+    if libpython is None:
+        return False
+    folder = os.path.realpath(os.path.dirname(libpython))
+    for entry in os.environ.get("LD_LIBRARY_PATH", "").split(":"):
+        if entry and os.path.realpath(entry) == folder:
+            return True
+    ldconfig = shutil.which("ldconfig") or ("/sbin/ldconfig" if os.path.exists("/sbin/ldconfig") else None)
+    if ldconfig is None:
+        return False
+    try:
+        listing = subprocess.run([ldconfig, "-p"], capture_output=True, text=True, timeout=_TIMEOUT).stdout
+    except (OSError, subprocess.SubprocessError):
+        return False
+    name = os.path.basename(libpython)
+    for line in listing.splitlines():
+        # "	libpython3.11.so.1.0 (libc6,x86-64) => /lib/x86_64-linux-gnu/libpython3.11.so.1.0"
+        if line.strip().startswith(name + " ") and "=>" in line:
+            known = line.split("=>", 1)[1].strip()
+            if os.path.realpath(known) == os.path.realpath(libpython):
+                return True
+    return False
+
+
+def fmu_imports(fmus: Mapping[str, Path]) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The modules the FMUs' Python code imports from outside the FMUs, and what they bundle.
+
+    Reads every ``resources/**.py`` of each FMU (with ``ast``, nothing is run): the
+    absolute imports, minus the top-level names the FMUs ship themselves.  Returns
+    ``(imports, bundled)``, both sorted.
+    """
+    imported: set[str] = set()
+    bundled: set[str] = set()
+    for path in fmus.values():
+        with zipfile.ZipFile(path) as archive:
+            for name in archive.namelist():
+                parts = name.split("/")
+                if parts[0] != "resources" or len(parts) < 2 or not name.endswith(".py"):
+                    continue
+                bundled.add(parts[1].removesuffix(".py"))
+                tree = ast.parse(archive.read(name), filename=name)
+                for node in ast.walk(tree):
+                    if isinstance(node, ast.Import):
+                        imported.update(alias.name for alias in node.names)
+                    elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                        imported.add(node.module)
+    outside = {m for m in imported if m.split(".")[0] not in bundled and m != "__future__"}
+    return tuple(sorted(outside)), tuple(sorted(bundled))
+
+
+def host_requirements(fmus: Mapping[str, Path] | None = None) -> HostRequirements:
+    """What a C/C++ host on this machine needs to run ``fmus`` (default: this installation's, built if needed).
+
+    Raises
+    ------
+    cosim.build.BuildError
+        The FMUs had to be built and could not be.
+    """
+    if fmus is None:
+        from .build import ensure_fmus
+
+        fmus = ensure_fmus()
+    libdir = str(sysconfig.get_config_var("LIBDIR") or "")
+    libpython = _find_libpython(libdir)
+    imports, bundled = fmu_imports(fmus)
+    return HostRequirements(
+        executable=sys.executable,
+        version=(sys.version_info.major, sys.version_info.minor, sys.version_info.micro),
+        base_prefix=sys.base_prefix,
+        libdir=libdir if libpython is None else os.path.dirname(libpython),
+        libpython=libpython,
+        library_name=f"python{sys.version_info.major}.{sys.version_info.minor}",
+        on_loader_path=_on_loader_path(libpython),
+        fmus=dict(fmus),
+        imports=imports,
+        bundled=bundled,
+    )
+
+
+def fmi_headers() -> Path:
+    """The folder of the FMI headers FMPy ships (``fmpy/c-code``: ``fmi2Functions.h`` and its includes)."""
+    import fmpy
+
+    return Path(fmpy.__file__).parent / "c-code"
+
+
+def compiler() -> str | None:
+    """The machine's C compiler (``cc``, else ``gcc``), or None."""
+    return shutil.which("cc") or shutil.which("gcc")
+
+
+def _version(version: Sequence[int]) -> str:
+    return ".".join(str(v) for v in version)
+
+
+def _last_lines(text: str, n: int = 2) -> str:
+    lines = [line.strip() for line in text.strip().splitlines() if line.strip()]
+    return " / ".join(lines[-n:]) if lines else "no message"
+
+
+def _run(args: Sequence[str], env: Mapping[str, str]) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(list(args), env=dict(env), capture_output=True, text=True, timeout=_TIMEOUT)
+
+
+def _probe(program: Path, req: HostRequirements, env: Mapping[str, str]) -> dict[str, object] | str:
+    """The embedded interpreter's version, prefix and failed imports, or why it could not run."""
+    try:
+        done = _run([str(program), _PROBE % (list(req.imports),)], env)
+    except (OSError, subprocess.SubprocessError) as err:
+        return f"the check program did not run: {err}"
+    lines = done.stdout.strip().splitlines()
+    if done.returncode != 0 or not lines:
+        return f"exit code {done.returncode}: {_last_lines(done.stderr)}"
+    try:
+        found = json.loads(lines[-1])
+    except ValueError:
+        return f"unexpected output {lines[-1]!r:.120}"
+    return found if isinstance(found, dict) else f"unexpected output {lines[-1]!r:.120}"
+
+
+def _instantiate(program: Path, fmu: Path, env: Mapping[str, str], scratch: Path) -> str | None:
+    """Instantiate and free ``fmu`` with the check program under ``env``; None, or why it failed."""
+    from fmpy import extract, read_model_description
+
+    folder = Path(extract(str(fmu), unzipdir=str(scratch / fmu.stem)))
+    description = read_model_description(str(folder))
+    model = description.coSimulation.modelIdentifier if description.coSimulation else fmu.stem
+    binary = folder / "binaries" / "linux64" / f"{model}.so"
+    try:
+        done = _run([str(program), str(binary), description.guid, (folder / "resources").as_uri()], env)
+    except (OSError, subprocess.SubprocessError) as err:
+        return f"the check program did not run: {err}"
+    if done.returncode == 0:
+        return None
+    return f"exit code {done.returncode}: {_last_lines(done.stderr)}"
+
+
+def check(req: HostRequirements, environ: Mapping[str, str] | None = None) -> list[Check]:
+    """Check each requirement of ``req``; the real checks run in ``environ`` (default: this one) + LD_PRELOAD.
+
+    The checks: this Python's version; the shared libpython exists; the FMUs
+    import only modules outside them that are the standard library; and, with a C
+    compiler, a compiled check program under the reported ``LD_PRELOAD``: the
+    embedded interpreter is this Python (version and prefix, else ``PYTHONHOME``
+    is needed), imports those modules, and instantiates each FMU.
+    """
+    environ = dict(os.environ if environ is None else environ)
+    checks = []
+    need = _version(MIN_PYTHON)
+    python = f"Python the FMUs run in: {req.executable} ({_version(req.version)})"
+    if req.base_prefix != os.path.dirname(os.path.dirname(req.executable)):
+        python += f", installed in {req.base_prefix}"
+    if tuple(req.version[:2]) >= MIN_PYTHON:
+        checks.append(Check(python))
+    else:
+        checks.append(
+            Check(
+                python,
+                f"the FMUs' code needs Python {need} or later (fmi2Instantiate fails importing it); "
+                f"run cosim doctor with a Python >= {need} built with --enable-shared and use its libpython",
+            )
+        )
+    lib_what = f"shared libpython: {req.libpython or '(none)'}"
+    if req.libpython is None:
+        checks.append(
+            Check(
+                lib_what,
+                f"this Python has no shared libpython in {req.libdir or 'its LIBDIR'} (built without "
+                "--enable-shared): install one built with it (pyenv: PYTHON_CONFIGURE_OPTS=--enable-shared "
+                "pyenv install ...; Debian: apt-get install libpython3.X) and run cosim doctor with it",
+            )
+        )
+    elif not os.path.isfile(req.libpython):
+        checks.append(Check(lib_what, "no such file: reinstall this Python with --enable-shared, or give the right one"))
+    else:
+        checks.append(Check(lib_what))
+    stdlib = set(getattr(sys, "stdlib_module_names", ()))
+    foreign = [m for m in req.imports if m.split(".")[0] not in stdlib]
+    imports_what = (
+        f"modules the FMU code imports: {len(req.imports)}, all from the standard library "
+        f"(pythonfmu and the model code are bundled in resources/: {len(req.bundled)} packages and modules)"
+    )
+    if foreign:
+        imports_what = f"modules the FMU code imports from outside the standard library: {', '.join(foreign)}"
+        checks.append(
+            Check(imports_what, "the embedded interpreter must find them: set PYTHONPATH to their site-packages")
+        )
+    else:
+        checks.append(Check(imports_what))
+    if req.libpython is None or not os.path.isfile(req.libpython):
+        checks.append(Check("embedded interpreter and FMU instantiation", "not checked: no shared libpython"))
+        return checks
+    cc = compiler()
+    if cc is None:
+        checks.append(
+            Check(
+                "embedded interpreter and FMU instantiation",
+                "not checked: no C compiler (cc, gcc) on PATH to build the check program; apt-get install gcc",
+            )
+        )
+        return checks
+    with tempfile.TemporaryDirectory(prefix="cosim-doctor-") as tmp:
+        scratch = Path(tmp)
+        checks.extend(_compiled_checks(req, environ, cc, scratch))
+    return checks
+
+
+def _compiled_checks(req: HostRequirements, environ: dict[str, str], cc: str, scratch: Path) -> list[Check]:
+    """The checks that run the compiled check program (see :func:`check`)."""
+    source, program = scratch / "check.c", scratch / "check"
+    source.write_text(_CHECK_C)
+    try:
+        built = _run([cc, "-O1", "-I", str(fmi_headers()), str(source), "-o", str(program), "-ldl"], environ)
+    except (OSError, subprocess.SubprocessError) as err:
+        return [Check(f"compiling the check program with {cc}", str(err))]
+    if built.returncode != 0:
+        return [Check(f"compiling the check program with {cc}", _last_lines(built.stderr))]
+    checks = []
+    env = {**environ, "LD_PRELOAD": req.ld_preload}
+    what = "embedded interpreter under LD_PRELOAD, in this environment"
+    found = _probe(program, req, env)
+    home = False
+    if isinstance(found, dict) and os.path.realpath(str(found["prefix"])) != os.path.realpath(req.base_prefix):
+        seen = str(found["prefix"])
+        env["PYTHONHOME"] = req.base_prefix
+        found = _probe(program, req, env)
+        home = True
+        what += f" (alone it took the standard library of {seen})"
+    if isinstance(found, str):
+        checks.append(Check(what, found))
+        return checks
+    version = tuple(found["version"])  # type: ignore[arg-type]
+    failed: dict[str, str] = found["failed"]  # type: ignore[assignment]
+    what += f": Python {_version(version)}, prefix {found['prefix']}"
+    if version != tuple(req.version):
+        checks.append(Check(what, f"not this Python ({_version(req.version)}): preload {req.libpython}"))
+    elif os.path.realpath(str(found["prefix"])) != os.path.realpath(req.base_prefix):
+        checks.append(Check(what, f"its standard library is not {req.base_prefix}'s: set PYTHONHOME"))
+    elif failed:
+        name, why = next(iter(failed.items()))
+        checks.append(
+            Check(what, f"{len(failed)} of the FMUs' imports fail, first {name}: {why}; set PYTHONPATH to find them")
+        )
+    else:
+        checks.append(Check(what + f", imports all {len(req.imports)} modules"))
+    if home:
+        checks.append(Check(f"PYTHONHOME={req.base_prefix}: needed here (it is in the command below), works"))
+    for name, fmu in req.fmus.items():
+        failure = _instantiate(program, fmu, env, scratch)
+        if failure is not None:
+            failure += "; check the LD_PRELOAD path and the Python version above"
+        checks.append(Check(f"{name} FMU instantiated and freed by a C program under LD_PRELOAD", failure))
+    return checks
+
+
+def report(req: HostRequirements, out: TextIO | None = None, environ: Mapping[str, str] | None = None) -> int:
+    """Print the requirements and their checks on ``out`` (default stdout); 0 if all pass, else 1."""
+    out = sys.stdout if out is None else out
+    checks = check(req, environ)
+    print("FMUs:", file=out)
+    for name, path in req.fmus.items():
+        print(f"  {name}: {path}", file=out)
+    print("checks:", file=out)
+    for c in checks:
+        print(f"  {c.line()}", file=out)
+    home_needed = any(c.what.startswith("PYTHONHOME=") for c in checks)
+    prefix = f"LD_PRELOAD={shlex.quote(req.ld_preload)}"
+    if home_needed:
+        prefix = f"PYTHONHOME={shlex.quote(req.base_prefix)} {prefix}"
+    ok = all(c.ok for c in checks)
+    if not home_needed:
+        print(f"PYTHONHOME: not needed here; set it to {req.base_prefix} if the host has another python3 on PATH", file=out)
+    print(f"or link the host with: {req.link_flags}", file=out)
+    print("run your host as:" if ok else "run your host as (once the FAILED checks are fixed):", file=out)
+    print(f"  {prefix} ./myhost", file=out)
+    return 0 if ok else 1
+
+
+def main() -> int:
+    """``cosim doctor``: print what a non-Python host needs and check it; 0 all ok, 1 a check failed."""
+    from .build import BuildError
+
+    try:
+        req = host_requirements()
+    except BuildError as err:
+        print(f"FMUs: FAILED: they could not be built: {err}", file=sys.stdout)
+        return 1
+    return report(req)
