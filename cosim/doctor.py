@@ -188,8 +188,14 @@ class HostRequirements:
 
     @property
     def link_flags(self) -> str:
-        """The alternative to ``LD_PRELOAD``: link the host with libpython (``-Wl,-rpath`` where needed)."""
-        flags = f"-L{self.libdir} -l{self.library_name}"
+        """The alternative to ``LD_PRELOAD``: link the host with libpython (``-Wl,-rpath`` where needed).
+
+        ``-Wl,--no-as-needed``: a host calls no Python function itself, and a linker
+        that defaults to ``--as-needed`` (Debian's, Ubuntu's gcc) drops the library
+        then; measured here, the FMU's ``dlopen`` failed with ``undefined symbol:
+        _Py_NoneStruct`` without it.
+        """
+        flags = f"-L{self.libdir} -Wl,--no-as-needed -l{self.library_name}"
         return flags if self.on_loader_path else f"{flags} -Wl,-rpath,{self.libdir}"
 
 
@@ -473,10 +479,26 @@ def _compiled_checks(req: HostRequirements, environ: dict[str, str], cc: str, sc
     if home:
         checks.append(Check(f"PYTHONHOME={req.base_prefix}: needed here (it is in the command below), works"))
     for name, fmu in req.fmus.items():
-        failure = _instantiate(program, fmu, env, scratch)
+        failure = _instantiate(program, fmu, env, scratch / "preload")
         if failure is not None:
             failure += "; check the LD_PRELOAD path and the Python version above"
         checks.append(Check(f"{name} FMU instantiated and freed by a C program under LD_PRELOAD", failure))
+    # the alternative: the same program linked with libpython, run without LD_PRELOAD
+    linked = scratch / "check-linked"
+    what = f"the check program linked with {req.link_flags} (no LD_PRELOAD) instantiates the plant"
+    command = [cc, "-O1", "-I", str(fmi_headers()), str(source), "-o", str(linked), *req.link_flags.split(), "-ldl"]
+    try:
+        built = _run(command, environ)
+    except (OSError, subprocess.SubprocessError) as err:
+        checks.append(Check(what, str(err)))
+        return checks
+    if built.returncode != 0:
+        checks.append(Check(what, f"linking failed: {_last_lines(built.stderr)}"))
+        return checks
+    plain = {k: v for k, v in env.items() if k != "LD_PRELOAD"}
+    plant = req.fmus.get("plant") or next(iter(req.fmus.values()), None)
+    if plant is not None:
+        checks.append(Check(what, _instantiate(linked, plant, plain, scratch / "linked")))
     return checks
 
 
