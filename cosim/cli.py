@@ -319,7 +319,7 @@ def cmd_doctor(args: argparse.Namespace, caught: list[int]) -> int:
     """``cosim doctor``: what a non-Python host needs to load the FMUs here, each need checked."""
     from .doctor import main as doctor
 
-    return doctor()
+    return doctor(args)
 
 
 def _say(text: str) -> None:
@@ -454,6 +454,12 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=cmd_export)
     p = sub.add_parser("doctor", help="check what a non-Python host needs to load the FMUs on this machine")
+    p.add_argument(
+        "--libpython",
+        metavar="PATH",
+        help="check this shared libpython (one your host uses) instead of this Python's",
+    )
+    p.add_argument("--json", action="store_true", help="print the values and checks as one JSON object")
     p.set_defaults(func=cmd_doctor)
     return parser
 

@@ -36,9 +36,11 @@ check passes, 1 when one fails.
 
 from __future__ import annotations
 
+import argparse
 import ast
 import json
 import os
+import re
 import shlex
 import shutil
 import subprocess
@@ -50,6 +52,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
+
+from .errors import ConfigError
 
 __all__ = [
     "MIN_PYTHON",
@@ -147,16 +151,19 @@ class HostRequirements:
     Attributes
     ----------
     executable : str
-        This interpreter (``sys.executable``).
+        The interpreter running this (``sys.executable``).
     version : tuple of int
-        Its version (major, minor, micro).
+        The libpython's version: this interpreter's (major, minor, micro); of a
+        libpython given to :func:`host_requirements`, (major, minor) from its name.
     base_prefix : str
-        Its installation (``sys.base_prefix``: a venv's Python, not the venv); ``PYTHONHOME`` pins it.
+        The libpython's installation, what ``PYTHONHOME`` pins: this interpreter's
+        ``sys.base_prefix`` (a venv's Python, not the venv); of a given libpython, the
+        folder above it with ``lib/python3.X/os.py`` ('' if there is none).
     libdir : str
-        ``sysconfig`` ``LIBDIR``: where its shared libpython is installed.
+        The folder of the shared libpython (this Python's ``sysconfig`` ``LIBDIR`` if it has none).
     libpython : str or None
-        Full path of the shared libpython (``LIBDIR`` + ``INSTSONAME``), None when
-        none was found (a Python built without ``--enable-shared``).
+        Full path of the shared libpython (this Python's: ``LIBDIR`` + ``INSTSONAME``),
+        None when this Python has none (built without ``--enable-shared``).
     library_name : str
         For the link flag: ``python3.11`` in ``-lpython3.11``.
     on_loader_path : bool
@@ -168,10 +175,12 @@ class HostRequirements:
         The modules the FMUs' code imports from outside the FMU (what is not bundled in ``resources/``).
     bundled : tuple of str
         The top-level modules and packages the FMUs bundle (pythonfmu, the model code).
+    given : bool
+        Whether the libpython was given (``cosim doctor --libpython``) rather than this Python's.
     """
 
     executable: str
-    version: tuple[int, int, int]
+    version: tuple[int, ...]
     base_prefix: str
     libdir: str
     libpython: str | None
@@ -180,6 +189,7 @@ class HostRequirements:
     fmus: Mapping[str, Path] = field(default_factory=dict)
     imports: tuple[str, ...] = ()
     bundled: tuple[str, ...] = ()
+    given: bool = False
 
     @property
     def ld_preload(self) -> str:
@@ -201,10 +211,12 @@ class HostRequirements:
 
 @dataclass(frozen=True)
 class Check:
-    """One checked requirement: ``what`` was looked at, and ``None`` (ok) or why it fails and what to do."""
+    """One checked requirement: ``what`` was looked at, and ``failure``: None (ok), or why it fails and what to do."""
 
     what: str
     failure: str | None = None
+    #: Environment variables the host needs that this check found (PYTHONHOME), as ``(name, value)``.
+    sets: tuple[tuple[str, str], ...] = ()
 
     @property
     def ok(self) -> bool:
@@ -281,11 +293,24 @@ def fmu_imports(fmus: Mapping[str, Path]) -> tuple[tuple[str, ...], tuple[str, .
     return tuple(sorted(outside)), tuple(sorted(bundled))
 
 
-def host_requirements(fmus: Mapping[str, Path] | None = None) -> HostRequirements:
+def host_requirements(
+    fmus: Mapping[str, Path] | None = None, libpython: str | os.PathLike[str] | None = None
+) -> HostRequirements:
     """What a C/C++ host on this machine needs to run ``fmus`` (default: this installation's, built if needed).
+
+    Parameters
+    ----------
+    fmus : mapping, optional
+        Component name to its ``.fmu``.
+    libpython : path, optional
+        A shared libpython to check instead of this Python's (one a host already
+        uses); its version comes from its name (``libpython3.9.so.1.0``), and it
+        need not exist (:func:`check` then says so).
 
     Raises
     ------
+    ConfigError
+        ``libpython`` is not named like a libpython (``libpython3.X.so...``).
     cosim.build.BuildError
         The FMUs had to be built and could not be.
     """
@@ -293,21 +318,46 @@ def host_requirements(fmus: Mapping[str, Path] | None = None) -> HostRequirement
         from .build import ensure_fmus
 
         fmus = ensure_fmus()
-    libdir = str(sysconfig.get_config_var("LIBDIR") or "")
-    libpython = _find_libpython(libdir)
     imports, bundled = fmu_imports(fmus)
+    if libpython is None:
+        libdir = str(sysconfig.get_config_var("LIBDIR") or "")
+        found = _find_libpython(libdir)
+        version: tuple[int, ...] = tuple(sys.version_info[:3])
+        base_prefix, name = sys.base_prefix, f"python{sys.version_info.major}.{sys.version_info.minor}"
+    else:
+        found = os.path.abspath(os.fspath(libpython))
+        match = re.fullmatch(r"lib(python(\d+)\.(\d+)[a-z]*)\.so(\.[0-9.]+)?", os.path.basename(found))
+        if match is None:
+            raise ConfigError(
+                f"libpython {found!r} is not named like a shared libpython (libpython3.X.so, libpython3.X.so.1.0)",
+                parameter="libpython",
+                value=found,
+                reason="not a libpython",
+            )
+        name, version = match[1], (int(match[2]), int(match[3]))
+        base_prefix = _installation(found, f"python{version[0]}.{version[1]}")
     return HostRequirements(
         executable=sys.executable,
-        version=(sys.version_info.major, sys.version_info.minor, sys.version_info.micro),
-        base_prefix=sys.base_prefix,
-        libdir=libdir if libpython is None else os.path.dirname(libpython),
-        libpython=libpython,
-        library_name=f"python{sys.version_info.major}.{sys.version_info.minor}",
-        on_loader_path=_on_loader_path(libpython),
+        version=version,
+        base_prefix=base_prefix,
+        libdir=libdir if found is None else os.path.dirname(found),
+        libpython=found,
+        library_name=name,
+        on_loader_path=_on_loader_path(found),
         fmus=dict(fmus),
         imports=imports,
         bundled=bundled,
+        given=libpython is not None,
     )
+
+
+def _installation(libpython: str, stdlib: str) -> str:
+    """The folder above ``libpython`` whose ``lib/<stdlib>/os.py`` exists (its PYTHONHOME), or ''."""
+    folder = Path(libpython).parent
+    for candidate in (folder, *folder.parents):
+        if (candidate / "lib" / stdlib / "os.py").is_file():
+            return str(candidate)
+    return ""
 
 
 def fmi_headers() -> Path:
@@ -326,6 +376,23 @@ def _version(version: Sequence[int]) -> str:
     return ".".join(str(v) for v in version)
 
 
+def _too_old(version: Sequence[int]) -> str | None:
+    """Why Python ``version`` cannot run the FMUs (None: it can); see the module's docstring."""
+    if tuple(version[:2]) >= MIN_PYTHON:
+        return None
+    need = _version(MIN_PYTHON)
+    return (
+        f"the FMUs' code needs Python {need} or later: PythonFMU's fmi2Instantiate imports it and returns NULL "
+        "(3.9: float | int at import, 3.8: list[...], 3.7: typing.Literal in pythonfmu); "
+        f"use the libpython of a Python >= {need} (cosim doctor run by it prints the path)"
+    )
+
+
+def _same(a: str, b: str) -> bool:
+    """Whether paths ``a`` and ``b`` name the same folder."""
+    return os.path.realpath(a) == os.path.realpath(b)
+
+
 def _last_lines(text: str, n: int = 2) -> str:
     lines = [line.strip() for line in text.strip().splitlines() if line.strip()]
     return " / ".join(lines[-n:]) if lines else "no message"
@@ -335,7 +402,16 @@ def _run(args: Sequence[str], env: Mapping[str, str]) -> subprocess.CompletedPro
     return subprocess.run(list(args), env=dict(env), capture_output=True, text=True, timeout=_TIMEOUT)
 
 
-def _probe(program: Path, req: HostRequirements, env: Mapping[str, str]) -> dict[str, object] | str:
+@dataclass(frozen=True)
+class _Embedded:
+    """What the embedded interpreter reported: its version, ``sys.prefix`` and the imports that failed (with why)."""
+
+    version: tuple[int, ...]
+    prefix: str
+    failed: dict[str, str]
+
+
+def _probe(program: Path, req: HostRequirements, env: Mapping[str, str]) -> _Embedded | str:
     """The embedded interpreter's version, prefix and failed imports, or why it could not run."""
     try:
         done = _run([str(program), _PROBE % (list(req.imports),)], env)
@@ -346,9 +422,9 @@ def _probe(program: Path, req: HostRequirements, env: Mapping[str, str]) -> dict
         return f"exit code {done.returncode}: {_last_lines(done.stderr)}"
     try:
         found = json.loads(lines[-1])
-    except ValueError:
+        return _Embedded(tuple(found["version"]), str(found["prefix"]), dict(found["failed"]))
+    except (ValueError, TypeError, KeyError):
         return f"unexpected output {lines[-1]!r:.120}"
-    return found if isinstance(found, dict) else f"unexpected output {lines[-1]!r:.120}"
 
 
 def _instantiate(program: Path, fmu: Path, env: Mapping[str, str], scratch: Path) -> str | None:
@@ -379,20 +455,13 @@ def check(req: HostRequirements, environ: Mapping[str, str] | None = None) -> li
     """
     environ = dict(os.environ if environ is None else environ)
     checks = []
-    need = _version(MIN_PYTHON)
-    python = f"Python the FMUs run in: {req.executable} ({_version(req.version)})"
-    if req.base_prefix != os.path.dirname(os.path.dirname(req.executable)):
-        python += f", installed in {req.base_prefix}"
-    if tuple(req.version[:2]) >= MIN_PYTHON:
-        checks.append(Check(python))
+    if req.given:
+        python = f"Python the FMUs run in: the libpython given, Python {_version(req.version)} by its name"
     else:
-        checks.append(
-            Check(
-                python,
-                f"the FMUs' code needs Python {need} or later (fmi2Instantiate fails importing it); "
-                f"run cosim doctor with a Python >= {need} built with --enable-shared and use its libpython",
-            )
-        )
+        python = f"Python the FMUs run in: {req.executable} ({_version(req.version)})"
+        if req.base_prefix != os.path.dirname(os.path.dirname(req.executable)):
+            python += f", installed in {req.base_prefix}"
+    checks.append(Check(python, _too_old(req.version)))
     lib_what = f"shared libpython: {req.libpython or '(none)'}"
     if req.libpython is None:
         checks.append(
@@ -404,7 +473,11 @@ def check(req: HostRequirements, environ: Mapping[str, str] | None = None) -> li
             )
         )
     elif not os.path.isfile(req.libpython):
-        checks.append(Check(lib_what, "no such file: reinstall this Python with --enable-shared, or give the right one"))
+        checks.append(
+            Check(
+                lib_what, "no such file: give the path of an existing libpython3.X.so.1.0 (cosim doctor prints its own)"
+            )
+        )
     else:
         checks.append(Check(lib_what))
     stdlib = set(getattr(sys, "stdlib_module_names", ()))
@@ -452,32 +525,31 @@ def _compiled_checks(req: HostRequirements, environ: dict[str, str], cc: str, sc
     env = {**environ, "LD_PRELOAD": req.ld_preload}
     what = "embedded interpreter under LD_PRELOAD, in this environment"
     found = _probe(program, req, env)
-    home = False
-    if isinstance(found, dict) and os.path.realpath(str(found["prefix"])) != os.path.realpath(req.base_prefix):
-        seen = str(found["prefix"])
+    sets: tuple[tuple[str, str], ...] = ()
+    if isinstance(found, _Embedded) and req.base_prefix and not _same(found.prefix, req.base_prefix):
+        what += f" (alone it took the standard library of {found.prefix}: PYTHONHOME={req.base_prefix} is needed)"
+        sets = (("PYTHONHOME", req.base_prefix),)
         env["PYTHONHOME"] = req.base_prefix
         found = _probe(program, req, env)
-        home = True
-        what += f" (alone it took the standard library of {seen})"
     if isinstance(found, str):
         checks.append(Check(what, found))
         return checks
-    version = tuple(found["version"])  # type: ignore[arg-type]
-    failed: dict[str, str] = found["failed"]  # type: ignore[assignment]
-    what += f": Python {_version(version)}, prefix {found['prefix']}"
-    if version != tuple(req.version):
-        checks.append(Check(what, f"not this Python ({_version(req.version)}): preload {req.libpython}"))
-    elif os.path.realpath(str(found["prefix"])) != os.path.realpath(req.base_prefix):
+    what += f": Python {_version(found.version)}, prefix {found.prefix}"
+    if found.version[: len(req.version)] != tuple(req.version):
+        checks.append(Check(what, f"not the Python {_version(req.version)} expected: preload {req.libpython}"))
+    elif _too_old(found.version) is not None:
+        checks.append(Check(what, f"Python {_version(found.version)} cannot run the FMUs' code (see above)"))
+    elif req.base_prefix and not _same(found.prefix, req.base_prefix):
         checks.append(Check(what, f"its standard library is not {req.base_prefix}'s: set PYTHONHOME"))
-    elif failed:
-        name, why = next(iter(failed.items()))
+    elif found.failed:
+        name, why = next(iter(found.failed.items()))
         checks.append(
-            Check(what, f"{len(failed)} of the FMUs' imports fail, first {name}: {why}; set PYTHONPATH to find them")
+            Check(
+                what, f"{len(found.failed)} of the FMUs' imports fail, first {name}: {why}; set PYTHONPATH to find them"
+            )
         )
     else:
-        checks.append(Check(what + f", imports all {len(req.imports)} modules"))
-    if home:
-        checks.append(Check(f"PYTHONHOME={req.base_prefix}: needed here (it is in the command below), works"))
+        checks.append(Check(what + f", imports all {len(req.imports)} modules", sets=sets))
     for name, fmu in req.fmus.items():
         failure = _instantiate(program, fmu, env, scratch / "preload")
         if failure is not None:
@@ -502,36 +574,78 @@ def _compiled_checks(req: HostRequirements, environ: dict[str, str], cc: str, sc
     return checks
 
 
-def report(req: HostRequirements, out: TextIO | None = None, environ: Mapping[str, str] | None = None) -> int:
-    """Print the requirements and their checks on ``out`` (default stdout); 0 if all pass, else 1."""
+def command_prefix(req: HostRequirements, checks: Sequence[Check]) -> str:
+    """What goes before the host's command: ``LD_PRELOAD=...``, after what the checks found needed (PYTHONHOME)."""
+    needed = [f"{name}={shlex.quote(value)}" for c in checks for name, value in c.sets]
+    return " ".join([*needed, f"LD_PRELOAD={shlex.quote(req.ld_preload)}"])
+
+
+def report(
+    req: HostRequirements,
+    out: TextIO | None = None,
+    environ: Mapping[str, str] | None = None,
+    *,
+    as_json: bool = False,
+) -> int:
+    """Check ``req`` (:func:`check`) and print it all on ``out`` (default stdout); 0 if every check passed, else 1.
+
+    The text ends with the command prefix to copy (``LD_PRELOAD=... ./myhost``);
+    ``as_json`` prints one JSON object instead: the values, the checks and the prefix.
+    """
     out = sys.stdout if out is None else out
     checks = check(req, environ)
+    ok = all(c.ok for c in checks)
+    prefix = command_prefix(req, checks)
+    if as_json:
+        values = {
+            "ok": ok,
+            "python": {"executable": req.executable, "version": _version(req.version), "home": req.base_prefix},
+            "libpython": req.libpython,
+            "ld_preload": req.ld_preload,
+            "link_flags": req.link_flags,
+            "command_prefix": prefix,
+            "fmus": {name: str(path) for name, path in req.fmus.items()},
+            "imports": list(req.imports),
+            "bundled": list(req.bundled),
+            "checks": [{"what": c.what, "ok": c.ok, "failure": c.failure} for c in checks],
+        }
+        print(json.dumps(values, indent=2), file=out)
+        return 0 if ok else 1
     print("FMUs:", file=out)
     for name, path in req.fmus.items():
         print(f"  {name}: {path}", file=out)
     print("checks:", file=out)
     for c in checks:
         print(f"  {c.line()}", file=out)
-    home_needed = any(c.what.startswith("PYTHONHOME=") for c in checks)
-    prefix = f"LD_PRELOAD={shlex.quote(req.ld_preload)}"
-    if home_needed:
-        prefix = f"PYTHONHOME={shlex.quote(req.base_prefix)} {prefix}"
-    ok = all(c.ok for c in checks)
-    if not home_needed:
-        print(f"PYTHONHOME: not needed here; set it to {req.base_prefix} if the host has another python3 on PATH", file=out)
+    if not prefix.startswith("PYTHONHOME=") and req.base_prefix:
+        print(
+            f"PYTHONHOME: not needed here; set it to {req.base_prefix} if the host has another python3 on PATH",
+            file=out,
+        )
     print(f"or link the host with: {req.link_flags}", file=out)
     print("run your host as:" if ok else "run your host as (once the FAILED checks are fixed):", file=out)
     print(f"  {prefix} ./myhost", file=out)
     return 0 if ok else 1
 
 
-def main() -> int:
-    """``cosim doctor``: print what a non-Python host needs and check it; 0 all ok, 1 a check failed."""
+def main(options: argparse.Namespace | None = None) -> int:
+    """``cosim doctor [--libpython PATH] [--json]``: 0 every check passed, 1 one failed, 2 bad input.
+
+    ``options`` are the parsed command-line options (``libpython``, ``json``); None: the defaults.
+    """
     from .build import BuildError
 
+    libpython = getattr(options, "libpython", None)
+    as_json = bool(getattr(options, "json", False))
+    if libpython is not None and not os.path.isfile(libpython):
+        print(f"cosim doctor: error: --libpython {libpython!r} is not a file", file=sys.stderr)
+        return 2
     try:
-        req = host_requirements()
+        req = host_requirements(libpython=libpython)
+    except ConfigError as err:
+        print(f"cosim doctor: error: --{err}", file=sys.stderr)
+        return 2
     except BuildError as err:
         print(f"FMUs: FAILED: they could not be built: {err}", file=sys.stdout)
         return 1
-    return report(req)
+    return report(req, as_json=as_json)

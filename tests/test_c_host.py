@@ -75,8 +75,9 @@ def unpacked(fmus: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) ->
         assert description.coSimulation is not None
         model = description.coSimulation.modelIdentifier
         refs = {v.name: v.valueReference for v in description.modelVariables if v.type == "Real"}
-        found[name] = Unpacked(folder / "binaries" / "linux64" / f"{model}.so", description.guid,
-                               (folder / "resources").as_uri(), refs)
+        found[name] = Unpacked(
+            folder / "binaries" / "linux64" / f"{model}.so", description.guid, (folder / "resources").as_uri(), refs
+        )
     return found
 
 
@@ -99,14 +100,17 @@ def host_arguments(config: RunConfig, unpacked: dict[str, Unpacked]) -> list[str
     return args
 
 
-def run_host(host: Path, args: list[str], env: dict[str, str], prefix: list[str] | None = None) -> subprocess.CompletedProcess[str]:
+def run_host(
+    host: Path, args: list[str], env: dict[str, str], prefix: list[str] | None = None
+) -> subprocess.CompletedProcess[str]:
     return subprocess.run([*(prefix or []), str(host), *args], env=env, capture_output=True, text=True, timeout=TIMEOUT)
 
 
 def clean_environment() -> dict[str, str]:
     """Nothing but the ``LD_PRELOAD`` that ``cosim doctor`` reports."""
     preload = host_requirements().ld_preload
-    assert preload and os.path.isfile(preload), f"cosim doctor reports no shared libpython: {preload!r}"
+    assert preload, "cosim doctor reports no shared libpython"
+    assert os.path.isfile(preload), preload
     return {"LD_PRELOAD": preload}
 
 
@@ -126,7 +130,8 @@ def test_c_host_equals_our_master_to_the_bit(
     np.testing.assert_array_equal(theirs, ours)
     assert theirs.tobytes() == ours.tobytes()  # and the same signs of zero
     # not a run that stands still: the circle is driven (the plant moves, the torques change)
-    assert np.ptp(ours[:, 1]) > 1.0 and np.ptp(ours[:, 4]) > 0.0
+    assert np.ptp(ours[:, 1]) > 1.0
+    assert np.ptp(ours[:, 4]) > 0.0
 
 
 def test_c_host_differs_with_another_mass(host: Path, unpacked: dict[str, Unpacked], fmus: dict[str, Path]) -> None:
@@ -163,7 +168,7 @@ def test_c_host_under_valgrind(host: Path, unpacked: dict[str, Unpacked]) -> Non
     # at finalizePythonInterpreter ... by _dl_fini" (PythonFMU's double free at exit).
     prefix = [valgrind, "-q", "--error-exitcode=99", "--undef-value-errors=no", "--errors-for-leak-kinds=none"]
     done = run_host(host, host_arguments(config, unpacked), env, prefix)
-    assert "Invalid read" not in done.stderr and "Invalid write" not in done.stderr, done.stderr[-4000:]
-    assert "Invalid free" not in done.stderr, done.stderr[-4000:]
+    for kind in ("Invalid read", "Invalid write", "Invalid free"):
+        assert kind not in done.stderr, done.stderr[-4000:]
     assert done.returncode == 0, done.stderr[-4000:]
     assert len(done.stdout.splitlines()) == config.n_steps + 1
