@@ -441,7 +441,9 @@ def _instantiate(program: Path, fmu: Path, env: Mapping[str, str], scratch: Path
         return f"the check program did not run: {err}"
     if done.returncode == 0:
         return None
-    return f"exit code {done.returncode}: {_last_lines(done.stderr)}"
+    # what the FMU logged comes before the program's own last line (an interpreter may print more at exit)
+    text = done.stderr.partition("fmi2Instantiate returned NULL")[0] or done.stderr
+    return f"exit code {done.returncode}: {_last_lines(text)}"
 
 
 def check(req: HostRequirements, environ: Mapping[str, str] | None = None) -> list[Check]:
