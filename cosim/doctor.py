@@ -9,13 +9,15 @@ run the FMUs' code:
 
 * **3.10 or later.**  PythonFMU's ``fmi2Instantiate`` imports the FMU's entry
   module with ``PyImport_ImportModule`` (``findClass`` in ``PySlaveInstance.cpp``)
-  and returns NULL when that raises; the binary itself loads into any 3.x (its
-  imports are all stable-ABI functions).  The code it imports needs 3.10:
-  measured here with pyenv's shared builds, Python 3.9 fails with
-  ``TypeError: unsupported operand type(s) for |`` (``float | int`` evaluated at
-  import, PEP 604), 3.8 with ``'type' object is not subscriptable`` (PEP 585),
-  3.7 in the bundled pythonfmu (``typing.Literal``).  The reason is logged only
-  to a host that instantiates with ``loggingOn``.
+  and returns NULL when that raises; the binary itself loads into every
+  libpython tried here, 3.6 to 3.13.  The code it imports needs 3.10: measured
+  with pyenv's shared builds (``cosim doctor --libpython``), 3.10, 3.11, 3.12 and
+  3.13 instantiate both FMUs; 3.9 fails with ``TypeError: unsupported operand
+  type(s) for |`` (``float | int`` evaluated at import, PEP 604), 3.8 with
+  ``'type' object is not subscriptable`` (PEP 585), 3.7 in the bundled
+  pythonfmu (``typing.Literal``), 3.6 with a ``SyntaxError`` (``from __future__
+  import annotations``).  The reason is logged only to a host that instantiates
+  with ``loggingOn``.
 * **Its standard library.**  An embedded interpreter finds its prefix from the
   ``python3`` first on ``PATH``, then its build prefix: measured, pyenv's
   libpython 3.11.7 took Debian's ``/usr/lib/python3.11`` (3.11.2) when
@@ -383,7 +385,7 @@ def _too_old(version: Sequence[int]) -> str | None:
     need = _version(MIN_PYTHON)
     return (
         f"the FMUs' code needs Python {need} or later: PythonFMU's fmi2Instantiate imports it and returns NULL "
-        "(3.9: float | int at import, 3.8: list[...], 3.7: typing.Literal in pythonfmu); "
+        "(3.9: float | int at import, 3.8: list[...], 3.7: typing.Literal in pythonfmu, 3.6: a SyntaxError); "
         f"use the libpython of a Python >= {need} (cosim doctor run by it prints the path)"
     )
 
