@@ -34,7 +34,7 @@ COLUMNS = ("plant.x", "plant.y", "plant.theta", "controller.u1", "controller.u2"
 LETTER = {"plant": "p", "controller": "c"}
 #: A non-default parameter in every run: the plant's mass, and so its dynamics (the controller assumes the default).
 PARAMETERS = {"plant": {"mc": 7.5}}
-#: Seconds a host run may take (measured: ~1.5 s for 3200 steps of both FMUs).
+#: Seconds a host run may take (measured: 2.4-3.7 s for 3200 steps on 2 shared cores).
 TIMEOUT = 300.0
 
 
@@ -106,9 +106,9 @@ def run_host(
     return subprocess.run([*(prefix or []), str(host), *args], env=env, capture_output=True, text=True, timeout=TIMEOUT)
 
 
-def clean_environment() -> dict[str, str]:
+def clean_environment(fmus: dict[str, Path]) -> dict[str, str]:
     """Nothing but the ``LD_PRELOAD`` that ``cosim doctor`` reports."""
-    preload = host_requirements().ld_preload
+    preload = host_requirements(fmus).ld_preload
     assert preload, "cosim doctor reports no shared libpython"
     assert os.path.isfile(preload), preload
     return {"LD_PRELOAD": preload}
@@ -119,7 +119,7 @@ def test_c_host_equals_our_master_to_the_bit(
     host: Path, unpacked: dict[str, Unpacked], fmus: dict[str, Path], exchange: str
 ) -> None:
     config = RunConfig(dt=0.01, stop_time=32.0, exchange=exchange, parameters=PARAMETERS)
-    done = run_host(host, host_arguments(config, unpacked), clean_environment())
+    done = run_host(host, host_arguments(config, unpacked), clean_environment(fmus))
     assert done.returncode == 0, done.stderr[-2000:]  # 0: every FMI call returned fmi2OK, no crash at exit
     theirs = np.array([[float(v) for v in line.split()] for line in done.stdout.splitlines()])
     sim = run(config, fmus).simulation
@@ -136,7 +136,7 @@ def test_c_host_equals_our_master_to_the_bit(
 
 def test_c_host_differs_with_another_mass(host: Path, unpacked: dict[str, Unpacked], fmus: dict[str, Path]) -> None:
     """The parameter reaches the plant through ``fmi2SetReal``: the default mass gives other rows."""
-    env = clean_environment()
+    env = clean_environment(fmus)
     rows = []
     for parameters in (PARAMETERS, {}):
         config = RunConfig(dt=0.01, stop_time=1.0, parameters=parameters)
@@ -155,12 +155,12 @@ def test_c_host_needs_the_preload(host: Path, unpacked: dict[str, Unpacked]) -> 
 
 
 @pytest.mark.valgrind
-def test_c_host_under_valgrind(host: Path, unpacked: dict[str, Unpacked]) -> None:
+def test_c_host_under_valgrind(host: Path, unpacked: dict[str, Unpacked], fmus: dict[str, Path]) -> None:
     """No invalid read, write or free in the whole process, unloading included (PythonFMU's double free)."""
     valgrind = shutil.which("valgrind")
     assert valgrind is not None
     config = RunConfig(dt=0.01, stop_time=0.2, parameters=PARAMETERS)
-    env = {**clean_environment(), "PYTHONMALLOC": "malloc"}  # Python's allocator hides what valgrind would see
+    env = {**clean_environment(fmus), "PYTHONMALLOC": "malloc"}  # Python's allocator hides what valgrind would see
     # Memory that is not addressable only: measured, CPython 3.11 itself gives ~27 "uninitialised value"
     # reports under PYTHONMALLOC=malloc, all in libpython (int.from_bytes while importing the standard
     # library, then its GC at Py_Finalize), none in an FMU binary; leaks are not errors here either.
