@@ -79,6 +79,7 @@ _TIMEOUT = 60.0
 #: libpython that LD_PRELOAD put into the process, found with dlsym); ``check BINARY GUID URI``
 #: instantiates and frees an FMU as a C host does, releasing PythonFMU's state before dlclose.
 _CHECK_C = r"""
+#define _GNU_SOURCE /* RTLD_DEFAULT in glibc before 2.34 */
 #include <dlfcn.h>
 #include <stdio.h>
 #include <stdlib.h>
