@@ -143,7 +143,7 @@ for name in %s:
         importlib.import_module(name)
     except Exception as err:
         failed[name] = f"{type(err).__name__}: {err}"
-print(json.dumps({"version": list(sys.version_info[:3]), "prefix": sys.prefix, "path": sys.path, "failed": failed}))
+print(json.dumps({"version": list(sys.version_info[:3]), "prefix": sys.prefix, "failed": failed}))
 """
 
 
@@ -391,6 +391,23 @@ def _too_old(version: Sequence[int]) -> str | None:
     )
 
 
+def _found_in(module: str) -> str | None:
+    """The ``sys.path`` entry this interpreter imports ``module`` from, or None."""
+    import importlib.util
+
+    try:
+        spec = importlib.util.find_spec(module.split(".")[0])
+    except (ImportError, ValueError):
+        return None
+    origin = None if spec is None else spec.origin
+    if origin is None:
+        return None
+    for entry in sys.path:
+        if entry and os.path.realpath(origin).startswith(os.path.realpath(entry) + os.sep):
+            return entry
+    return None
+
+
 def _same(a: str, b: str) -> bool:
     """Whether paths ``a`` and ``b`` name the same folder."""
     return os.path.realpath(a) == os.path.realpath(b)
@@ -491,13 +508,9 @@ def check(req: HostRequirements, environ: Mapping[str, str] | None = None) -> li
         f"modules the FMU code imports: {len(req.imports)}, all from the standard library "
         f"(pythonfmu and the model code are bundled in resources/: {len(req.bundled)} packages and modules)"
     )
-    if foreign:
+    if foreign:  # whether the embedded interpreter finds them is checked below
         imports_what = f"modules the FMU code imports from outside the standard library: {', '.join(foreign)}"
-        checks.append(
-            Check(imports_what, "the embedded interpreter must find them: set PYTHONPATH to their site-packages")
-        )
-    else:
-        checks.append(Check(imports_what))
+    checks.append(Check(imports_what))
     if req.libpython is None or not os.path.isfile(req.libpython):
         checks.append(Check("embedded interpreter and FMU instantiation", "not checked: no shared libpython"))
         return checks
@@ -548,11 +561,9 @@ def _compiled_checks(req: HostRequirements, environ: dict[str, str], cc: str, sc
         checks.append(Check(what, f"its standard library is not {req.base_prefix}'s: set PYTHONHOME"))
     elif found.failed:
         name, why = next(iter(found.failed.items()))
-        checks.append(
-            Check(
-                what, f"{len(found.failed)} of the FMUs' imports fail, first {name}: {why}; set PYTHONPATH to find them"
-            )
-        )
+        where = _found_in(name)
+        advice = f"set PYTHONPATH={where} (where this Python finds it)" if where else "install it for that Python"
+        checks.append(Check(what, f"{len(found.failed)} of the FMUs' imports fail, first {name}: {why}; {advice}"))
     else:
         checks.append(Check(what + f", imports all {len(req.imports)} modules", sets=sets))
     for name, fmu in req.fmus.items():
