@@ -166,3 +166,27 @@ def test_another_python3_first_on_path_makes_pythonhome_needed(fmus: dict[str, P
     assert (
         out.getvalue().splitlines()[-1].strip() == f"PYTHONHOME={req.base_prefix} LD_PRELOAD={req.ld_preload} ./myhost"
     )
+
+
+@NEEDS_CC
+def test_an_import_outside_the_standard_library_needs_pythonpath(
+    fmus: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """FMU code that imported a package of this Python's path: the embedded interpreter misses it until told."""
+    package = tmp_path / "mk_doctor_extra"
+    package.mkdir()
+    (package / "__init__.py").write_text("VALUE = 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))  # found by this Python, as a venv's package is
+    req = host_requirements(fmus)
+    req = dataclasses.replace(req, imports=(*req.imports, "mk_doctor_extra"))
+    checks = check(req)
+    assert (
+        checks[2].line().startswith("modules the FMU code imports from outside the standard library: mk_doctor_extra")
+    )
+    embedded = next(c for c in checks if c.what.startswith("embedded interpreter"))
+    assert embedded.failure is not None
+    assert "1 of the FMUs' imports fail, first mk_doctor_extra: ModuleNotFoundError" in embedded.failure
+    assert embedded.failure.endswith(f"set PYTHONPATH={tmp_path} (where this Python finds it)")
+    # the advice works
+    told = check(req, environ={**os.environ, "PYTHONPATH": str(tmp_path)})
+    assert all(c.ok for c in told), [c.line() for c in told if not c.ok]
