@@ -40,6 +40,8 @@ from __future__ import annotations
 
 import argparse
 import ast
+import contextlib
+import io
 import json
 import os
 import re
@@ -664,4 +666,16 @@ def main(options: argparse.Namespace | None = None) -> int:
     except BuildError as err:
         print(f"FMUs: FAILED: they could not be built: {err}", file=sys.stdout)
         return 1
-    return report(req, as_json=as_json)
+    text = io.StringIO()
+    code = report(req, text, as_json=as_json)
+    try:
+        sys.stdout.write(text.getvalue())
+        sys.stdout.flush()
+    except (OSError, ValueError) as err:  # a full disk, a closed pipe: say so once, and not again at exit
+        with contextlib.suppress(OSError, ValueError):
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            os.close(devnull)
+        print(f"cosim doctor: error: cannot write the report: {err}", file=sys.stderr)
+        return 1
+    return code

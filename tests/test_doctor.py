@@ -190,3 +190,14 @@ def test_an_import_outside_the_standard_library_needs_pythonpath(
     # the advice works
     told = check(req, environ={**os.environ, "PYTHONPATH": str(tmp_path)})
     assert all(c.ok for c in told), [c.line() for c in told if not c.ok]
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full (a stdout that is always full)")
+def test_a_full_stdout_is_one_line_on_stderr(fmus: dict[str, Path]) -> None:
+    with open("/dev/full", "w") as full:
+        proc = subprocess.run(
+            [sys.executable, "-m", "cosim.cli", "doctor"], stdout=full, stderr=subprocess.PIPE, text=True, timeout=600
+        )
+    assert proc.returncode == 1
+    assert proc.stderr.startswith("cosim doctor: error: cannot write the report: ")
+    assert proc.stderr.count("\n") == 1
