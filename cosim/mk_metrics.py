@@ -30,6 +30,7 @@ METRIC_NAMES = (
     "saturation_fraction",
     "saturated_samples",
     "controller_samples",
+    "missed_samples",
     "effort",
     "final_time",
     "rows",
@@ -92,7 +93,9 @@ def run_metrics(sim: SimulationResult, values: Values) -> dict[str, Any]:
     controller was given them — against the reference over all rows;
     ``saturation_fraction`` is the share of controller samples with a clipped
     command; ``effort`` [N²·m²·s] is ``∫(u1² + u2²)dt`` of the torques the plant
-    applied, after its actuator limit (its output ``effort``).
+    applied, after its actuator limit (its output ``effort``); ``missed_samples``
+    is the controller's ``n_missed``: the sampling instants it was stepped past
+    (our master steps it to its ``t_next``, so 0; another host may not).
     """
     e, delta = float(values["controller"]["e"]), float(values["controller"]["delta"])
     with np.errstate(over="ignore", invalid="ignore"):  # a failed run may hold huge values
@@ -119,6 +122,7 @@ def _metrics(sim: SimulationResult, trajectory: str, e: float, delta: float) -> 
         "saturation_fraction": (saturated / samples) if samples and saturated is not None else None,
         "saturated_samples": saturated,
         "controller_samples": samples,
+        "missed_samples": sim.integers.get("controller.n_missed"),  # 0 whenever the host steps to t_next, as ours
         "communication_steps": dict(sim.n_instance_steps),  # per instance; the plant's count shows its cuts
         "effort": number(float(sim.column("plant.effort")[-1])),
         "control_point": {"e": e, "delta": delta},

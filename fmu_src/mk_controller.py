@@ -6,6 +6,12 @@ holds them as outputs until its next step: a zero-order hold with no
 computation delay.  It carries its own copy of the model parameters, so a user
 can give the controller a wrong model of the plant.
 
+A host that steps it past a sampling instant (at a step other than ``Ts``, not to its
+output ``t_next``) makes it miss that instant: it samples late, at the start of the next
+step, counts the instant in its output ``n_missed``, and the first time logs a warning
+(category ``sampling``) that says so and what to do (``mk_onboard``'s docstring has the
+exact definition).
+
 The class only declares variables and copies values: the settings are checked by
 ``mk_settings.controller_settings_problem``, and the sampling clock, the feedback,
 the law and the counters are ``mk_onboard.Onboard``'s.
@@ -13,14 +19,26 @@ the law and the counters are ``mk_onboard.Onboard``'s.
 
 from __future__ import annotations
 
-from pythonfmu import DefaultExperiment
+from typing import ClassVar
+
+from pythonfmu import DefaultExperiment, Fmi2Slave
+from pythonfmu.enums import Fmi2Status
 
 from .fmi_support import MKSlave, attribute_copier
 from .mk_onboard import INITIAL_OUTPUTS, SAMPLE_OUTPUTS, STEP_OUTPUTS, Onboard
 from .mk_settings import controller_settings_problem
 from .mk_variables import CONTROLLER
 
-__all__ = ["MKRobotController"]
+__all__ = ["SAMPLING_CATEGORY", "MKRobotController"]
+
+#: The log category of the warning that the host stepped past a sampling instant (``Onboard.missed_warning``).
+SAMPLING_CATEGORY = "sampling"
+
+#: pythonfmu's log categories and the controller's own, declared in the model description.
+_LOG_CATEGORIES = {
+    **Fmi2Slave.log_categories,
+    SAMPLING_CATEGORY: "Warning (once) that the host stepped past a sampling instant: see output n_missed.",
+}
 
 _copy_all = attribute_copier(INITIAL_OUTPUTS + SAMPLE_OUTPUTS + STEP_OUTPUTS)
 _copy_sample = attribute_copier(SAMPLE_OUTPUTS)
@@ -33,6 +51,7 @@ class MKRobotController(MKSlave):
     author = "mk-cosim"
     description = "Simplified static linearising controller of the MK robot (Muszynski & Wronka 2003, eqs. 8-10)"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=32.0, step_size=0.01)
+    log_categories: ClassVar[dict[str, str]] = _LOG_CATEGORIES
 
     def _declare(self) -> None:
         self.declare_all(CONTROLLER)
@@ -56,6 +75,8 @@ class MKRobotController(MKSlave):
         if onboard.n_samples != samples or failure is not None:
             _copy_sample(self, onboard)
         _copy_step(self, onboard)
+        if onboard.warning is not None:  # the first sampling instant the host stepped past
+            self.log(onboard.warning, Fmi2Status.warning, SAMPLING_CATEGORY)
         if failure is not None:
             self.log_error(failure)
             return False

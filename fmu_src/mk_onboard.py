@@ -15,6 +15,18 @@ Plain Python, standard library only, importable and testable without pythonfmu;
 
 Times within ``tol = 1e-9·Ts`` of each other are the same instant: the master steps
 to ``t_next`` by adding step sizes, so a step ends within round-off of an event.
+
+**Missed samples.**  The controller samples only at the start of a step.  A host that
+steps it past a sampling instant — not at ``Ts``, not to ``t_next`` — makes it miss that
+instant: a sampling instant ``t_j`` is *missed* when a step from ``t`` to ``t + h`` has
+``t + tol < t_j < t + h - tol`` (stepped over), or when ``t_j < t - tol`` at the start of a
+step and no earlier step accounted for it (a host that leaves a gap between its steps).
+Instants before the host's first step are not counted (the run starts there); an instant
+within ``tol`` of a step's end is the next step's, on time.  Release instants of a delay
+are not samples.  The controller then samples late, at the start of the next step (the
+latest instant due stands for all of them), and goes on from the first instant after it:
+``t_next`` stays the next event after the step, and ``n_samples`` counts the samples taken,
+late ones too.
 """
 
 from __future__ import annotations
@@ -27,10 +39,11 @@ from typing import NamedTuple, Protocol
 
 from . import mk_arith, mk_model, mk_sensors
 from .mk_law import control_float64, control_law, law_constants
-from .mk_variables import ARITHMETIC, CONTROLLER, FEEDBACK, JITTER_DISTRIBUTIONS
+from .mk_variables import ARITHMETIC, CONTROLLER, FEEDBACK, JITTER_DISTRIBUTIONS, MAX_STEPS
 
 __all__ = [
     "INITIAL_OUTPUTS",
+    "MAX_PASSED_INSTANTS",
     "SAMPLE_OUTPUTS",
     "STEP_OUTPUTS",
     "Inputs",
@@ -41,6 +54,10 @@ __all__ = [
 ]
 
 Command = tuple[float, float]  # torques (u1, u2) [N·m]
+
+#: The most jittered sampling instants one step may pass (each is drawn in order from the seeded
+#: sequence): the master's cap on base steps, ``mk_variables.MAX_STEPS``.
+MAX_PASSED_INSTANTS = MAX_STEPS
 _PARAMETERS = tuple(v.name for v in CONTROLLER if v.causality == "parameter")
 
 
@@ -75,10 +92,12 @@ class SampleClock:
         self.Ts, self.delay, self.jitter, self.distribution = Ts, delay, jitter, distribution
         self.tol = 1e-9 * Ts  # times closer than this are one instant [s]
         self._rng = random.Random(seed)
-        self._times: list[float] = []  # the sampling instants drawn so far
+        self._times: list[float] = []  # the jittered sampling instants drawn so far
         self.k = 0  # index of the next sample
         self.next_sample = self.sample_time(0)  # t_k of the next sample [s]
         self._pending: deque[tuple[float, float, float]] = deque()  # (release time, u1, u2), oldest first
+        self.n_missed = 0  # sampling instants stepped past without a sample at them (module docstring)
+        self._accounted: int | None = None  # instants before this index are sampled or missed (None: no step yet)
 
     @property
     def pending(self) -> tuple[tuple[float, float, float], ...]:
@@ -87,6 +106,8 @@ class SampleClock:
 
     def sample_time(self, k: int) -> float:
         """t_k = k·Ts + j_k [s], with j_k drawn in order from the seeded sequence (j = 0 without jitter)."""
+        if self.jitter == 0.0:
+            return k * self.Ts  # nothing to draw: no list of instants, whatever k a late host asks for
         while len(self._times) <= k:
             n = len(self._times)
             if self.jitter == 0.0:
@@ -117,32 +138,98 @@ class SampleClock:
 
         Returns ``command`` if it takes effect at once (no delay), else ``None``: it is
         released at ``t + delay`` (:meth:`release`).
+
+        The next sample is the first instant after ``t`` (beyond ``tol``): a sample taken late,
+        after the host stepped past instants, stands for all the instants due (module docstring).
         """
         released: Command | None = command
         if self.delay > self.tol:
             self._pending.append((t + self.delay, *command))
             released = None
-        self.k += 1
+        self.k = self.count_until(t + self.tol, self.k + 1)
         self.next_sample = self.sample_time(self.k)
         return released
+
+    def count_until(self, x: float, start: int = 0) -> int:
+        """The number of sampling instants ``t_j <= x`` [s] (``x`` finite), but at least ``start``.
+
+        That is the index of the first instant after ``x``.  Periodic instants are counted
+        arithmetically; jittered ones are drawn in order from index ``start`` on.
+        """
+        if self.jitter == 0.0:
+            n = max(start, math.floor(x / self.Ts) + 1)
+            for _ in range(2):  # x / Ts is rounded: correct by one instant either way
+                if n > start and (n - 1) * self.Ts > x:
+                    n -= 1
+            for _ in range(2):
+                if n * self.Ts <= x:
+                    n += 1
+            return n
+        n = start
+        while self.sample_time(n) <= x:
+            n += 1
+        return n
+
+    def passes_too_many(self, t: float, end: float) -> str | None:
+        """Why the step from ``t`` to ``end`` [s] cannot be counted, or ``None``.
+
+        Jittered instants are drawn one by one: a step may pass at most
+        :data:`MAX_PASSED_INSTANTS` of them (a host's first step at a late ``t`` too, whose
+        earlier instants are skipped).  Periodic instants are counted in constant time.
+        """
+        if self.jitter == 0.0 or not (math.isfinite(t) and math.isfinite(end)):
+            return None
+        ahead = max(t, end) / self.Ts - len(self._times)
+        if ahead <= MAX_PASSED_INSTANTS:
+            return None
+        return (
+            f"the step from t = {t!r} s to {end!r} s passes about {ahead:.4g} jittered sampling instants "
+            f"of Ts = {self.Ts!r} s; at most {MAX_PASSED_INSTANTS:,} are drawn in one step"
+        )
+
+    def account(self, t: float, end: float) -> tuple[int, float | None]:
+        """Count the instants the step from ``t`` to ``end`` [s] misses, after its sample (if one was due).
+
+        Returns ``(how many, the first of them [s] or None)``; :attr:`n_missed` adds them up
+        (the definition is the module docstring's).  A step with a time that is not finite
+        counts nothing.
+        """
+        if not (math.isfinite(t) and math.isfinite(end)):
+            return 0, None
+        tol = self.tol
+        if self._accounted is None:  # the host's first step: the run starts at t
+            self._accounted = self.count_until(math.nextafter(t - tol, -math.inf))
+        m = self._accounted
+        behind = max(m, self.count_until(math.nextafter(t - tol, -math.inf), m))  # t_j < t - tol
+        on_time = max(behind, self.count_until(t + tol, behind))  # sampled at t
+        inside = max(on_time, self.count_until(math.nextafter(end - tol, -math.inf), on_time))  # t_j < end - tol
+        missed = (behind - m) + (inside - on_time)
+        self._accounted = inside
+        self.n_missed += missed
+        if missed == 0:
+            return 0, None
+        return missed, self.sample_time(m if behind > m else on_time)
 
     def next_event_after(self, end: float) -> float:
         """The first sampling or release instant after ``end`` [s], counting the events due at ``end``.
 
         A step that ends at ``end`` within ``tol`` of the next sample does not pass it: that
         sample is taken at the start of the next step, so the events after it count too —
-        its release (``end + delay``) and the sample after it.
+        its release (``end + delay``) and the sample after it.  So does a step that passed
+        the next sample (a host not stepping to ``t_next``): it is taken late, at ``end``, and
+        the sample after it is the first instant after ``end``.
         """
         tol = self.tol
-        if not self._pending and self.delay <= tol:  # periodic or jittered sampling only
-            return self.next_sample if self.next_sample > end + tol else self.sample_time(self.k + 1)
-        candidates = [t for t, _, _ in self._pending if t > end + tol]
         if self.next_sample > end + tol:
-            candidates.append(self.next_sample)
-        else:  # sampled at the start of the next step: then its release, and the sample after it
-            if self.delay > tol:
-                candidates.append(end + self.delay)
-            candidates.append(self.sample_time(self.k + 1))
+            if not self._pending:
+                return self.next_sample
+            return min([self.next_sample, *(t for t, _, _ in self._pending if t > end + tol)])
+        # sampled at the start of the next step: then its release, and the sample after it
+        after = self.sample_time(self.count_until(end + tol, self.k + 1) if math.isfinite(end) else self.k + 1)
+        candidates = [t for t, _, _ in self._pending if t > end + tol]
+        if self.delay > tol:
+            candidates.append(end + self.delay)
+        candidates.append(after)
         return min(candidates)
 
 
@@ -203,7 +290,7 @@ SAMPLE_OUTPUTS = (
     "n_samples",
     "n_overflow",
 )
-STEP_OUTPUTS = ("u1", "u2", "t_next")
+STEP_OUTPUTS = ("u1", "u2", "t_next", "n_missed")
 
 
 class Onboard:
@@ -258,19 +345,27 @@ class Onboard:
         self.x_hat = self.y_hat = self.theta_hat = self.eta1_hat = self.eta2_hat = 0.0
         self.pose_error = self.pose_error_max = self.heading_error = self.heading_error_max = 0.0
         self.velocity_error = self.velocity_error_max = 0.0
-        self.n_saturated = self.n_samples = self.n_overflow = 0
+        self.n_saturated = self.n_samples = self.n_overflow = self.n_missed = 0
         self.t_next = self.clock.next_event_after(0.0)
+        #: The warning of the step that missed the first sampling instant (:meth:`missed_warning`), else None.
+        self.warning: str | None = None
 
     def step(self, t: float, h: float, measured: Inputs) -> str | None:
         """One step of the controller from ``t`` to ``t + h`` [s], ``measured`` its inputs at ``t``.
 
         The torques released by ``t``, then the sample due at ``t`` (its torque in effect at
-        once, or released later: :class:`SampleClock`), then ``t_next``, the next event after
-        ``t + h``.  Returns ``None``, or the one-line reason the step fails: torques that
-        are not finite (the sample is then not taken: its outputs and the clock's sample
-        index unchanged), or a next event time that is not (``t_next`` then holds it).
+        once, or released later: :class:`SampleClock`), then the sampling instants the step
+        misses (``n_missed``; :attr:`warning` says so at the first), then ``t_next``, the next
+        event after ``t + h``.  Returns ``None``, or the one-line reason the step fails:
+        torques that are not finite (the sample is then not taken: its outputs and the clock's
+        sample index unchanged), a step past too many jittered instants to draw (nothing
+        changes), or a next event time that is not finite (``t_next`` then holds it).
         """
         clock = self.clock
+        self.warning = None
+        too_many = clock.passes_too_many(t, t + h)
+        if too_many is not None:
+            return too_many
         released = clock.release(t)
         if released is not None:
             self.u1, self.u2 = released
@@ -282,10 +377,28 @@ class Onboard:
             released = clock.sampled(t, command)
             if released is not None:
                 self.u1, self.u2 = released
+        missed, first = clock.account(t, t + h)
+        if missed and self.n_missed == 0:
+            self.warning = self.missed_warning(t, h, missed, first)
+        self.n_missed = clock.n_missed
         self.t_next = clock.next_event_after(t + h)
         if not math.isfinite(self.t_next):  # a master would step to it: never hand one inf or nan
             return f"next event time t_next = {self.t_next!r} s after the step from t = {t!r} s"
         return None
+
+    def missed_warning(self, t: float, h: float, missed: int, first: float | None) -> str:
+        """The one-line warning of the step from ``t`` by ``h`` [s] that missed the first ``missed`` instants."""
+        clock = self.clock
+        what = "sampling instant" if missed == 1 else "sampling instants"
+        if clock.jitter > clock.tol:  # jittered instants fall inside steps of Ts: only t_next finds them
+            advice = f"step the controller to its output t_next (with jitter = {clock.jitter!r} s, steps of Ts miss)"
+        else:
+            advice = f"set controller.Ts to the host's step ({h!r} s), or step the controller at Ts (or to its t_next)"
+        return (
+            f"the host stepped past {missed} {what} (the first at t = {first!r} s) in the step from t = {t!r} s "
+            f"by {h!r} s: the controller samples only at the start of a step, every Ts = {clock.Ts!r} s, so it "
+            f"now samples late, once per host step; output n_missed counts the instants missed; {advice}"
+        )
 
     def sample(self, t: float, measured: Inputs) -> Command:
         """Sample at ``t`` [s]: feedback, reference, control law, limits, DAC, counters.

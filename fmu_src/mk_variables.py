@@ -293,6 +293,10 @@ CONTROLLER = (
     _d("exec_time", "s", "estimated execution time of one control step: operations x cycles / clock_hz"),
     _count("n_saturated", "number of samples with a command clipped"),
     _count("n_samples", "number of samples taken"),
+    _count(
+        "n_missed",
+        "number of sampling instants the host stepped past without a sample at them (0 when stepped to t_next)",
+    ),
     _count("n_overflow", "number of samples with a fixed-point overflow (saturated)"),
     *(_count(f"ops_{op}", f"{op} operations in one control step") for op in ("add", "mul", "trig")),
 )
