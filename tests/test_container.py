@@ -17,6 +17,7 @@ import json
 import shutil
 import subprocess
 import sys
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +31,10 @@ from cosim.mk_system import MK
 DT, STOP = 0.01, 32.0
 #: Not the defaults: a plant heavier than the controller's model of it, a stiffer position gain, and
 #: odometry from 4096-count encoders (so the controller's feedback comes through phi1, phi2).
-PARAMETERS = {"plant": {"mc": 7.5}, "controller": {"K0_1": 12.0, "feedback": 1, "encoder_counts": 4096}}
+PARAMETERS: dict[str, dict[str, float]] = {
+    "plant": {"mc": 7.5},
+    "controller": {"K0_1": 12.0, "feedback": 1, "encoder_counts": 4096},
+}
 POSE = ("x", "y", "theta")
 
 
@@ -86,8 +90,11 @@ def _simulate(container: Path) -> np.ndarray:
     return np.column_stack([result[c] for c in ("time", *POSE)])
 
 
-def _ours(fmus: dict[str, Path], exchange: str, parameters: object = PARAMETERS) -> np.ndarray:
-    result = run(RunConfig(dt=DT, stop_time=STOP, exchange=exchange, parameters=parameters), fmus)  # type: ignore[arg-type]
+def _ours(
+    fmus: dict[str, Path], exchange: str, parameters: Mapping[str, Mapping[str, float]] = PARAMETERS
+) -> np.ndarray:
+    """Our master's run with the same settings: the rows ``(time, x, y, theta)`` of the plant."""
+    result = run(RunConfig(dt=DT, stop_time=STOP, exchange=exchange, parameters=parameters), fmus)
     assert result.ok, result.metrics["message"]
     sim = result.simulation
     return np.column_stack([sim.column(c) for c in ("time", *(f"plant.{v}" for v in POSE))])
