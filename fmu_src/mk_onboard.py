@@ -58,6 +58,7 @@ Command = tuple[float, float]  # torques (u1, u2) [N·m]
 #: The most jittered sampling instants one step may pass (each is drawn in order from the seeded
 #: sequence): the master's cap on base steps, ``mk_variables.MAX_STEPS``.
 MAX_PASSED_INSTANTS = MAX_STEPS
+_MAX_PERIODS = 2.0**52  # beyond, k*Ts and (k + 1)*Ts may round to one float [periods]
 _PARAMETERS = tuple(v.name for v in CONTROLLER if v.causality == "parameter")
 
 
@@ -110,9 +111,7 @@ class SampleClock:
             return k * self.Ts  # nothing to draw: no list of instants, whatever k a late host asks for
         while len(self._times) <= k:
             n = len(self._times)
-            if self.jitter == 0.0:
-                j = 0.0
-            elif self.distribution == JITTER_DISTRIBUTIONS["uniform"]:
+            if self.distribution == JITTER_DISTRIBUTIONS["uniform"]:
                 j = self._rng.random() * self.jitter
             else:  # half-normal with sigma = J/3, kept below J
                 j = min(abs(self._rng.gauss(0.0, self.jitter / 3.0)), math.nextafter(self.jitter, 0.0))
@@ -171,16 +170,24 @@ class SampleClock:
         return n
 
     def passes_too_many(self, t: float, end: float) -> str | None:
-        """Why the step from ``t`` to ``end`` [s] cannot be counted, or ``None``.
+        """Why the instants of the step from ``t`` to ``end`` [s] cannot be counted, or ``None``.
 
-        Jittered instants are drawn one by one: a step may pass at most
-        :data:`MAX_PASSED_INSTANTS` of them (a host's first step at a late ``t`` too, whose
-        earlier instants are skipped).  Periodic instants are counted in constant time.
+        Periodic instants are counted in constant time, up to ``2**52`` periods (beyond, ``k·Ts``
+        no longer tells neighbouring instants apart).  Jittered instants are drawn one by one:
+        a step may pass at most :data:`MAX_PASSED_INSTANTS` of them (a host's first step at a
+        late ``t`` too, whose earlier instants are skipped).  A time that is not finite is no
+        problem here (such a step counts nothing).
         """
-        if self.jitter == 0.0 or not (math.isfinite(t) and math.isfinite(end)):
+        if not (math.isfinite(t) and math.isfinite(end)):
             return None
-        ahead = max(t, end) / self.Ts - len(self._times)
-        if ahead <= MAX_PASSED_INSTANTS:
+        periods = max(abs(t), abs(end)) / self.Ts
+        if not periods <= _MAX_PERIODS:  # inf too
+            return (
+                f"the step from t = {t!r} s to {end!r} s reaches {periods:.4g} sampling periods of Ts = {self.Ts!r} s; "
+                f"beyond {_MAX_PERIODS:.4g} the sampling instants k*Ts cannot be told apart"
+            )
+        ahead = periods - len(self._times)
+        if self.jitter == 0.0 or ahead <= MAX_PASSED_INSTANTS:
             return None
         return (
             f"the step from t = {t!r} s to {end!r} s passes about {ahead:.4g} jittered sampling instants "
@@ -358,8 +365,9 @@ class Onboard:
         misses (``n_missed``; :attr:`warning` says so at the first), then ``t_next``, the next
         event after ``t + h``.  Returns ``None``, or the one-line reason the step fails:
         torques that are not finite (the sample is then not taken: its outputs and the clock's
-        sample index unchanged), a step past too many jittered instants to draw (nothing
-        changes), or a next event time that is not finite (``t_next`` then holds it).
+        sample index unchanged), a step whose instants cannot be counted
+        (:meth:`SampleClock.passes_too_many`: nothing changes), or a next event time that is
+        not finite (``t_next`` then holds it).
         """
         clock = self.clock
         self.warning = None
@@ -393,7 +401,7 @@ class Onboard:
         if clock.jitter > clock.tol:  # jittered instants fall inside steps of Ts: only t_next finds them
             advice = f"step the controller to its output t_next (with jitter = {clock.jitter!r} s, steps of Ts miss)"
         else:
-            advice = f"set controller.Ts to the host's step ({h!r} s), or step the controller at Ts (or to its t_next)"
+            advice = f"set its parameter Ts to the host's step ({h!r} s), or step the controller at Ts (or to t_next)"
         return (
             f"the host stepped past {missed} {what} (the first at t = {first!r} s) in the step from t = {t!r} s "
             f"by {h!r} s: the controller samples only at the start of a step, every Ts = {clock.Ts!r} s, so it "

@@ -62,18 +62,25 @@ def test_a_host_at_m_times_ts_misses_the_m_minus_1_instants_inside_each_step(m: 
     assert (onboard.n_missed, onboard.n_samples) == (n * (m - 1), n)
     assert f"stepped past {m - 1} sampling instant" in warning
     assert "(the first at t = 0.01 s) in the step from t = 0.0 s" in warning
-    assert f"set controller.Ts to the host's step ({m * TS!r} s), or step the controller at Ts" in warning
+    assert warning.endswith(
+        f"set its parameter Ts to the host's step ({m * TS!r} s), or step the controller at Ts (or to t_next)"
+    )
     # t_next does not fall behind: after the late sample at the end, the next instant is (n·m + 1)·Ts
     assert onboard.t_next == (n * m + 1) * TS
 
 
-def test_a_host_at_one_and_a_half_ts_samples_every_step_and_misses_the_rest() -> None:
-    n = 200  # steps of 1.5·Ts: the instants k·Ts with 0 < k < 1.5·n; on a step boundary when 3 divides k
+@pytest.mark.parametrize(("a", "b", "missed"), [(3, 2, 200), (3, 10, 40)])
+def test_a_host_step_that_is_no_multiple_of_ts_misses_the_instants_off_its_grid(a: int, b: int, missed: int) -> None:
+    """Steps of h = (a/b)·Ts: instant k·Ts lies on the host's grid when b·k is a multiple of a, else inside a step."""
+    n = 200
     onboard = _onboard()
-    _host(onboard, [(i + 1) * 1.5 * TS for i in range(n)])
-    inside = [k for k in range(1, 3 * n // 2) if k % 3 != 0]
-    assert onboard.n_missed == len(inside) == 200
-    assert onboard.n_samples == n  # late or on time, once per host step
+    _host(onboard, [(i + 1) * a * TS / b for i in range(n)])
+    inside = [k for k in range(1, n * a // b) if (b * k) % a != 0]  # 0 < k·Ts < n·h, off the grid
+    assert onboard.n_missed == len(inside) == missed
+    if a > b:  # h > Ts: every step starts with a sample due, late or on time
+        assert onboard.n_samples == n
+    else:  # h < Ts: a sample at each instant, on time or at the start of the step after it
+        assert onboard.n_samples == n * a // b
 
 
 def test_a_host_at_ts_misses_nothing_even_with_round_off_and_a_delay() -> None:
@@ -152,6 +159,15 @@ def test_a_huge_periodic_step_is_counted_in_constant_time() -> None:
     assert math.isclose(onboard.t_next, 1e6 + TS, rel_tol=0, abs_tol=1e-6)
 
 
+def test_a_step_beyond_2_to_the_52_periods_fails_and_the_instance_goes_on() -> None:
+    onboard = _onboard()
+    failure = onboard.step(1e300, TS, Measured())  # k·Ts no longer tells neighbouring instants apart
+    assert failure is not None
+    assert "reaches 1e+302 sampling periods of Ts = 0.01 s; beyond 4.504e+15" in failure
+    assert (onboard.n_missed, onboard.n_samples) == (0, 0)
+    assert onboard.step(0.0, TS, Measured()) is None
+
+
 def test_a_step_past_more_jittered_instants_than_can_be_drawn_fails_and_changes_nothing() -> None:
     onboard = _onboard(jitter=0.004)
     h = 1.5 * MAX_PASSED_INSTANTS * TS
@@ -212,7 +228,9 @@ def test_fmpy_simulate_fmu_of_the_controller_counts_and_warns(
         ((status, category, message),) = log  # once, at the first step
         assert (status, category) == (1, "sampling")  # 1: fmi2Warning
         assert message.startswith(f"the host stepped past {m - 1} sampling instant")
-        assert f"set controller.Ts to the host's step ({h!r} s), or step the controller at Ts" in message
+        assert message.endswith(
+            f"set its parameter Ts to the host's step ({h!r} s), or step the controller at Ts (or to t_next)"
+        )
         assert int(result["n_missed"][1]) == m - 1  # counted from the first step on
 
 
