@@ -28,6 +28,9 @@ from cosim.config import RunConfig
 from cosim.experiment import run
 from cosim.mk_system import MK
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "docs"))
+import variable_tables  # docs/: the README's container description
+
 DT, STOP = 0.01, 32.0
 #: Not the defaults: a plant heavier than the controller's model of it, a stiffer position gain, and
 #: odometry from 4096-count encoders (so the controller's feedback comes through phi1, phi2).
@@ -39,24 +42,11 @@ POSE = ("x", "y", "theta")
 
 
 def _description(fmus: dict[str, Path], name: str) -> dict[str, object]:
-    """fmucontainer's JSON description of the MK system (its README's format: fmu, link, output, start)."""
-    file = {instance: fmus[instance].name for instance in MK.order}
-
-    def port(variable: str) -> tuple[str, str]:
-        instance, name = variable.split(".")
-        return file[instance], name
-
-    return {
-        "name": name,
-        "step_size": DT,
-        "auto_link": False,  # only the connections below (by name it would also link outputs to inputs)
-        "auto_input": False,
-        "auto_output": False,
-        "fmu": [file[instance] for instance in MK.order],  # the order the container steps them in
-        "link": [[*port(c.source), *port(c.target)] for c in MK.connections],
-        "output": [[file["plant"], v, v] for v in POSE],
-        "start": [[file[i], p, repr(v)] for i, values in PARAMETERS.items() for p, v in values.items()],
-    }
+    """fmucontainer's JSON description of the MK system, as the README shows it (with this test's start values)."""
+    assert {instance: path.name for instance, path in fmus.items()} == {c.name: f"{c.model}.fmu" for c in MK.components}
+    return variable_tables.container_description(
+        MK, name=name, step=DT, outputs=tuple(f"plant.{v}" for v in POSE), start=PARAMETERS
+    )
 
 
 def _container(fmus: dict[str, Path], folder: Path, sequential: bool) -> Path:

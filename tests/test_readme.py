@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -29,3 +30,12 @@ def test_readme_lists_every_connection() -> None:
     listed = {(a.strip("| `"), b.strip("` ")) for a, b in rows}
     assert listed == {(c.source, c.target) for c in MK.connections}
     assert ("plant.phi1", "controller.phi1") in listed  # the odometry's inputs (once missing from the README)
+
+
+def test_readme_container_description_is_the_tested_one() -> None:
+    """The README's ``mk.json`` parses and is the description ``tests/test_container.py`` builds and runs."""
+    text = README.read_text()
+    block = text.split("<!-- container:start -->", 1)[1].split("<!-- container:end -->", 1)[0]
+    shown = json.loads(block.split("```json", 1)[1].split("```", 1)[0])
+    assert shown == json.loads(json.dumps(variable_tables.container_description()))
+    assert [link[1] for link in shown["link"]] == [c.source.split(".")[1] for c in MK.connections]  # phi1, phi2 too
