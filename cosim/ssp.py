@@ -54,6 +54,8 @@ from typing import TYPE_CHECKING, Any
 
 from .errors import ConfigError
 from .mk_system import MK
+from .osp import limitations as osp_limitations
+from .osp import step_size as osp_step_size
 from .system import Component, Connection, System
 from .targets import Limitation
 
@@ -212,7 +214,8 @@ def ssd_document(config: RunConfig, sources: Mapping[str, str]) -> bytes:
                 if var.type == "Real" and var.unit is not None:
                     typed.set("unit", var.unit)
         annotation = sub(sub(el, SSD, "Annotations"), SSC, "Annotation", type=OSP_TYPE)
-        sub(annotation, OSP, "StepSizeHint", value=_number(steps[component.name]))
+        # as in the OSP export: the double libcosim reads as exactly this many base steps of integer ns
+        sub(annotation, OSP, "StepSizeHint", value=_number(osp_step_size(config, component.name)))
     connections = sub(sys_el, SSD, "Connections")
     for link in system.connections:
         (start, start_var), (end, end_var) = link.source.split(".", 1), link.target.split(".", 1)
@@ -309,12 +312,13 @@ def limitations(config: RunConfig) -> list[Limitation]:
     nor its DefaultExperiment (it takes ``parameter_set``, ``stop_time`` and
     ``step_size`` as arguments; without them it runs 1 s in 100 steps).
     """
-    limits = []
+    # libcosim's SSP loader runs what its OSP configuration would: the same differences, as warnings here
+    limits = [Limitation(f"libcosim's SSP loader: {limit.text}") for limit in osp_limitations(config)]
     if config.exchange == "gauss-seidel":
         limits.append(
             Limitation(
-                "libcosim and FMPy's SSP runner exchange Jacobi, not Gauss–Seidel controller first: the torque acts "
-                "one controller step late, as with cosim run --exchange jacobi"
+                "FMPy's SSP runner exchanges Jacobi, not Gauss-Seidel controller first: the torque acts one "
+                "controller step late, as with cosim run --exchange jacobi"
             )
         )
     controller = config.values().get("controller", {})
@@ -322,8 +326,8 @@ def limitations(config: RunConfig) -> list[Limitation]:
     if timed:
         limits.append(
             Limitation(
-                f"controller.{' and '.join(timed)}: libcosim and FMPy's SSP runner step at fixed steps and ignore the "
-                "controller's t_next: it samples and releases its torque only at their step ends"
+                f"controller.{' and '.join(timed)}: FMPy's SSP runner steps at one fixed step and ignores the "
+                "controller's t_next: it samples and releases its torque only at its step ends"
             )
         )
     steps = {name: n * config.dt for name, n in config.step_counts.items()}
@@ -522,6 +526,8 @@ def _components(root: Any, where: str) -> dict[str, Any]:
         if el.tag != _q(SSD, "Component"):
             kinds.append(_short(el.tag))
             continue
+        if el.get("name") in found:
+            raise ConfigError(f"{where}: ssd:Component {el.get('name')!r} is declared twice")
         found[el.get("name")] = el
     wanted = {c.name: c.model for c in MK.components}
     if kinds or sorted(found) != sorted(wanted):
@@ -533,6 +539,19 @@ def _components(root: Any, where: str) -> dict[str, Any]:
             + (f" and {', '.join(kinds)}" if kinds else "")
         )
     return found
+
+
+def _resolved(source: str, base: Path, what: str) -> Path:
+    """A binding's ``source`` (a relative path): a file inside ``base``, the SSP's folder, never outside it."""
+    parsed = urllib.parse.urlsplit(source)
+    if parsed.scheme or parsed.netloc:
+        raise ConfigError(f"{what}: source {source!r} is no relative path")
+    target = base / urllib.parse.unquote(parsed.path)
+    if not os.path.realpath(target).startswith(os.path.realpath(base) + os.sep):
+        raise ConfigError(f"{what}: source {source!r} is outside the SSP's folder")
+    if not target.is_file():
+        raise ConfigError(f"{what}: source {source!r} does not exist")
+    return target
 
 
 def _source(el: Any, base: Path, where: str, archive: bool) -> Path:
@@ -592,9 +611,7 @@ def _bindings(el: Any, component: Component, base: Path, where: str) -> dict[str
             raise ConfigError(f"{what}: ssd:ParameterMapping is not supported; bind the parameters' own names")
         source = binding.get("source")
         if source is not None:
-            ssv = base / urllib.parse.unquote(source)
-            if not ssv.is_file():
-                raise ConfigError(f"{what}: source {source!r} does not exist")
+            ssv = _resolved(source, base, what)
             ssv_where = f"{where}: {source}"
             ssv_tree = _parse(ssv.read_bytes(), ssv_where)
             _validate(ssv_tree, ssv_where, "SystemStructureParameterValues.xsd")

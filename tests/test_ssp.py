@@ -8,6 +8,7 @@ CLI, by OSP libcosim (``CosimExecution.from_ssp_file``) and by ``fmpy.ssp.simula
 
 from __future__ import annotations
 
+import copy
 import gc
 import io
 import json
@@ -222,7 +223,9 @@ def test_limitations_name_what_differs() -> None:
             RunConfig(steps={"controller": 0.02}, parameters={"controller": {"jitter": 0.001}})
         )
     ]
-    assert len(texts) == 4
+    # libcosim: Jacobi, the jitter (as for its OSP configuration); FMPy: Jacobi, the jitter, one step, bindings
+    assert len(texts) == 6
+    assert sum(t.startswith("libcosim's SSP loader: ") for t in texts) == 2
     assert all("\n" not in t for t in texts)
     assert not any(limit.refuse for limit in ssp.limitations(RunConfig(parameters={"controller": {"delay": 0.005}})))
 
@@ -367,21 +370,26 @@ def test_a_binding_to_an_ssv_file_is_read(exported: Path, tmp_path: Path) -> Non
 
 
 @pytest.mark.libcosimpy
-@pytest.mark.parametrize(("form", "controller_step"), [("ssd", 0.01), ("ssp", 0.02)])
+@pytest.mark.parametrize(
+    ("form", "controller_step", "dt"), [("ssd", 0.01, 0.01), ("ssp", 0.02, 0.01), ("ssp", 0.00021, 7e-05)]
+)
 def test_libcosim_runs_the_export_like_our_jacobi_master(
-    fmus: dict[str, Path], tmp_path: Path, form: str, controller_step: float
+    fmus: dict[str, Path], tmp_path: Path, form: str, controller_step: float, dt: float
 ) -> None:
     """OSP libcosim loads the exported SSP (unpacked, and the archive itself) and runs it as our Jacobi master.
 
-    Multi-rate too: the controller at 0.02 s from its ``osp:StepSizeHint``.
+    Multi-rate too: the controller at 0.02 s from its ``osp:StepSizeHint``; and at 3 x 70 us, whose
+    product 3 * 7e-05 libcosim reads as 209999 ns, every 2 base steps, unless the hint is written as
+    the double that reads as 3 x 70000 ns (once it was: the controller then missed every third sample).
     """
     from libcosimpy.CosimEnums import CosimExecutionState
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     from libcosimpy.CosimObserver import CosimObserver
 
-    config = RunConfig(parameters=PAPER, steps={"controller": controller_step}, exchange="jacobi")
-    assert config.resolved_stop_time == 32.0
+    stop = 32.0 if dt == 0.01 else 0.042  # 600 base steps of 70 us
+    steps = {"controller": controller_step}
+    config = RunConfig(dt=dt, stop_time=stop, parameters=PAPER, steps=steps, exchange="jacobi")
     archive = ssp.write(config, fmus, tmp_path / "MK.ssp", replace=False)
     path = archive
     if form == "ssd":
@@ -403,11 +411,15 @@ def test_libcosim_runs_the_export_like_our_jacobi_master(
     assert execution.status().state != CosimExecutionState.ERROR.value
     # the bindings reached the FMUs: Ts from the controller's step, and the parameter set
     assert observer.last_real_values(index["controller"], [refs["controller"][p] for p in ("Ts", "K0_1", "e")]) == [
-        controller_step,
+        config.instance_parameters("controller")["Ts"],  # 3 * 7e-05 is 0.00020999999999999998
         3.0,
         0.35,
     ]
     assert observer.last_real_values(index["plant"], [refs["plant"]["mc"]]) == [7.5]
+    # the controller stepped at its Ts: every sampling instant sampled, none stepped past
+    counters = [refs["controller"][v] for v in ("n_samples", "n_missed")]
+    counts = observer.last_integer_values(index["controller"], counters)
+    assert counts == [round(stop / controller_step), 0]
     theirs = np.array(rows)
     sim = run(config, fmus).simulation
     ours = np.column_stack([sim.column(f"plant.{v}") for v in ("x", "y", "theta")])[1:]
@@ -415,7 +427,8 @@ def test_libcosim_runs_the_export_like_our_jacobi_master(
     # (measured: 1e-13 over the 32 s, theta; 2e-14 m in x, y)
     np.testing.assert_allclose(theirs, ours, rtol=0, atol=1e-12)
     gauss_seidel = run(RunConfig(**{**config.to_dict(), "exchange": "gauss-seidel"}), fmus).simulation
-    assert np.abs(gauss_seidel.column("plant.x")[1:] - theirs[:, 0]).max() > 1e-6  # it is Jacobi, not ours
+    # it is Jacobi, not ours: Gauss-Seidel lies far outside the tolerance above (measured 6e-7 m in 42 ms)
+    assert np.abs(gauss_seidel.column("plant.x")[1:] - theirs[:, 0]).max() > 1000 * 1e-12
     # libcosim loaded the FMU binaries itself: release PythonFMU's state as cosim.fmu does, before
     # libcosim unloads them (see tests/other_hosts.py)
     assert release_pythonfmu_state() >= 2
@@ -505,6 +518,19 @@ _MC = (
     "/ssv:Parameter[@name='mc']"
 )
 
+
+def _ssv_source(source: str) -> Callable[[ET.Element], None]:
+    """The plant's binding read from ``source`` instead of its inline values."""
+
+    def edit(root: ET.Element) -> None:
+        binding = root.find(f"{_PLANT}/ssd:ParameterBindings/ssd:ParameterBinding", NS)
+        assert binding is not None
+        binding.remove(binding.find("ssd:ParameterValues", NS))  # type: ignore[arg-type]
+        binding.set("source", source)
+
+    return edit
+
+
 #: An edit of the SSD, and the words the one line of the error must have.
 EDITS = {
     "schema": (_set(_PLANT, "source", None), ["fails the SSP 1.0 schema", "ssd:Component", "source"]),
@@ -544,6 +570,20 @@ EDITS = {
         _set(f"{_MC}/ssv:Real", "value", "-1"),
         ["ssv:Parameter plant.mc: plant.mc = -1.0 is not allowed"],
     ),
+    "component twice": (  # once the last one silently won
+        lambda root: root.find("ssd:System/ssd:Elements", NS).append(  # type: ignore[union-attr]
+            copy.deepcopy(root.find(_PLANT, NS))
+        ),
+        ["ssd:Component 'plant' is declared twice"],
+    ),
+    "ssv outside": (  # a parameter file beside the archive, not in it: once read and applied
+        _ssv_source("../outside.ssv"),
+        ["ssd:ParameterBinding of plant", "source '../outside.ssv' is outside the SSP's folder"],
+    ),
+    "ssv absolute": (
+        _ssv_source("file:///etc/passwd"),
+        ["ssd:ParameterBinding of plant", "source 'file:///etc/passwd' is no relative path"],
+    ),
 }
 
 
@@ -565,6 +605,12 @@ def _bad_archive(kind: str, exported: Path, tmp_path: Path) -> tuple[Path, list[
         bad = _rezip(exported, tmp_path / "nofmu.ssp", drop="resources/MKRobotPlant.fmu")
         return bad, ["ssd:Component 'plant'", "source 'resources/MKRobotPlant.fmu' is not in the archive"]
     edit, words = EDITS[kind]
+    if kind == "ssv outside":  # a valid parameter set where the source points, beside the archive
+        values = zipfile.ZipFile(exported).read(ssp.SSD_NAME)
+        root = ET.fromstring(values)
+        pset = root.find(f"{_MC}/../..", NS)
+        assert pset is not None
+        (tmp_path / "outside.ssv").write_bytes(ET.tostring(pset, xml_declaration=True, encoding="UTF-8"))
     return _edited(exported, tmp_path / "edited.ssp", edit), words
 
 
