@@ -351,17 +351,11 @@ def cmd_export(args: argparse.Namespace, caught: list[int]) -> int:
         if not args.force and (out.exists() or out.is_symlink()):
             raise ConfigError(f"--out {str(out)!r} exists; give --force to replace it")
         limits = exporter.limitations(config)
+        refused = [limit.text for limit in limits if limit.refuse]
+        if refused and not args.force:  # nothing is written: the one line says why
+            raise ConfigError("; ".join(refused) + "; give --force to export anyway, or change the configuration")
         for limit in limits:
             _error(f"{prefix}: warning: {limit.text}")
-        refused = [limit for limit in limits if limit.refuse]
-        if refused and not args.force:
-            if len(refused) > 1:
-                which = f"{len(refused)} of the warnings above change"
-            else:
-                which = "the warning above changes" if len(limits) == 1 else "one of the warnings above changes"
-            raise ConfigError(
-                f"{which} what the results mean; give --force to export anyway, or change the configuration"
-            )
         if caught:
             _error(f"{prefix}: interrupted by signal {caught[0]}; nothing written")
             return 128 + caught[0]

@@ -331,12 +331,9 @@ def test_cli_export_osp(fmus: dict[str, Path], tmp_path: Path, capsys: pytest.Ca
     before = sorted(p.name for p in tmp_path.iterdir())
     code, stdout, err = _export(capsys, "--set", "controller.delay=0.004", "--out", str(delayed))
     assert (code, stdout) == (2, "")
-    assert err[-1] == (
-        "cosim export osp: error: one of the warnings above changes what the results mean; "
-        "give --force to export anyway, or change the configuration"
-    )
-    assert all(line.startswith("cosim export osp: warning: ") for line in err[:-1])
-    assert any("controller.delay = 0.004 s" in line for line in err[:-1])
+    [line] = err  # one line: the refusal, and nothing of the warnings an export would print
+    assert line.startswith("cosim export osp: error: controller.delay = 0.004 s: libcosim steps controller")
+    assert line.endswith("; give --force to export anyway, or change the configuration")
     assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing written, nothing staged
     code, stdout, err = _export(capsys, "--set", "controller.delay=0.004", "--out", str(delayed), "--force")
     assert code == 0
