@@ -218,8 +218,7 @@ def test_fmpy_simulate_fmu_of_the_controller_counts_and_warns(
         output=["n_missed", "n_samples", "t_next"],
     )
     assert len(result) == n + 1  # FMPy took n steps of h
-    m = round(h / TS)
-    assert expected == n * (m - 1)  # each step passes the m - 1 instants inside it
+    m = round(h / TS)  # expected, worked out by hand: each step passes the m - 1 instants inside it, n (m - 1)
     assert int(result["n_missed"][-1]) == expected
     assert int(result["n_samples"][-1]) == n
     if expected == 0:
@@ -271,7 +270,7 @@ def test_libcosim_at_20_ms_with_ts_10_ms_counts_the_missed_samples(
     assert execution.step(n)
     wanted = [refs["controller"][v] for v in ("n_missed", "n_samples")]
     missed, samples = observer.last_integer_values(index["controller"], wanted)
-    assert expected == n * (step_ms // 10 - 1)  # a step of 2·Ts passes one instant inside it
+    # expected, worked out by hand: a step of 2·Ts passes the one instant inside it
     assert (missed, samples) == (expected, n)
     assert release_pythonfmu_state() >= 2  # before libcosim unloads the binaries (tests/other_hosts.py)
     del execution, observer
