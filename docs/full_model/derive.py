@@ -42,6 +42,7 @@ angle φ_i (virtual work ``u_i·δφ_i``; the body's reaction is in it), hub fri
 from __future__ import annotations
 
 import argparse
+import functools
 import subprocess
 import sys
 from pathlib import Path
@@ -92,6 +93,7 @@ def _reduce(expr: sp.Expr, trig: dict[sp.Expr, sp.Symbol]) -> sp.Expr:
     return sp.expand(e)
 
 
+@functools.cache
 def derive() -> Derivation:
     """Lagrange's equations with the two no-slip constraints, projected on the quasi-velocities η.
 
