@@ -17,12 +17,20 @@ parallel to the axle (what the paper's M(alpha) implies): pitch inertia about th
 **The reduction to the paper's (4)** (alpha held fixed, eta3 = deta3 = 0, the (eta1, eta2) rows):
 ``d²·M[:2, :2]`` is the paper's M(alpha) exactly; the rows' input term is ``(2/R)·u``, so ``d²`` times
 them gives B = (2d²/R)·I and the friction (4d²k1/R²)·eta_i exactly: (4) is these equations scaled by
-d² (equivalently, the wheels' torque balances scaled by 2d²/R).  The Coriolis terms of N have the
-paper's form and size, ``∓2·mc·l·eta_(2|1)·(eta2 − eta1)·sin(alpha)``, but the **opposite sign**:
-the paper's N is this model's with alpha → −alpha, i.e. it puts the body's centre *ahead* of the
-axle for alpha > 0, while its (11) (``+R·dalpha/dt``) puts it behind.  For a body hanging below the
-axle the two cannot both hold (they would for a body above it); M depends on sin²(alpha) and cannot
-tell.  Everything at alpha = 0 (the paper's runs) is unaffected.
+d² (equivalently, the wheels' torque balances scaled by 2d²/R).  The Coriolis terms of N here are
+``(+2·mc·l·eta2·(eta2 − eta1)·sin(alpha), −2·mc·l·eta1·(eta2 − eta1)·sin(alpha))``: the paper's form
+and size with the **opposite sign**.  The paper's N is this model's with alpha → −alpha, i.e. it
+puts the body's centre *ahead* of the axle for alpha > 0, while its (11) (``+R·dalpha/dt``) puts it
+behind.  For a body hanging below the axle the two cannot both hold (they would for a body above
+it); M depends on sin²(alpha) and cannot tell.  Everything at alpha = 0 (the paper's runs) is
+unaffected.  (Newton-Euler for the body's centre off the axle gives this model's sign:
+``tests/test_full_model.py``.)
+
+**Notes for a plant.**  Equal positive torques swing the body forward (its reaction; alpha decreases)
+and, since the pitch inertia mc·(rc² + l²) is below mc·l·R for the paper's robot, the axle first
+moves *backward*; on average the cart accelerates forward at 2u/(R·(mc + mo + 4mk)).  The body's
+free swing (wheels rolling) is at ~11 rad/s for the paper's robot: RK4 needs h ≈ 0.002 s for a
+relative energy drift below 1e-8 over 10 s (7.6e-6 at h = 0.01).
 """
 
 from __future__ import annotations

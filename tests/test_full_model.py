@@ -263,6 +263,29 @@ def test_reduction_to_4_symbolically() -> None:
     assert (n + paper["coriolis"]).applyfunc(sp.expand) == sp.zeros(2, 1)
 
 
+@pytest.mark.parametrize("p", ROBOTS)
+def test_turning_with_alpha_held_is_newton_euler(p: fm.FullRobot) -> None:
+    """The sign of the velocity terms, from Newton-Euler by hand (independent of Lagrange and of the paper).
+
+    alpha held: the body's centre is b = -l·sin(alpha) ahead of the axle (alpha > 0: behind).  A
+    point b ahead of the axle accelerates at (v̇ − b·θ̇²)·e_f + (v·θ̇ + b·θ̈)·e_a; the lateral floor
+    force at the axle, m·(v·θ̇ + b·θ̈), has the moment −b·(…) about the centre.  So the forward and yaw
+    equations carry the velocity terms C_v = −mc·b·θ̇² and C_θ = mc·b·v·θ̇ (the wheels and the axle are
+    centred on the axle: none; their spin's gyroscopic moment is a roll moment, taken by the floor).
+    The eta rows are their combinations along deta1 (δs = δη, δθ = −δη/d) and deta2 (δθ = +δη/d):
+    rows (1, 2) = C_v ∓ C_θ/d, with the row's f = −(its velocity terms).
+    """
+    rng = random.Random(8)
+    for _ in range(10):
+        alpha, e1, e2 = rng.uniform(-1.2, 1.2), rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0)
+        s = (0.0, 0.0, 0.0, 0.0, alpha, e1, e2, 0.0)
+        f = fm.forces(s, 0.0, 0.0, p._replace(k1=0.0))
+        b, v, w = -p.l * math.sin(alpha), e1 + e2, (e2 - e1) / p.d
+        c_v, c_th = -p.mc * b * w**2, p.mc * b * v * w
+        assert -f[0] == pytest.approx(c_v - c_th / p.d, rel=1e-12, abs=1e-14)
+        assert -f[1] == pytest.approx(c_v + c_th / p.d, rel=1e-12, abs=1e-14)
+
+
 def _random_states(n: int, seed: int) -> list[tuple[float, ...]]:
     """States with eta3 = 0 (alpha held): x, y, phi1, phi2 in [-3, 3], alpha in [-1.2, 1.2], eta1,2 in [-1, 1]."""
     rng = random.Random(seed)
