@@ -80,6 +80,12 @@ def symbols() -> dict[str, sp.Symbol]:
     return table
 
 
+def _check(holds: bool, what: str) -> None:
+    """A step of the derivation that must hold (not ``assert``: ``python -O`` would skip it)."""
+    if not holds:
+        raise RuntimeError(f"derive.py: {what}")
+
+
 def _cross(a: sp.Matrix, b: sp.Matrix) -> sp.Matrix:
     return sp.Matrix(a).cross(sp.Matrix(b))
 
@@ -97,7 +103,7 @@ def _reduce(expr: sp.Expr, trig: dict[sp.Expr, sp.Symbol]) -> sp.Expr:
 def derive() -> Derivation:
     """Lagrange's equations with the two no-slip constraints, projected on the quasi-velocities η.
 
-    The heading θ is carried as a seventh coordinate with its (integrable) constraint
+    The heading θ is carried as a sixth coordinate with its (integrable) constraint
     ``θ̇ = R/(2d)·(φ̇2 − φ̇1)`` among the velocity constraints: the same equations as with θ written
     out in φ1, φ2, and sin θ, cos θ stay plain symbols to reduce.
     """
@@ -163,7 +169,7 @@ def derive() -> Derivation:
 
     for centre, omega in wheels:  # the constraints: each contact point at rest
         contact = centre.diff(t) + _cross(omega, -R * ez)
-        assert contact.subs(to_eta).applyfunc(plain_of) == sp.zeros(3, 1), "the kinematics violate no-slip"
+        _check(contact.subs(to_eta).applyfunc(plain_of) == sp.zeros(3, 1), "the kinematics violate no-slip")
 
     generalised = sp.Matrix([0, 0, 0, s["u1"] - k1 * qd[3], s["u2"] - k1 * qd[4], 0])
     lagrange = sp.Matrix(
@@ -178,14 +184,14 @@ def derive() -> Derivation:
     force = (-projected.subs({k: 0 for k in deta})).applyfunc(
         lambda e: sp.factor_terms(sp.collect(e, list(back))).subs(back)
     )
-    assert (mass * deta - force - projected.subs(back)).applyfunc(sp.expand) == sp.zeros(3, 1)
-    assert (mass - mass.T).applyfunc(sp.expand) == sp.zeros(3, 3), "M must be symmetric"
+    _check((mass * deta - force - projected.subs(back)).applyfunc(sp.expand) == sp.zeros(3, 1), "M·η̇ − f")
+    _check((mass - mass.T).applyfunc(sp.expand) == sp.zeros(3, 3), "M must be symmetric")
     for expr in [*mass, *force]:  # the equations of motion do not depend on where the robot is
-        assert not expr.free_symbols & {s["x"], s["y"], theta, s["phi1"], s["phi2"]}, expr
+        _check(not expr.free_symbols & {s["x"], s["y"], theta, s["phi1"], s["phi2"]}, f"{expr} depends on the pose")
 
     etas = sp.Matrix([s["eta1"], s["eta2"], s["eta3"]])
     kinetic_eta = plain_of(kinetic.subs(to_eta))
-    assert sp.expand(kinetic_eta.subs(back) - (etas.T * mass * etas)[0] / 2) == 0, "T = ηᵀMη/2"
+    _check(sp.expand(kinetic_eta.subs(back) - (etas.T * mass * etas)[0] / 2) == 0, "T = ηᵀMη/2")
     velocity = qd_eta.subs(plain).subs(coordinates)
     return Derivation(
         mass=mass,
