@@ -374,7 +374,9 @@ class SspSystem:
     def binding(self, instance: str, parameter: str, value: object) -> str | None:
         """The SSD element that bound ``instance.parameter`` to ``value``, for an error message; None if none did."""
         bound = self.settings["parameters"].get(instance, {})
-        if parameter in bound and bound[parameter] == value:
+        given = bound.get(parameter)
+        nan = isinstance(given, float) and isinstance(value, float) and math.isnan(given) and math.isnan(value)
+        if parameter in bound and (given == value or nan):
             return f"{self.where}: ssv:Parameter {instance}.{parameter}"
         return None
 
@@ -393,16 +395,31 @@ def check_members(zf: zipfile.ZipFile, what: str) -> None:
             raise ConfigError(f"{what}: entry {info.filename!r} {problem}; nothing extracted")
 
 
+#: The largest SSD or SSV read [bytes]: it is read into memory (an SSD of two FMUs is about 20 KB).
+MAX_DOCUMENT = 64 << 20
+
+
+def _check_size(size: int, what: str) -> None:
+    """Refuse a document of ``size`` bytes over :data:`MAX_DOCUMENT` before it is read (a zip bomb's claim)."""
+    if size > MAX_DOCUMENT:
+        raise ConfigError(f"{what} is {size:,} bytes; an SSP document over {MAX_DOCUMENT:,} bytes is refused")
+
+
 def _parse(data: bytes, what: str) -> Any:
     from lxml import etree
 
     parser = etree.XMLParser(resolve_entities=False, no_network=True, huge_tree=False)
     try:
-        return etree.fromstring(data, parser).getroottree()
+        tree = etree.fromstring(data, parser).getroottree()
     except etree.XMLSyntaxError as err:
         line = err.lineno if err.lineno else "?"
         message = err.msg.splitlines()[0] if err.msg else "not well-formed"
         raise ConfigError(f"{what}: malformed XML at line {line}: {message}") from None
+    if tree.docinfo.doctype or tree.docinfo.internalDTD is not None:
+        # entities are never resolved (no file is read, no network), but one left in the tree breaks the
+        # schema validator; SSP documents have no DTD
+        raise ConfigError(f"{what}: has a DOCTYPE (entity declarations); an SSP document has none")
+    return tree
 
 
 def _short(text: str) -> str:
@@ -427,8 +444,14 @@ def _schema(name: str) -> Any:
 
 def _validate(tree: Any, what: str, schema: str = "SystemStructureDescription.xsd") -> None:
     """Validate against fmpy's SSP 1.0 schema, as ``fmpy.ssp.ssd.validate_tree`` does; the first error only."""
+    from lxml import etree
+
     checker = _schema(schema)
-    if not checker.validate(tree):
+    try:
+        valid = checker.validate(tree)
+    except etree.Error as err:  # lxml's "Internal error in XML Schema validation"
+        raise ConfigError(f"{what}: cannot be checked against the SSP 1.0 schema ({err})") from None
+    if not valid:
         entry = checker.error_log[0]
         raise ConfigError(f"{what} line {entry.line}: fails the SSP 1.0 schema: {_short(entry.message)}")
 
@@ -438,12 +461,23 @@ def _q(ns: str, tag: str) -> str:
 
 
 def _float(text: str | None, where: str) -> float | None:
+    """An xs:double attribute as a float (None if absent); ASCII, no ``_``: Python's float reads '0_01' as 1.0."""
     if text is None:
         return None
     try:
+        if not text.isascii() or "_" in text:
+            raise ValueError
         return float(text)
     except ValueError:
         raise ConfigError(f"{where} = {text!r} is not a number") from None
+
+
+def _step(text: str | None, where: str) -> float | None:
+    """A step attribute [s]: a finite number > 0 (None if absent), refused here so that the error names it."""
+    value = _float(text, where)
+    if value is not None and not (math.isfinite(value) and value > 0.0):
+        raise ConfigError(f"{where} = {value!r} is not allowed: it must be a finite number > 0")
+    return value
 
 
 def _digest(path: Path) -> str:
@@ -473,6 +507,8 @@ def open_system(path: Path) -> Iterator[SspSystem]:
     shown = str(path)
     if not path.exists():
         raise ConfigError(f"SYSTEM {shown!r} does not exist; give an .ssp archive or a SystemStructure.ssd")
+    if not (path.is_dir() or path.is_file()):  # a FIFO would block the read for ever (a stop signal only sets a flag)
+        raise ConfigError(f"SYSTEM {shown!r} is not a regular file; give an .ssp archive or a SystemStructure.ssd")
     with contextlib.ExitStack() as stack:
         if zipfile.is_zipfile(path) and path.is_file():
             where, archive, digest_of = f"{shown}: {SSD_NAME}", True, path
@@ -483,6 +519,7 @@ def open_system(path: Path) -> Iterator[SspSystem]:
                     check_members(zf, shown)
                     if SSD_NAME not in zf.namelist():
                         raise ConfigError(f"{shown}: the archive has no {SSD_NAME}; it is not an SSP")
+                    _check_size(zf.getinfo(SSD_NAME).file_size, f"{shown}: {SSD_NAME}")
                     tree = _parse(zf.read(SSD_NAME), where)
                     _validate(tree, where)  # before anything is extracted
                     zf.extractall(folder)
@@ -502,6 +539,7 @@ def open_system(path: Path) -> Iterator[SspSystem]:
                 ssd_path, where = path, shown
             archive, digest_of, base = False, ssd_path, ssd_path.parent
             try:
+                _check_size(ssd_path.stat().st_size, where)
                 data = ssd_path.read_bytes()
             except OSError as err:
                 raise ConfigError(f"{where}: cannot be read ({err.strerror or err})") from None
@@ -522,6 +560,8 @@ def _components(root: Any, where: str) -> dict[str, Any]:
         if el.tag != _q(SSD, "Component"):
             kinds.append(_short(el.tag))
             continue
+        if el.get("name") in found:
+            raise ConfigError(f"{where}: ssd:Component {el.get('name')!r} is declared twice")
         found[el.get("name")] = el
     wanted = {c.name: c.model for c in MK.components}
     if kinds or sorted(found) != sorted(wanted):
@@ -546,13 +586,18 @@ def _source(el: Any, base: Path, where: str, archive: bool) -> Path:
         raise ConfigError(f"{what}: source {source!r} is no relative path or file: URI")
     relative = urllib.parse.unquote(parsed.path)
     target = Path(relative) if parsed.scheme == "file" else base / relative
-    if archive:
-        inside = os.path.realpath(target).startswith(os.path.realpath(base) + os.sep)
-        if not inside or not target.is_file():
-            raise ConfigError(f"{what}: source {source!r} is not in the archive")
-    elif not target.is_file():
+    if archive and not (_inside(target, base) and target.exists()):
+        raise ConfigError(f"{what}: source {source!r} is not in the archive")
+    if not target.exists():
         raise ConfigError(f"{what}: source {source!r} does not exist ({target})")
+    if not target.is_file():  # a folder, a FIFO (which would block the read)
+        raise ConfigError(f"{what}: source {source!r} is not a file ({target})")
     return target
+
+
+def _inside(target: Path, base: Path) -> bool:
+    """Whether ``target`` is in the folder ``base`` (symbolic links and ``..`` followed)."""
+    return os.path.realpath(target).startswith(os.path.realpath(base) + os.sep)
 
 
 def _connector_check(el: Any, component: Component, where: str) -> None:
@@ -576,7 +621,7 @@ def _connector_check(el: Any, component: Component, where: str) -> None:
             raise ConfigError(f"{what}: unit {unit!r} differs from the FMU's {var.unit!r}")
 
 
-def _bindings(el: Any, component: Component, base: Path, where: str) -> dict[str, float | int]:
+def _bindings(el: Any, component: Component, base: Path, where: str, archive: bool) -> dict[str, float | int]:
     """The values of a component's parameter bindings (inline or an ``.ssv`` file), later bindings winning."""
     from .config import check_value
 
@@ -593,9 +638,14 @@ def _bindings(el: Any, component: Component, base: Path, where: str) -> dict[str
         source = binding.get("source")
         if source is not None:
             ssv = base / urllib.parse.unquote(source)
+            if archive and not _inside(ssv, base):  # an archive names its own files, never the machine's
+                raise ConfigError(f"{what}: source {source!r} is not in the archive")
             if not ssv.is_file():
-                raise ConfigError(f"{what}: source {source!r} does not exist")
+                raise ConfigError(
+                    f"{what}: source {source!r} " + ("is not a file" if ssv.exists() else "does not exist")
+                )
             ssv_where = f"{where}: {source}"
+            _check_size(ssv.stat().st_size, ssv_where)
             ssv_tree = _parse(ssv.read_bytes(), ssv_where)
             _validate(ssv_tree, ssv_where, "SystemStructureParameterValues.xsd")
             sets = [ssv_tree.getroot()]
@@ -604,9 +654,13 @@ def _bindings(el: Any, component: Component, base: Path, where: str) -> dict[str
             for pset in sets:  # the SSD's schema leaves inline content unchecked (xs:any, lax)
                 _validate(_detached(pset), what, "SystemStructureParameterValues.xsd")
         for pset in sets:
+            seen: set[str] = set()
             for p in pset.iter(_q(SSV, "Parameter")):
                 name = p.get("name")
                 here = f"{where}: ssv:Parameter {component.name}.{name}"
+                if name in seen:
+                    raise ConfigError(f"{here} is given twice in one ssv:ParameterSet; give it once")
+                seen.add(name)
                 var = component.variable(name)
                 if var is None or var.causality != "parameter":
                     valid = ", ".join(component.names("parameter"))
@@ -638,6 +692,7 @@ def _detached(element: Any) -> Any:
 
 
 def _read(root: Any, base: Path, where: str, *, archive: bool, shown: str, stack: contextlib.ExitStack) -> SspSystem:
+    from .config import EXCHANGES
     from .fmu import ExtractedFmu
 
     elements = _components(root, where)
@@ -646,7 +701,7 @@ def _read(root: Any, base: Path, where: str, *, archive: bool, shown: str, stack
     sources = {name: _source(el, base, where, archive) for name, el in elements.items()}
     for name, el in elements.items():
         _connector_check(el, components[name], where)
-    parameters = {name: _bindings(el, components[name], base, where) for name, el in elements.items()}
+    parameters = {name: _bindings(el, components[name], base, where, archive) for name, el in elements.items()}
 
     system_el = root.find(_q(SSD, "System"))
     if system_el.find(_q(SSD, "ParameterBindings")) is not None:
@@ -677,22 +732,24 @@ def _read(root: Any, base: Path, where: str, *, archive: bool, shown: str, stack
             elif a.get("type") == OSP_TYPE:
                 fixed = a.find(f"{_q(OSP, 'Algorithm')}/{_q(OSP, 'FixedStepAlgorithm')}")
                 if fixed is not None:
-                    osp_step = _float(fixed.get("baseStepSize"), f"{where}: osp:FixedStepAlgorithm baseStepSize")
+                    osp_step = _step(fixed.get("baseStepSize"), f"{where}: osp:FixedStepAlgorithm baseStepSize")
     steps: dict[str, float] = {}
     order = MK.order
     if ours is not None:
         what = f"{where}: mk:CoSimulation"
-        dt = _float(ours.get("baseStep"), f"{what} baseStep")
+        dt = _step(ours.get("baseStep"), f"{what} baseStep")
         if dt is None:
             raise ConfigError(f"{what}: no baseStep")
         exchange = ours.get("exchange", "gauss-seidel")
+        if exchange not in EXCHANGES:
+            raise ConfigError(f"{what} exchange = {exchange!r} is not allowed; choose one of: {', '.join(EXCHANGES)}")
         listed = [c for c in ours if isinstance(c.tag, str) and c.tag == _q(NAMESPACE, "Component")]
         for c in listed:
             name = c.get("name")
             if name not in components:
                 valid = ", ".join(MK.names)
                 raise ConfigError(f"{what}: mk:Component {name!r} is no component; choose one of: {valid}")
-            step = _float(c.get("step"), f"{what}: mk:Component {name!r} step")
+            step = _step(c.get("step"), f"{what}: mk:Component {name!r} step")
             if step is not None:
                 steps[name] = step
         order = tuple(c.get("name") for c in listed) or MK.order
