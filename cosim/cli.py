@@ -347,6 +347,10 @@ def cmd_export(args: argparse.Namespace, caught: list[int]) -> int:
         config = _config(args)
         if args.out is not None and not str(args.out):
             raise ConfigError("--out '' is empty; give a path")
+        if args.out is not None and not str(args.out).strip():
+            raise ConfigError(f"--out {args.out!r} is blank; give a path")
+        if args.format == "ssp" and args.out is not None and str(args.out).endswith(("/", os.sep)):
+            raise ConfigError(f"--out {args.out!r} ends in '/', a folder; an SSP is a file: give its name")
         out = Path(exporter.DEFAULT_OUT if args.out is None else args.out)
         if not args.force and (out.exists() or out.is_symlink()):
             raise ConfigError(f"--out {str(out)!r} exists; give --force to replace it")

@@ -35,6 +35,7 @@ import shutil
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping
 from pathlib import Path
+from typing import NoReturn
 from urllib.parse import quote
 
 from ._version import __version__
@@ -243,9 +244,11 @@ def write(config: RunConfig, fmus: Mapping[str, Path], out: Path, *, replace: bo
     """Write the folder ``out``: ``OspSystemStructure.xml`` of ``config`` and a copy of each FMU beside it.
 
     The folder is built as a hidden sibling and renamed into place, so ``out`` is
-    whole or not there; with ``replace``, an existing ``out`` (a previous export, an
-    empty folder or a file) is moved aside, the new one renamed in, then the old one
-    removed.
+    whole or not there; with ``replace``, an existing ``out`` (a previous export: an
+    ``OspSystemStructure.xml`` and ``.fmu`` files, nothing else; or an empty folder) is
+    moved aside, the new one renamed in, then the old one removed.  A symbolic link to
+    such a folder is written through (the link stays); a file, a link to anything else
+    and a folder with anything else in it are never replaced.
 
     Parameters
     ----------
@@ -266,34 +269,55 @@ def write(config: RunConfig, fmus: Mapping[str, Path], out: Path, *, replace: bo
     Raises
     ------
     ConfigError
-        ``out`` exists and ``replace`` is false, or it is a folder with other things in it
+        ``out`` exists and ``replace`` is false, or it is not an export nor an empty folder
         (never replaced), or its parent folder does not exist, or a component has no FMU;
         nothing is written.
     OSError
         The folder or a file could not be written; nothing is left of the attempt.
     """
-    out = Path(out)
+    out = given = Path(out)
+    shown = str(given)
+
+    def refuse(reason: str) -> NoReturn:
+        raise ConfigError(f"output folder {shown!r} {reason}", parameter="out", value=shown, reason=reason)
+
     if out.name in ("", ".", ".."):
-        reason = "is not a folder name"
-        raise ConfigError(f"output folder {str(out)!r} {reason}", parameter="out", value=str(out), reason=reason)
+        refuse("is not a folder name")
     exists = out.exists() or out.is_symlink()
     if exists and not replace:
-        reason = "exists; give --force to replace it"
-        raise ConfigError(f"output folder {str(out)!r} {reason}", parameter="out", value=str(out), reason=reason)
-    if exists and out.is_dir() and not out.is_symlink() and any(out.iterdir()) and not (out / CONFIG_FILE).exists():
-        reason = f"is a folder with no {CONFIG_FILE} in it: not replaced, even with --force"
-        raise ConfigError(f"output folder {str(out)!r} {reason}", parameter="out", value=str(out), reason=reason)
+        refuse("exists; give --force to replace it")
+    if out.is_symlink():
+        if not out.is_dir():
+            what = "a file" if out.exists() else "nothing"
+            refuse(f"is a symbolic link to {what}: not replaced, even with --force")
+        out = Path(os.path.realpath(out))  # write through the link: the folder it names is replaced
+    if exists and not out.is_dir():
+        refuse("is a file, not an export folder: not replaced, even with --force")
+    if exists:
+        entries = sorted(p.name for p in out.iterdir())
+        if entries and CONFIG_FILE not in entries:
+            refuse(f"is a folder with no {CONFIG_FILE} in it: not replaced, even with --force")
+        foreign = [n for n in entries if n != CONFIG_FILE and not (n.endswith(".fmu") and (out / n).is_file())]
+        if foreign:  # the user's results beside an export: lost with it
+            refuse(f"has {foreign[0]!r} in it, which no export writes: not replaced, even with --force")
     if not out.parent.is_dir():
-        reason = f"is in no folder: {str(out.parent)!r} does not exist"
-        raise ConfigError(f"output folder {str(out)!r} {reason}", parameter="out", value=str(out), reason=reason)
+        refuse(f"is in no folder: {str(out.parent)!r} does not exist")
     sources, files = _sources(config, fmus)
     document = ET.ElementTree(structure(config, sources))
     staging = _sibling(out, "partial")
-    os.mkdir(staging)  # the mode the umask gives, as any new folder
     try:
-        for name, path in files.items():
-            shutil.copyfile(path, staging / name)
-        document.write(staging / CONFIG_FILE, encoding="utf-8", xml_declaration=True)
+        os.mkdir(staging)  # the mode the umask gives, as any new folder
+    except OSError as err:  # a read-only folder: name the folder asked for, not the hidden staging one
+        raise type(err)(err.errno, err.strerror, shown) from None
+    try:
+        for name in [*files, CONFIG_FILE]:
+            try:
+                if name == CONFIG_FILE:
+                    document.write(staging / CONFIG_FILE, encoding="utf-8", xml_declaration=True)
+                else:
+                    shutil.copyfile(files[name], staging / name)
+            except OSError as err:  # a full disk: name the file being written (copyfile names the one read)
+                raise type(err)(err.errno, err.strerror, str(given / name)) from None
         if exists:
             old = _sibling(out, "old")
             os.rename(out, old)
@@ -312,4 +336,4 @@ def write(config: RunConfig, fmus: Mapping[str, Path], out: Path, *, replace: bo
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise
-    return out
+    return given

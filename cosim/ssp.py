@@ -50,7 +50,7 @@ import zipfile
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NoReturn
 
 from .errors import ConfigError
 from .mk_system import MK
@@ -250,19 +250,25 @@ def write(config: RunConfig, fmus: Mapping[str, Path], out: Path, *, replace: bo
         The archive to write.
     replace : bool
         Replace an existing ``out``; without it an existing ``out`` is a :class:`ConfigError`.
+        Only an SSP archive (a zip with a ``SystemStructure.ssd``) or an empty file is
+        replaced, never another file; a symbolic link is written through (the link stays).
     """
-    out = Path(out)
+    out = given = Path(out)
+    shown = str(given)
+
+    def refuse(reason: str) -> NoReturn:
+        raise ConfigError(f"{shown!r} {reason}", parameter="out", value=shown, reason=reason)
+
     if not replace and (out.exists() or out.is_symlink()):
-        raise ConfigError(
-            f"{str(out)!r} exists; give replace=True to replace it",
-            parameter="out",
-            value=str(out),
-            reason="exists; give --force to replace it",
-        )
+        refuse("exists; give --force to replace it")
+    if out.is_symlink():
+        if not out.exists():
+            refuse("is a symbolic link to nothing: not replaced, even with --force; give a file name")
+        out = Path(os.path.realpath(out))  # write through the link, as into a file
     if out.is_dir():
-        raise ConfigError(
-            f"{str(out)!r} is a folder, not an SSP file", parameter="out", value=str(out), reason="is a folder"
-        )
+        refuse("is a folder")
+    if out.exists() and not _replaceable(out):
+        refuse(f"is not an SSP archive (a zip with a {SSD_NAME}) nor empty: not replaced, even with --force")
     sources = _sources(config, fmus)
     document = ssd_document(config, sources)
     _validate(_parse(document, SSD_NAME), SSD_NAME)  # what we write, we read
@@ -274,7 +280,10 @@ def write(config: RunConfig, fmus: Mapping[str, Path], out: Path, *, replace: bo
             value=str(out),
             reason=f"is in a folder that does not exist ({str(parent)!r})",
         )
-    fd, temporary = tempfile.mkstemp(dir=parent, prefix=f".{out.name}.", suffix=".tmp")
+    try:
+        fd, temporary = tempfile.mkstemp(dir=parent, prefix=f".{out.name}.", suffix=".tmp")
+    except OSError as err:
+        raise type(err)(err.errno, err.strerror, shown) from None
     try:
         with os.fdopen(fd, "wb") as f, zipfile.ZipFile(f, "w", zipfile.ZIP_DEFLATED) as zf:
             zf.writestr(SSD_NAME, document)
@@ -286,11 +295,26 @@ def write(config: RunConfig, fmus: Mapping[str, Path], out: Path, *, replace: bo
                     written.add(name)
         os.chmod(temporary, 0o666 & ~_umask())
         os.replace(temporary, out)
-    except BaseException:
+    except BaseException as err:
         with contextlib.suppress(OSError):
             os.unlink(temporary)
+        if isinstance(err, OSError):  # a full disk: name the file being written, not the hidden temporary
+            raise type(err)(err.errno, err.strerror, shown) from None
         raise
-    return out
+    return given
+
+
+def _replaceable(path: Path) -> bool:
+    """Whether ``--force`` may replace the file ``path``: an SSP archive (ours or another's) or an empty file."""
+    if not path.is_file():
+        return False
+    if path.stat().st_size == 0:
+        return True
+    try:
+        with zipfile.ZipFile(path) as zf:
+            return SSD_NAME in zf.namelist()
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError):
+        return False
 
 
 def _umask() -> int:

@@ -236,3 +236,143 @@ def test_an_fmu_that_is_no_file_is_said_to_be_so(
     assert _run(unpacked, tmp_path / "out") == 2
     line = _one_error(capsys, "run")
     assert "source 'resources/MKRobotPlant.fmu' is not a file" in line, line
+
+
+# -- cosim export: --out and --force ----------------------------------------------------------------
+
+
+def _export(fmt: str, out: Path | str, *args: str) -> int:
+    return main(["export", fmt, "--out", str(out), *args])
+
+
+@pytest.mark.parametrize("fmt", ["ssp", "osp"])
+@pytest.mark.parametrize("blank", [" ", "\t", " \u00a0"])
+def test_a_blank_out_is_refused(
+    fmus: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+    fmt: str, blank: str,
+) -> None:  # fmt: skip
+    # --out ' ' wrote a file (or folder) named ' ': a variable quoted with a space, not a name
+    monkeypatch.chdir(tmp_path)
+    assert _export(fmt, blank) == 2
+    assert f"--out {blank!r} is blank" in _one_error(capsys, f"export {fmt}")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_an_ssp_out_ending_in_a_slash_is_refused(
+    fmus: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # --out new/ (a folder, by the slash) wrote a file named new
+    assert _export("ssp", f"{tmp_path}/new/") == 2
+    assert "ends in '/'" in _one_error(capsys, "export ssp")
+    assert list(tmp_path.iterdir()) == []
+
+
+def _user_files(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("fmt", ["ssp", "osp"])
+def test_force_never_replaces_a_users_file(
+    fmus: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str], fmt: str
+) -> None:
+    # --force deleted any file given as --out: osp put a folder in its place, ssp an archive
+    user = tmp_path / "results.csv"
+    user.write_text("time,x\n0,1\n")
+    assert _export(fmt, user, "--force") == 2
+    line = _one_error(capsys, f"export {fmt}")
+    assert "not replaced, even with --force" in line, line
+    assert user.read_text() == "time,x\n0,1\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results.csv"]
+
+
+def test_force_replaces_a_previous_ssp_export_and_an_empty_file(fmus: dict[str, Path], tmp_path: Path) -> None:
+    out = tmp_path / "MK.ssp"
+    assert _export("ssp", out) == 0
+    assert _export("ssp", out, "--force", "--dt", "0.02") == 0
+    assert b'baseStep="0.02"' in zipfile.ZipFile(out).read(ssp.SSD_NAME)
+    empty = tmp_path / "empty.ssp"
+    empty.touch()
+    assert _export("ssp", empty, "--force") == 0
+    assert zipfile.is_zipfile(empty)
+
+
+def test_force_never_replaces_a_folder_with_a_users_file_beside_the_export(
+    fmus: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # an export folder that the user has since put results into: --force deleted them with it
+    out = tmp_path / "MK-osp"
+    assert _export("osp", out) == 0
+    (out / "libcosim-results.csv").write_text("time,x\n")
+    before = _user_files(out)
+    assert _export("osp", out, "--force", "--dt", "0.02") == 2
+    line = _one_error(capsys, "export osp")
+    assert "libcosim-results.csv" in line, line
+    assert "not replaced, even with --force" in line, line
+    assert _user_files(out) == before
+    # an export as it was written is replaced
+    (out / "libcosim-results.csv").unlink()
+    assert _export("osp", out, "--force", "--dt", "0.02") == 0
+    assert "<BaseStepSize>0.02</BaseStepSize>" in (out / "OspSystemStructure.xml").read_text()
+
+
+@pytest.mark.parametrize("fmt", ["ssp", "osp"])
+@pytest.mark.parametrize("target", ["user file", "user folder", "missing"])
+def test_force_on_a_symlink_never_replaces_what_is_not_an_export(
+    fmus: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str], fmt: str, target: str
+) -> None:
+    # osp --force replaced a link to a user's folder (which its refusal of a user's folder did not see through),
+    # both replaced a link to a user's file and a dangling link
+    pointed = tmp_path / "pointed"
+    if target == "user file":
+        pointed.write_text("mine\n")
+    elif target == "user folder":
+        pointed.mkdir()
+        (pointed / "notes.txt").write_text("mine\n")
+    link = tmp_path / "link"
+    link.symlink_to(pointed)
+    before = _user_files(tmp_path)
+    assert _export(fmt, link, "--force") == 2
+    _one_error(capsys, f"export {fmt}")
+    assert link.is_symlink()
+    assert os.readlink(link) == str(pointed)
+    assert _user_files(tmp_path) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == (["link"] if target == "missing" else ["link", "pointed"])
+
+
+@pytest.mark.parametrize("fmt", ["ssp", "osp"])
+def test_force_through_a_symlink_to_an_export_replaces_the_export_and_keeps_the_link(
+    fmus: dict[str, Path], tmp_path: Path, fmt: str
+) -> None:
+    real = tmp_path / ("v1.ssp" if fmt == "ssp" else "v1")
+    assert _export(fmt, real) == 0
+    link = tmp_path / "latest"
+    link.symlink_to(real.name)
+    assert _export(fmt, link, "--force", "--dt", "0.02") == 0
+    assert link.is_symlink()
+    assert os.readlink(link) == real.name
+    if fmt == "ssp":
+        assert b'baseStep="0.02"' in zipfile.ZipFile(real).read(ssp.SSD_NAME)
+    else:
+        assert "<BaseStepSize>0.02</BaseStepSize>" in (real / "OspSystemStructure.xml").read_text()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["latest", real.name]
+
+
+@pytest.mark.parametrize("fmt", ["ssp", "osp"])
+def test_a_full_disk_names_the_file_being_written(
+    fmus: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str], fmt: str
+) -> None:
+    # osp said "No space left on device (.../fmu/MKRobotPlant.fmu)": the FMU it was reading, not the one it wrote
+    mnt = tmp_path / "small"
+    mnt.mkdir()
+    proc = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=200k", "tmpfs", str(mnt)], capture_output=True)
+    if proc.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {proc.stderr.decode().strip() or proc.returncode}")
+    try:
+        out = mnt / ("MK.ssp" if fmt == "ssp" else "MK-osp")
+        assert _export(fmt, out) == 2
+        line = _one_error(capsys, f"export {fmt}")
+        assert "No space left on device" in line
+        assert f"({out}" in line, line
+        assert list(mnt.iterdir()) == []
+    finally:
+        subprocess.run(["umount", str(mnt)], check=True)

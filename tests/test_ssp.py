@@ -178,8 +178,13 @@ def test_write_refuses_an_existing_file_unless_replace(fmus: dict[str, Path], tm
     with pytest.raises(ConfigError, match="exists"):
         ssp.write(RunConfig(), fmus, out, replace=False)
     assert out.read_text() == "mine"
-    assert ssp.write(RunConfig(), fmus, out, replace=True) == out
-    assert zipfile.is_zipfile(out)
+    with pytest.raises(ConfigError, match="is not an SSP archive"):  # a file that is no SSP: never replaced
+        ssp.write(RunConfig(), fmus, out, replace=True)
+    assert out.read_text() == "mine"
+    out.unlink()
+    assert ssp.write(RunConfig(stop_time=1.0), fmus, out, replace=False) == out
+    assert ssp.write(RunConfig(), fmus, out, replace=True) == out  # an SSP is
+    assert b'stopTime="32.0"' in zipfile.ZipFile(out).read(ssp.SSD_NAME)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.ssp"]  # no temporary sibling left
 
 
