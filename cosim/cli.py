@@ -338,8 +338,10 @@ def cmd_export(args: argparse.Namespace, caught: list[int]) -> int:
     """
     import importlib
 
-    from .build import BuildError, ensure_fmus
+    from . import build
+    from .build import BuildError
     from .config import ConfigError
+    from .master import Interrupted
 
     prefix = f"cosim export {args.format}"
     exporter = importlib.import_module(f".{args.format}", __package__)
@@ -369,8 +371,13 @@ def cmd_export(args: argparse.Namespace, caught: list[int]) -> int:
         if caught:
             _error(f"{prefix}: interrupted by signal {caught[0]}; nothing written")
             return 128 + caught[0]
-        fmus = ensure_fmus()
-        written = exporter.write(config, fmus, out, replace=args.force)
+        fmus = build.ensure_fmus()
+        written = exporter.write(config, fmus, out, replace=args.force, should_stop=lambda: bool(caught))
+    except Interrupted as err:  # during the build, or before the export was renamed into place
+        signum = caught[0] if caught else (getattr(err, "signum", None) or 2)  # 2: SIGINT
+        during = " (during the FMU build)" if isinstance(err, build.BuildInterrupted) else ""
+        _error(f"{prefix}: interrupted by signal {signum}{during}; nothing written")
+        return 128 + signum
     except ConfigError as err:
         _error(f"{prefix}: error: {_phrased(err)}")
         return 2

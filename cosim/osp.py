@@ -33,7 +33,7 @@ import os
 import secrets
 import shutil
 import xml.etree.ElementTree as ET
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import NoReturn
 from urllib.parse import quote
@@ -240,7 +240,14 @@ def _sibling(out: Path, what: str) -> Path:
             return candidate
 
 
-def write(config: RunConfig, fmus: Mapping[str, Path], out: Path, *, replace: bool) -> Path:
+def write(
+    config: RunConfig,
+    fmus: Mapping[str, Path],
+    out: Path,
+    *,
+    replace: bool,
+    should_stop: Callable[[], bool] | None = None,
+) -> Path:
     """Write the folder ``out``: ``OspSystemStructure.xml`` of ``config`` and a copy of each FMU beside it.
 
     The folder is built as a hidden sibling and renamed into place, so ``out`` is
@@ -274,6 +281,9 @@ def write(config: RunConfig, fmus: Mapping[str, Path], out: Path, *, replace: bo
         nothing is written.
     OSError
         The folder or a file could not be written; nothing is left of the attempt.
+    should_stop : callable, optional
+        Asked just before the result is renamed into place: True stops the write
+        (:class:`cosim.master.Interrupted`), and nothing is left of it.
     """
     out = given = Path(out)
     shown = str(given)
@@ -318,6 +328,10 @@ def write(config: RunConfig, fmus: Mapping[str, Path], out: Path, *, replace: bo
                     shutil.copyfile(files[name], staging / name)
             except OSError as err:  # a full disk: name the file being written (copyfile names the one read)
                 raise type(err)(err.errno, err.strerror, str(given / name)) from None
+        if should_stop is not None and should_stop():
+            from .master import Interrupted
+
+            raise Interrupted("before the folder was renamed into place")
         if exists:
             old = _sibling(out, "old")
             os.rename(out, old)

@@ -47,7 +47,7 @@ import shutil
 import tempfile
 import urllib.parse
 import zipfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NoReturn
@@ -237,7 +237,14 @@ def ssd_document(config: RunConfig, sources: Mapping[str, str]) -> bytes:
     return bytes(etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True))
 
 
-def write(config: RunConfig, fmus: Mapping[str, Path], out: Path, *, replace: bool) -> Path:
+def write(
+    config: RunConfig,
+    fmus: Mapping[str, Path],
+    out: Path,
+    *,
+    replace: bool,
+    should_stop: Callable[[], bool] | None = None,
+) -> Path:
     """Write the SSP archive of ``config`` to ``out`` (a temporary sibling, then renamed); return ``out``.
 
     Parameters
@@ -252,6 +259,9 @@ def write(config: RunConfig, fmus: Mapping[str, Path], out: Path, *, replace: bo
         Replace an existing ``out``; without it an existing ``out`` is a :class:`ConfigError`.
         Only an SSP archive (a zip with a ``SystemStructure.ssd``) or an empty file is
         replaced, never another file; a symbolic link is written through (the link stays).
+    should_stop : callable, optional
+        Asked just before the result is renamed into place: True stops the write
+        (:class:`cosim.master.Interrupted`), and nothing is left of it.
     """
     out = given = Path(out)
     shown = str(given)
@@ -294,6 +304,10 @@ def write(config: RunConfig, fmus: Mapping[str, Path], out: Path, *, replace: bo
                     zf.write(fmus[component.name], name, compress_type=zipfile.ZIP_STORED)
                     written.add(name)
         os.chmod(temporary, 0o666 & ~_umask())
+        if should_stop is not None and should_stop():
+            from .master import Interrupted
+
+            raise Interrupted("before the archive was renamed into place")
         os.replace(temporary, out)
     except BaseException as err:
         with contextlib.suppress(OSError):

@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import subprocess
 import sys
+import time
 import zipfile
 from pathlib import Path
 
@@ -376,3 +378,57 @@ def test_a_full_disk_names_the_file_being_written(
         assert list(mnt.iterdir()) == []
     finally:
         subprocess.run(["umount", str(mnt)], check=True)
+
+
+# -- cosim export: stop signals ------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("fmt", ["ssp", "osp"])
+def test_a_signal_during_the_fmu_build_is_128_plus_it_and_nothing_written(
+    fmus: dict[str, Path], tmp_path: Path, fmt: str
+) -> None:
+    # Ctrl-C while the FMUs were built for the export: a traceback (BuildInterrupted), exit code 1
+    fmu_dir = tmp_path / "fmu"
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cosim.cli", "export", fmt, "--exchange", "jacobi", "--out", str(out)],
+        env={**os.environ, "MK_COSIM_FMU_DIR": str(fmu_dir)},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 60
+    while not fmu_dir.exists():  # made just before the build starts
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline
+        time.sleep(0.005)
+    time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    errors = [line for line in stderr.splitlines() if ": warning: " not in line]
+    assert proc.returncode == 130, stderr
+    assert errors == [f"cosim export {fmt}: interrupted by signal 2 (during the FMU build); nothing written"], stderr
+    assert stdout == ""
+    assert not out.exists()
+    assert [p.name for p in tmp_path.iterdir()] == ["fmu"]
+
+
+@pytest.mark.parametrize("fmt", ["ssp", "osp"])
+def test_a_signal_after_the_build_is_128_plus_it_and_nothing_written(
+    fmus: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+    fmt: str,
+) -> None:  # fmt: skip
+    # a signal during the write: the export was written all the same ("wrote ..."), exit code 130
+    import cosim.build
+
+    def built() -> dict[str, Path]:
+        os.kill(os.getpid(), signal.SIGTERM)  # main()'s handler only records it
+        return fmus
+
+    monkeypatch.setattr(cosim.build, "ensure_fmus", built)
+    out = tmp_path / "out"
+    assert main(["export", fmt, "--exchange", "jacobi", "--out", str(out)]) == 128 + signal.SIGTERM
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err.splitlines()[-1] == f"cosim export {fmt}: interrupted by signal 15; nothing written"
+    assert list(tmp_path.iterdir()) == []
