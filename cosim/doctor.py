@@ -247,6 +247,45 @@ def _find_libpython(libdir: str) -> str | None:
     return None
 
 
+#: ELF identification: ``e_ident[EI_CLASS]`` (1: 32-bit, 2: 64-bit) and ``e_type`` ET_DYN (a shared object).
+_ELF_BITS = {1: 32, 2: 64}
+_ET_DYN = 3
+
+
+def _elf(path: str) -> tuple[int, int, int] | None:
+    """The ELF class, type and machine of the file ``path``, or None if it is no ELF file."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(20)
+    except OSError:
+        return None
+    if len(head) < 20 or head[:4] != b"\x7fELF" or head[4] not in _ELF_BITS or head[5] not in (1, 2):
+        return None
+    order = "little" if head[5] == 1 else "big"
+    return head[4], int.from_bytes(head[16:18], order), int.from_bytes(head[18:20], order)  # type: ignore[arg-type]
+
+
+def _not_loadable(libpython: str) -> str | None:
+    """Why a host on this machine cannot load ``libpython`` (None: it is an ELF shared object like this Python's).
+
+    Compared with this interpreter's own executable: the same ELF class (32/64-bit) and machine.
+    """
+    found, mine = _elf(libpython), _elf(os.path.realpath(sys.executable))
+    if found is None:
+        return "not an ELF shared library; give the path of a libpython3.X.so.1.0 (cosim doctor prints its own)"
+    elf_class, kind, machine = found
+    if kind != _ET_DYN:
+        return f"not a shared library (ELF type {kind}); give the path of a libpython3.X.so.1.0"
+    if mine is not None and elf_class != mine[0]:
+        return (
+            f"a {_ELF_BITS[elf_class]}-bit library; this machine's Python is {_ELF_BITS[mine[0]]}-bit, and so are "
+            "the FMUs' binaries: a host here cannot load it"
+        )
+    if mine is not None and machine != mine[2]:
+        return f"for another machine (ELF machine {machine}, this one's is {mine[2]}): a host here cannot load it"
+    return None
+
+
 def _on_loader_path(libpython: str | None) -> bool:
     """Whether ``-lpython3.X`` alone finds ``libpython`` at run time (no ``-Wl,-rpath``)."""
     if libpython is None:
@@ -503,7 +542,8 @@ def check(req: HostRequirements, environ: Mapping[str, str] | None = None) -> li
             )
         )
     else:
-        checks.append(Check(lib_what))
+        checks.append(Check(lib_what, _not_loadable(req.libpython)))
+    loadable = checks[-1].ok
     stdlib = set(getattr(sys, "stdlib_module_names", ()))
     foreign = [m for m in req.imports if m.split(".")[0] not in stdlib]
     imports_what = (
@@ -515,6 +555,9 @@ def check(req: HostRequirements, environ: Mapping[str, str] | None = None) -> li
     checks.append(Check(imports_what))
     if req.libpython is None or not os.path.isfile(req.libpython):
         checks.append(Check("embedded interpreter and FMU instantiation", "not checked: no shared libpython"))
+        return checks
+    if not loadable:
+        checks.append(Check("embedded interpreter and FMU instantiation", "not checked: the libpython is unusable"))
         return checks
     cc = compiler()
     if cc is None:
@@ -668,6 +711,9 @@ def main(options: argparse.Namespace | None = None) -> int:
         return 1
     text = io.StringIO()
     code = report(req, text, as_json=as_json)
+    if sys.stdout is None:  # the process started with descriptor 1 closed
+        print("cosim doctor: error: cannot write the report: stdout is closed", file=sys.stderr)
+        return 1
     try:
         sys.stdout.write(text.getvalue())
         sys.stdout.flush()

@@ -432,3 +432,54 @@ def test_a_signal_after_the_build_is_128_plus_it_and_nothing_written(
     assert captured.out == ""
     assert captured.err.splitlines()[-1] == f"cosim export {fmt}: interrupted by signal 15; nothing written"
     assert list(tmp_path.iterdir()) == []
+
+
+# -- cosim doctor -----------------------------------------------------------------------------------
+
+
+def _doctor(*args: str, **kw: object) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(  # type: ignore[call-overload, no-any-return]
+        [sys.executable, "-m", "cosim.cli", "doctor", *args], capture_output=True, text=True, timeout=600, **kw
+    )
+
+
+def test_doctor_with_stdout_closed_is_one_line_not_a_traceback(fmus: dict[str, Path]) -> None:
+    # sys.stdout is None when the process starts with descriptor 1 closed: AttributeError, a traceback
+    proc = subprocess.run(
+        [sys.executable, "-m", "cosim.cli", "doctor"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        timeout=600, preexec_fn=lambda: os.close(1),
+    )  # fmt: skip
+    assert proc.returncode == 1, proc.stderr
+    assert proc.stderr == "cosim doctor: error: cannot write the report: stdout is closed\n"
+
+
+def _elf_header(elf_class: int, machine: int) -> bytes:
+    """The first 64 bytes of a little-endian ELF shared object (ET_DYN) of ``elf_class`` (1: 32-bit, 2: 64-bit)."""
+    ident = b"\x7fELF" + bytes([elf_class, 1, 1]) + bytes(9)
+    return ident + (3).to_bytes(2, "little") + machine.to_bytes(2, "little") + bytes(44)
+
+
+@pytest.mark.parametrize(
+    ("content", "words"),
+    [
+        (b"not a library\n", "not an ELF shared library"),
+        (_elf_header(1, 3), "a 32-bit library"),  # i386
+        (_elf_header(2, 183), "for another machine (ELF machine 183"),  # aarch64
+    ],
+    ids=["text", "32-bit", "other machine"],
+)
+def test_doctor_says_a_libpython_that_is_no_library_for_this_machine_fails(
+    fmus: dict[str, Path], tmp_path: Path, content: bytes, words: str
+) -> None:
+    # "shared libpython: .../libpython3.11.so: ok" for a text file or a library this machine cannot load
+    if os.uname().machine != "x86_64":
+        pytest.skip("the machine numbers of the fakes are chosen for x86-64")
+    lib = tmp_path / "libpython3.11.so.1.0"
+    lib.write_bytes(content)
+    proc = _doctor("--libpython", str(lib))
+    assert proc.returncode == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+    (line,) = [line for line in proc.stdout.splitlines() if "shared libpython:" in line]
+    assert line.startswith(f"  shared libpython: {lib}: FAILED: "), line
+    assert words in line, line
+    assert "embedded interpreter and FMU instantiation: FAILED: not checked" in proc.stdout
