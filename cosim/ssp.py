@@ -42,6 +42,7 @@ import contextlib
 import hashlib
 import math
 import os
+import posixpath
 import re
 import shutil
 import tempfile
@@ -437,6 +438,25 @@ def check_members(zf: zipfile.ZipFile, what: str) -> None:
 MAX_DOCUMENT = 64 << 20
 
 
+def _referenced(root: Any, members: list[str]) -> list[str]:
+    """The archive entries the SSD names as a source (FMUs, parameter sets): all that is extracted.
+
+    An entry that nothing names (a zip bomb's gigabytes) is never written out.
+    """
+    by_name = {posixpath.normpath(m): m for m in members if not m.endswith("/")}
+    wanted = []
+    for tag in ("Component", "ParameterBinding"):
+        for el in root.iter(_q(SSD, tag)):
+            source = el.get("source")
+            if not source:
+                continue
+            for path in (source, urllib.parse.urlsplit(source).path):  # as _source and _bindings read it
+                member = by_name.get(posixpath.normpath(urllib.parse.unquote(path)))
+                if member is not None and member not in wanted:
+                    wanted.append(member)
+    return wanted
+
+
 def _check_size(size: int, what: str) -> None:
     """Refuse a document of ``size`` bytes over :data:`MAX_DOCUMENT` before it is read (a zip bomb's claim)."""
     if size > MAX_DOCUMENT:
@@ -531,7 +551,8 @@ def open_system(path: Path) -> Iterator[SspSystem]:
     """Open an SSP archive (``.ssp``), an unpacked ``SystemStructure.ssd`` or the folder that holds one.
 
     Everything is checked before the FMUs are extracted: the archive's entries
-    (none may extract outside its folder), the SSD (well-formed, the SSP 1.0
+    (none may extract outside its folder; only those the SSD names are extracted),
+    the SSD (well-formed, no DOCTYPE, at most :data:`MAX_DOCUMENT` bytes, the SSP 1.0
     schema), the components (the MK plant and controller), their FMUs (present,
     of the model identifier), the connections, the parameter bindings, the
     annotations.  The files extracted are removed when the context ends.
@@ -560,7 +581,8 @@ def open_system(path: Path) -> Iterator[SspSystem]:
                     _check_size(zf.getinfo(SSD_NAME).file_size, f"{shown}: {SSD_NAME}")
                     tree = _parse(zf.read(SSD_NAME), where)
                     _validate(tree, where)  # before anything is extracted
-                    zf.extractall(folder)
+                    for member in _referenced(tree.getroot(), zf.namelist()):
+                        zf.extract(member, folder)
             except ConfigError:
                 raise
             except (zipfile.BadZipFile, OSError, EOFError, ValueError, NotImplementedError) as err:

@@ -483,3 +483,31 @@ def test_doctor_says_a_libpython_that_is_no_library_for_this_machine_fails(
     assert line.startswith(f"  shared libpython: {lib}: FAILED: "), line
     assert words in line, line
     assert "embedded interpreter and FMU instantiation: FAILED: not checked" in proc.stdout
+
+
+def test_only_the_files_the_ssd_names_are_extracted(
+    exported: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # every entry was extracted: a 64 MiB entry that nothing names (64 KiB compressed; a real bomb claims
+    # gigabytes) filled the temporary folder, and the run failed
+    bomb = tmp_path / "junk.ssp"
+    shutil.copyfile(exported, bomb)
+    with zipfile.ZipFile(bomb, "a", zipfile.ZIP_DEFLATED) as zf, zf.open("resources/junk.bin", "w") as f:
+        for _ in range(64):
+            f.write(bytes(1 << 20))
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    proc = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=24m", "tmpfs", str(tmp)], capture_output=True)
+    if proc.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {proc.stderr.decode().strip() or proc.returncode}")
+    try:
+        done = subprocess.run(
+            [sys.executable, "-m", "cosim.cli", "run", str(bomb), "--out", str(tmp_path / "out"), "--no-plot",
+             "--stop-time", "0.1"],
+            capture_output=True, text=True, timeout=600, env={**os.environ, "TMPDIR": str(tmp)},
+        )  # fmt: skip
+        assert done.returncode == 0, done.stderr
+        assert list(tmp.iterdir()) == []  # and nothing left behind
+    finally:
+        subprocess.run(["umount", str(tmp)], check=True)
+    assert (tmp_path / "out" / "metrics.json").is_file()
