@@ -233,9 +233,9 @@ def _sources(config: RunConfig, fmus: Mapping[str, Path]) -> tuple[dict[str, str
 
 
 def _sibling(out: Path, what: str) -> Path:
-    """A new name beside ``out`` that is not taken (``.OUT.1a2b3c4d.WHAT``)."""
+    """A new name beside ``out`` that is not taken (``.OUT.1a2b3c4d.WHAT``, OUT cut to 64 characters)."""
     while True:
-        candidate = out.parent / f".{out.name}.{secrets.token_hex(4)}.{what}"
+        candidate = out.parent / f".{out.name[:64]}.{secrets.token_hex(4)}.{what}"  # short: a name may be NAME_MAX long
         if not (candidate.exists() or candidate.is_symlink()):
             return candidate
 

@@ -292,7 +292,7 @@ def write(
             reason=f"is in a folder that does not exist ({str(parent)!r})",
         )
     try:
-        fd, temporary = tempfile.mkstemp(dir=parent, prefix=f".{out.name}.", suffix=".tmp")
+        fd, temporary = tempfile.mkstemp(dir=parent, prefix=f".{out.name[:64]}.", suffix=".tmp")  # short: NAME_MAX
     except OSError as err:
         raise type(err)(err.errno, err.strerror, shown) from None
     try:

@@ -511,3 +511,11 @@ def test_only_the_files_the_ssd_names_are_extracted(
     finally:
         subprocess.run(["umount", str(tmp)], check=True)
     assert (tmp_path / "out" / "metrics.json").is_file()
+
+
+@pytest.mark.parametrize("fmt", ["ssp", "osp"])
+def test_a_name_at_the_file_name_limit_is_written(fmus: dict[str, Path], tmp_path: Path, fmt: str) -> None:
+    # the hidden temporary sibling (".NAME.xxxxxxxx.tmp") was longer than the name: ENAMETOOLONG for a legal name
+    out = tmp_path / ("a" * 251 + ".ssp" if fmt == "ssp" else "a" * 255)
+    assert _export(fmt, out) == 0
+    assert [p.name for p in tmp_path.iterdir()] == [out.name]
