@@ -127,7 +127,8 @@ def _config(args: argparse.Namespace, ssp: SspSystem | None = None) -> RunConfig
         stop_time = base["stop_time"]
     else:
         stop_time = None if args.stop_time is None else parse_number("stop time", args.stop_time)
-    steps = {**base.get("steps", {}), **_parse_steps(args.step)}
+    args_steps = _parse_steps(args.step)
+    steps = {**base.get("steps", {}), **args_steps}
     exchange = args.exchange if ssp is None or "exchange" in given else base["exchange"]
     merged = {i: dict(v) for i, v in base.get("parameters", {}).items()}
     for instance, values in parameters.items():
@@ -140,6 +141,10 @@ def _config(args: argparse.Namespace, ssp: SspSystem | None = None) -> RunConfig
             raise ConfigError(
                 f"{err.target} is the {err.instance}'s step: give it as --step {err.instance}=SECONDS"
             ) from None
+        if ssp is not None and ssp.origin(err) is not None:  # a setting the SSD gave, unless an option did
+            typed = {"dt": "dt" in given, "stop_time": "stop_time" in given, "step": err.instance in args_steps}
+            if not typed.get(err.parameter or "", False):
+                raise ConfigError(f"{ssp.where}: {ssp.origin(err)}: {err}") from None
         raise
 
 

@@ -402,6 +402,8 @@ class SspSystem:
     defaults: dict[str, str] = field(default_factory=dict)
     sha256: str = ""
     where: str = ""  # the SSD as errors name it
+    #: The SSD element each setting came from: ``"dt"``, ``"stop_time"``, ``"step controller"``.
+    origins: dict[str, str] = field(default_factory=dict)
 
     @property
     def config(self) -> RunConfig:
@@ -418,6 +420,11 @@ class SspSystem:
         if parameter in bound and (given == value or nan):
             return f"{self.where}: ssv:Parameter {instance}.{parameter}"
         return None
+
+    def origin(self, err: ConfigError) -> str | None:
+        """The SSD element that gave the setting ``err`` refuses (``dt``, a step, the stop time), or None."""
+        key = {"dt": "dt", "stop_time": "stop_time", "step": f"step {err.instance}"}.get(err.parameter or "")
+        return None if key is None else self.origins.get(key)
 
     def describe(self) -> dict[str, str]:
         """What ``metrics.json`` records of it: the path and the SHA-256 of the file that was read."""
@@ -794,8 +801,10 @@ def _read(root: Any, base: Path, where: str, *, archive: bool, shown: str, stack
                 if fixed is not None:
                     osp_step = _step(fixed.get("baseStepSize"), f"{where}: osp:FixedStepAlgorithm baseStepSize")
     steps: dict[str, float] = {}
+    origins: dict[str, str] = {}
     order = MK.order
     if ours is not None:
+        origins["dt"] = "mk:CoSimulation baseStep"
         what = f"{where}: mk:CoSimulation"
         dt = _step(ours.get("baseStep"), f"{what} baseStep")
         if dt is None:
@@ -812,11 +821,14 @@ def _read(root: Any, base: Path, where: str, *, archive: bool, shown: str, stack
             step = _step(c.get("step"), f"{what}: mk:Component {name!r} step")
             if step is not None:
                 steps[name] = step
+                origins[f"step {name}"] = f"mk:Component {name!r} step"
         order = tuple(c.get("name") for c in listed) or MK.order
         if sorted(order) != sorted(MK.names):
             raise ConfigError(f"{what}: the mk:Component elements {list(order)} must name each component once")
     else:
         dt = osp_step if osp_step is not None else 0.01
+        if osp_step is not None:
+            origins["dt"] = "osp:FixedStepAlgorithm baseStepSize"
         exchange = "gauss-seidel"
         defaults["dt"] = f"dt = {dt:g} s" + (" (osp:FixedStepAlgorithm)" if osp_step is not None else " (default)")
         defaults["exchange"] = "exchange = gauss-seidel, controller first (default)"
@@ -829,6 +841,7 @@ def _read(root: Any, base: Path, where: str, *, archive: bool, shown: str, stack
         given = steps.get(rule.component)
         if given is None:
             steps[rule.component] = float(bound)
+            origins[f"step {rule.component}"] = f"ssv:Parameter {rule.component}.{rule.parameter}"
             if ours is None:
                 defaults["steps"] = f"{rule.component} step = {float(bound):g} s from its bound {rule.parameter}"
         elif bound != given:
@@ -845,7 +858,9 @@ def _read(root: Any, base: Path, where: str, *, archive: bool, shown: str, stack
         start = _float(experiment.get("startTime"), f"{where}: ssd:DefaultExperiment startTime")
         if start not in (None, 0.0):
             raise ConfigError(f"{where}: ssd:DefaultExperiment startTime = {start!r}; cosim run starts at 0")
-        stop_time = _float(experiment.get("stopTime"), f"{where}: ssd:DefaultExperiment stopTime")
+        stop_time = _step(experiment.get("stopTime"), f"{where}: ssd:DefaultExperiment stopTime")
+        if stop_time is not None:
+            origins["stop_time"] = "ssd:DefaultExperiment stopTime"
 
     try:
         if set(connections) == set(MK.connections) and len(connections) == len(MK.connections) and order == MK.order:
@@ -902,4 +917,4 @@ def _read(root: Any, base: Path, where: str, *, archive: bool, shown: str, stack
         "parameters": {name: values for name, values in parameters.items() if values},
         "exchange": exchange,
     }
-    return SspSystem(Path(shown), system, settings, fmus, defaults, where=where)
+    return SspSystem(Path(shown), system, settings, fmus, defaults, where=where, origins=origins)

@@ -519,3 +519,28 @@ def test_a_name_at_the_file_name_limit_is_written(fmus: dict[str, Path], tmp_pat
     out = tmp_path / ("a" * 251 + ".ssp" if fmt == "ssp" else "a" * 255)
     assert _export(fmt, out) == 0
     assert [p.name for p in tmp_path.iterdir()] == [out.name]
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "args", "words"),
+    [
+        ('stopTime="32.0"', 'stopTime="NaN"', (), "ssd:DefaultExperiment stopTime = nan is not allowed"),
+        ('stopTime="32.0"', 'stopTime="-1"', (), "ssd:DefaultExperiment stopTime = -1.0 is not allowed"),
+        ('stopTime="32.0"', 'stopTime="1e300"', (), "ssd:DefaultExperiment stopTime: stop time = 1e+300 s"),
+        ('step="0.01" stepParameter', 'step="0.02" stepParameter', ("--dt", "0.03"), "mk:Component 'controller' step"),
+    ],
+    ids=["nan", "negative", "too long", "step and --dt"],
+)
+def test_a_setting_of_the_ssd_that_the_run_refuses_is_named(
+    unpacked: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], old: str, new: str, args: tuple[str, ...],
+    words: str,
+) -> None:  # fmt: skip
+    # "stop time = nan is not allowed": the user gave no stop time; the SSD's element was not named
+    _edit_ssd(unpacked, old, new)
+    if "step=" in new:
+        _edit_ssd(unpacked, '<ssv:Real value="0.01"', '<ssv:Real value="0.02"')
+    code = main(["run", str(unpacked), "--out", str(tmp_path / "out"), "--no-plot", *args])
+    assert code == 2
+    line = _one_error(capsys, "run")
+    assert f"{unpacked}/{ssp.SSD_NAME}: " in line, line
+    assert words in line, line
