@@ -492,7 +492,10 @@ def _instantiate(program: Path, fmu: Path, env: Mapping[str, str], scratch: Path
     """Instantiate and free ``fmu`` with the check program under ``env``; None, or why it failed."""
     from fmpy import extract, read_model_description
 
-    folder = Path(extract(str(fmu), unzipdir=str(scratch / fmu.stem)))
+    try:
+        folder = Path(extract(str(fmu), unzipdir=str(scratch / fmu.stem)))
+    except OSError as err:  # a full temporary folder
+        return f"cannot extract {fmu.name} into {scratch}: {err.strerror or err}"
     description = read_model_description(str(folder))
     model = description.coSimulation.modelIdentifier if description.coSimulation else fmu.stem
     binary = folder / "binaries" / "linux64" / f"{model}.so"
@@ -568,16 +571,22 @@ def check(req: HostRequirements, environ: Mapping[str, str] | None = None) -> li
             )
         )
         return checks
-    with tempfile.TemporaryDirectory(prefix="cosim-doctor-") as tmp:
-        scratch = Path(tmp)
-        checks.extend(_compiled_checks(req, environ, cc, scratch))
+    try:
+        with tempfile.TemporaryDirectory(prefix="cosim-doctor-") as tmp:
+            checks.extend(_compiled_checks(req, environ, cc, Path(tmp)))
+    except OSError as err:  # no temporary folder can be made
+        what = "embedded interpreter and FMU instantiation"
+        checks.append(Check(what, f"not checked: no temporary folder for the check program: {err.strerror or err}"))
     return checks
 
 
 def _compiled_checks(req: HostRequirements, environ: dict[str, str], cc: str, scratch: Path) -> list[Check]:
     """The checks that run the compiled check program (see :func:`check`)."""
     source, program = scratch / "check.c", scratch / "check"
-    source.write_text(_CHECK_C)
+    try:
+        source.write_text(_CHECK_C)
+    except OSError as err:  # a full temporary folder
+        return [Check(f"writing the check program into {scratch}", err.strerror or str(err))]
     try:
         built = _run([cc, "-O1", "-I", str(fmi_headers()), str(source), "-o", str(program), "-ldl"], environ)
     except (OSError, subprocess.SubprocessError) as err:

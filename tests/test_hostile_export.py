@@ -544,3 +544,24 @@ def test_a_setting_of_the_ssd_that_the_run_refuses_is_named(
     line = _one_error(capsys, "run")
     assert f"{unpacked}/{ssp.SSD_NAME}: " in line, line
     assert words in line, line
+
+
+@pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None, reason="needs a C compiler")
+def test_doctor_with_a_full_temporary_folder_says_failed_not_a_traceback(fmus: dict[str, Path], tmp_path: Path) -> None:
+    # the check program compiled into a 64 KiB TMPDIR, then extracting an FMU there was a traceback (ENOSPC)
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    proc = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(tmp)], capture_output=True)
+    if proc.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {proc.stderr.decode().strip() or proc.returncode}")
+    try:
+        done = _doctor(env={**os.environ, "TMPDIR": str(tmp)})
+        assert list(tmp.iterdir()) == []
+    finally:
+        subprocess.run(["umount", str(tmp)], check=True)
+    assert done.returncode == 1, done.stderr
+    assert "Traceback" not in done.stderr
+    failed = [line for line in done.stdout.splitlines() if ": FAILED: " in line]
+    assert failed, done.stdout
+    assert any("cannot extract MKRobotPlant.fmu into" in line for line in failed), failed
+    assert "No space left on device" in done.stdout
