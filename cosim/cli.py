@@ -514,7 +514,8 @@ def _build_parser() -> argparse.ArgumentParser:
         "system",
         nargs="?",
         default=None,
-        help="an SSP archive (.ssp) or an unpacked SystemStructure.ssd to run (default: the built-in MK system)",
+        help="an SSP archive (.ssp), an unpacked SystemStructure.ssd or the folder that holds one: its system and "
+        "settings, which the options given override (default: the built-in MK system)",
     )
     _add_run_options(p)
     p.add_argument("--out", action=_Once, default=None, help="output folder, new or empty (default: results/run-*)")
@@ -526,13 +527,19 @@ def _build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("export", help="write the system, configured as for cosim run, for another co-simulation tool")
     p.add_argument("format", choices=EXPORT_FORMATS, help="ssp: an SSP 1.0 archive; osp: OspSystemStructure.xml")
     _add_run_options(p)
-    p.add_argument("--out", action=_Once, default=None, help="the file (ssp) or folder (osp) to write")
+    p.add_argument(
+        "--out",
+        action=_Once,
+        default=None,
+        help="the file (ssp, default MK.ssp) or folder (osp, default MK-osp) to write",
+    )
     p.add_argument(
         "--force",
         action=_Once,
         nargs=0,
         default=False,
-        help="replace an existing --out, and export what the target tool cannot run as configured",
+        help="replace an existing --out that is an export (an SSP; a folder of OspSystemStructure.xml and FMUs), never "
+        "another file or folder; and export what the target tool cannot run as configured",
     )
     p.set_defaults(func=cmd_export)
     p = sub.add_parser("doctor", help="check what a non-Python host needs to load the FMUs on this machine")

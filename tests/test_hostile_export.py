@@ -565,3 +565,19 @@ def test_doctor_with_a_full_temporary_folder_says_failed_not_a_traceback(fmus: d
     assert failed, done.stdout
     assert any("cannot extract MKRobotPlant.fmu into" in line for line in failed), failed
     assert "No space left on device" in done.stdout
+
+
+def test_the_help_says_what_system_out_and_force_take(capsys: pytest.CaptureFixture[str]) -> None:
+    # run's SYSTEM did not say that a folder holding the SSD runs, nor that the options override it;
+    # export's --out gave no default; --force did not say what it never replaces
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "or the folder that holds one" in text
+    assert "the options given override" in text
+    with pytest.raises(SystemExit):
+        main(["export", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "default MK.ssp" in text
+    assert "default MK-osp" in text
+    assert "never another file or folder" in text
