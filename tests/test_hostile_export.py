@@ -581,3 +581,17 @@ def test_the_help_says_what_system_out_and_force_take(capsys: pytest.CaptureFixt
     assert "default MK.ssp" in text
     assert "default MK-osp" in text
     assert "never another file or folder" in text
+
+
+@pytest.mark.parametrize("fmt", ["ssp", "osp"])
+def test_force_never_replaces_a_fifo_or_device(
+    fmus: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str], fmt: str
+) -> None:
+    # --force renamed a special file away and put the export in its place: as root, --out /dev/null --force
+    # replaced the machine's /dev/null (not tried here: a FIFO stands for it)
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    assert _export(fmt, fifo, "--force") == 2
+    assert "not replaced, even with --force" in _one_error(capsys, f"export {fmt}")
+    assert [p.name for p in tmp_path.iterdir()] == ["pipe"]
+    assert fifo.is_fifo()
