@@ -652,6 +652,8 @@ def _source(el: Any, base: Path, where: str, archive: bool) -> Path:
     if parsed.scheme not in ("", "file") or parsed.netloc:
         raise ConfigError(f"{what}: source {source!r} is no relative path or file: URI")
     relative = urllib.parse.unquote(parsed.path)
+    if parsed.scheme == "file" and not relative.startswith("/"):  # it would be read from the current folder
+        raise ConfigError(f"{what}: source {source!r} is a relative file: URI; give file:///PATH or a relative path")
     target = Path(relative) if parsed.scheme == "file" else base / relative
     if archive and not (_inside(target, base) and target.exists()):
         raise ConfigError(f"{what}: source {source!r} is not in the archive")

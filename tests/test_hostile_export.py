@@ -595,3 +595,17 @@ def test_force_never_replaces_a_fifo_or_device(
     assert "not replaced, even with --force" in _one_error(capsys, f"export {fmt}")
     assert [p.name for p in tmp_path.iterdir()] == ["pipe"]
     assert fifo.is_fifo()
+
+
+def test_a_relative_file_uri_is_not_read_from_the_current_folder(
+    unpacked: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # source="file:resources/MKRobotPlant.fmu" was resolved against the current folder, not the SSD's:
+    # run from another unpacked SSP, it silently took that one's FMU
+    _edit_ssd(unpacked, 'source="resources/MKRobotPlant.fmu"', 'source="file:resources/MKRobotPlant.fmu"')
+    elsewhere = tmp_path / "elsewhere"
+    shutil.copytree(unpacked, elsewhere)
+    monkeypatch.chdir(elsewhere)
+    assert _run(unpacked, tmp_path / "out") == 2
+    line = _one_error(capsys, "run")
+    assert "source 'file:resources/MKRobotPlant.fmu' is a relative file: URI" in line, line
