@@ -117,6 +117,7 @@ def test_a_parameter_set_outside_the_archive_is_not_read(
     unpacked: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     # an archive's ssd:ParameterBinding source="../../x.ssv" (or absolute) read a file of the machine's
+    # (fixed on main meanwhile, for an unpacked SSD's folder too: this is the archive's case, absolute and ..)
     outside = tmp_path / "outside.ssv"
     inside = (unpacked / ssp.SSD_NAME).read_text()
     start = inside.index("<ssv:ParameterSet")
@@ -134,12 +135,10 @@ def test_a_parameter_set_outside_the_archive_is_not_read(
         (folder / ssp.SSD_NAME).write_text(
             text.replace("<ssd:ParameterBinding>", f'<ssd:ParameterBinding source="{source}">')
         )
-        assert _run(folder, tmp_path / "out-folder") == 0  # an unpacked SSD of one's own may point anywhere
-        shutil.rmtree(tmp_path / "out-folder")
         archive = _repacked(folder, tmp_path / "edited.ssp")
         assert _run(archive, tmp_path / "out") == 2
         line = _one_error(capsys, "run")
-        assert f"ssd:ParameterBinding of controller: source {source!r} is not in the archive" in line
+        assert f"ssd:ParameterBinding of controller: source {source!r} is outside the SSP's folder" in line, line
         assert not (tmp_path / "out").exists()
 
 
