@@ -436,11 +436,16 @@ class SspSystem:
 
 
 def check_members(zf: zipfile.ZipFile, what: str) -> None:
-    """Refuse an archive with an entry that would extract outside its folder (see :func:`cosim.fmu.check_archive`)."""
+    """Refuse an archive with an entry that would extract outside its folder (see :func:`cosim.fmu.check_archive`).
+
+    And one with an encrypted entry, which cannot be read without a password.
+    """
     from .fmu import unsafe_member
 
     for info in zf.infolist():
         problem = unsafe_member(info)
+        if problem is None and info.flag_bits & 0x1:  # zipfile would raise RuntimeError when it reads it
+            problem = "is encrypted (an SSP's entries are not)"
         if problem is not None:
             raise ConfigError(f"{what}: entry {info.filename!r} {problem}; nothing extracted")
 

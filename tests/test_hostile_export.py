@@ -608,3 +608,31 @@ def test_a_relative_file_uri_is_not_read_from_the_current_folder(
     assert _run(unpacked, tmp_path / "out") == 2
     line = _one_error(capsys, "run")
     assert "source 'file:resources/MKRobotPlant.fmu' is a relative file: URI" in line, line
+
+
+def _encrypted_flag(archive: Path, member: str) -> None:
+    """Mark ``member`` of ``archive`` as encrypted (bit 0 of its flags), in both of its headers."""
+    data = bytearray(archive.read_bytes())
+    with zipfile.ZipFile(archive) as zf:
+        data[zf.getinfo(member).header_offset + 6] |= 1
+    at = 0
+    while (at := data.find(b"PK\x01\x02", at)) >= 0:  # the central directory's entries
+        length = int.from_bytes(data[at + 28 : at + 30], "little")
+        if data[at + 46 : at + 46 + length] == member.encode():
+            data[at + 8] |= 1
+        at += 4
+    archive.write_bytes(data)
+
+
+@pytest.mark.parametrize("member", [ssp.SSD_NAME, "resources/MKRobotPlant.fmu"])
+def test_an_encrypted_entry_is_one_line(
+    exported: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], member: str
+) -> None:
+    # zipfile's RuntimeError ("is encrypted, password required") was a traceback
+    archive = tmp_path / "encrypted.ssp"
+    shutil.copyfile(exported, archive)
+    _encrypted_flag(archive, member)
+    assert _run(archive, tmp_path / "out") == 2
+    line = _one_error(capsys, "run")
+    assert f"{archive}: entry {member!r} is encrypted" in line, line
+    assert not (tmp_path / "out").exists()
