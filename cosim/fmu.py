@@ -183,7 +183,7 @@ def unsafe_member(info: zipfile.ZipInfo) -> str | None:
 
 
 def check_archive(path: Path) -> None:
-    """Refuse (:class:`ConfigError`) an FMU archive with an entry that would extract outside its folder.
+    """Refuse (:class:`ConfigError`) an FMU archive with an entry that would extract outside its folder, or encrypted.
 
     Checked before anything is read or extracted; an archive that is no zip at all is left
     to the reader (fmpy), which says so.
@@ -195,6 +195,8 @@ def check_archive(path: Path) -> None:
         return
     for info in infos:
         problem = unsafe_member(info)
+        if problem is None and info.flag_bits & 0x1:  # zipfile would raise RuntimeError when it reads it
+            problem = "is encrypted (an FMU's entries are not)"
         if problem is not None:
             raise ConfigError(
                 f"FMU {str(path)!r}: entry {info.filename!r} {problem}; refused, nothing extracted",

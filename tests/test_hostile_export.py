@@ -636,3 +636,17 @@ def test_an_encrypted_entry_is_one_line(
     line = _one_error(capsys, "run")
     assert f"{archive}: entry {member!r} is encrypted" in line, line
     assert not (tmp_path / "out").exists()
+
+
+def test_an_fmu_with_an_encrypted_entry_is_refused_before_it_is_read(fmus: dict[str, Path], tmp_path: Path) -> None:
+    # fmpy's read of an encrypted modelDescription.xml raised zipfile's RuntimeError, which only cosim run SYSTEM
+    # turned into a line ("not a readable FMU (RuntimeError: ...)"); the library and a sweep's --fmu got it raw
+    from cosim.errors import ConfigError
+    from cosim.fmu import ExtractedFmu
+
+    fmu = tmp_path / "encrypted.fmu"
+    shutil.copyfile(fmus["plant"], fmu)
+    _encrypted_flag(fmu, "modelDescription.xml")
+    with pytest.raises(ConfigError, match=r"entry 'modelDescription\.xml' is encrypted"):
+        ExtractedFmu(fmu, tmp_path / "extracted")
+    assert not (tmp_path / "extracted").exists()
