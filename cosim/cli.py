@@ -539,10 +539,13 @@ def _build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("doctor", help="check what a non-Python host needs to load the FMUs on this machine")
     p.add_argument(
         "--libpython",
+        action=_Once,
         metavar="PATH",
         help="check this shared libpython (one your host uses) instead of this Python's",
     )
-    p.add_argument("--json", action="store_true", help="print the values and checks as one JSON object")
+    p.add_argument(
+        "--json", action=_Once, nargs=0, default=False, help="print the values and checks as one JSON object"
+    )
     p.set_defaults(func=cmd_doctor)
     return parser
 

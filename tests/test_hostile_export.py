@@ -650,3 +650,12 @@ def test_an_fmu_with_an_encrypted_entry_is_refused_before_it_is_read(fmus: dict[
     with pytest.raises(ConfigError, match=r"entry 'modelDescription\.xml' is encrypted"):
         ExtractedFmu(fmu, tmp_path / "extracted")
     assert not (tmp_path / "extracted").exists()
+
+
+@pytest.mark.parametrize("args", [["--libpython", "/a", "--libpython", "/b"], ["--json", "--json"]])
+def test_doctor_option_given_twice_is_an_error(capsys: pytest.CaptureFixture[str], args: list[str]) -> None:
+    # the last --libpython silently won, as no option of run or export does
+    with pytest.raises(SystemExit) as exit_:
+        main(["doctor", *args])
+    assert exit_.value.code == 2
+    assert f"{args[0]} is given twice" in _one_error(capsys, "doctor")
