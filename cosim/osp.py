@@ -303,6 +303,8 @@ def write(
         out = Path(os.path.realpath(out))  # write through the link: the folder it names is replaced
     if exists and not out.is_dir():
         refuse("is a file, not an export folder: not replaced, even with --force")
+    if exists and os.path.ismount(out):  # the export is renamed into place, and a mount point cannot be
+        refuse("is a mount point, which cannot be replaced by another folder; give a new folder inside it")
     if exists:
         entries = sorted(p.name for p in out.iterdir())
         if entries and CONFIG_FILE not in entries:

@@ -659,3 +659,21 @@ def test_doctor_option_given_twice_is_an_error(capsys: pytest.CaptureFixture[str
         main(["doctor", *args])
     assert exit_.value.code == 2
     assert f"{args[0]} is given twice" in _one_error(capsys, "doctor")
+
+
+def test_osp_out_a_mount_point_is_refused_in_words(
+    fmus: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # an (empty) mount point with --force: "Device or resource busy (mnt)" from the rename that replaces a folder
+    mnt = tmp_path / "mnt"
+    mnt.mkdir()
+    proc = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=10m", "tmpfs", str(mnt)], capture_output=True)
+    if proc.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {proc.stderr.decode().strip() or proc.returncode}")
+    try:
+        assert _export("osp", mnt, "--force", "--exchange", "jacobi") == 2
+        assert "is a mount point" in _one_error(capsys, "export osp")
+        assert list(mnt.iterdir()) == []
+    finally:
+        subprocess.run(["umount", str(mnt)], check=True)
+    assert [p.name for p in tmp_path.iterdir()] == ["mnt"]
