@@ -454,13 +454,14 @@ def check_members(zf: zipfile.ZipFile, what: str) -> None:
 MAX_DOCUMENT = 64 << 20
 
 
-def _referenced(root: Any, members: list[str]) -> list[str]:
+def _referenced(root: Any, members: list[str]) -> list[tuple[str, bool]]:
     """The archive entries the SSD names as a source (FMUs, parameter sets): all that is extracted.
 
-    An entry that nothing names (a zip bomb's gigabytes) is never written out.
+    Each with whether it is a document (a parameter set, read whole: its size is checked before it
+    is extracted).  An entry that nothing names (a zip bomb's gigabytes) is never written out.
     """
     by_name = {posixpath.normpath(m): m for m in members if not m.endswith("/")}
-    wanted = []
+    wanted: list[tuple[str, bool]] = []
     for tag in ("Component", "ParameterBinding"):
         for el in root.iter(_q(SSD, tag)):
             source = el.get("source")
@@ -468,8 +469,8 @@ def _referenced(root: Any, members: list[str]) -> list[str]:
                 continue
             for path in (source, urllib.parse.urlsplit(source).path):  # as _source and _bindings read it
                 member = by_name.get(posixpath.normpath(urllib.parse.unquote(path)))
-                if member is not None and member not in wanted:
-                    wanted.append(member)
+                if member is not None and (member, tag == "ParameterBinding") not in wanted:
+                    wanted.append((member, tag == "ParameterBinding"))
     return wanted
 
 
@@ -597,7 +598,9 @@ def open_system(path: Path) -> Iterator[SspSystem]:
                     _check_size(zf.getinfo(SSD_NAME).file_size, f"{shown}: {SSD_NAME}")
                     tree = _parse(zf.read(SSD_NAME), where)
                     _validate(tree, where)  # before anything is extracted
-                    for member in _referenced(tree.getroot(), zf.namelist()):
+                    for member, document in _referenced(tree.getroot(), zf.namelist()):
+                        if document:
+                            _check_size(zf.getinfo(member).file_size, f"{shown}: {member}")
                         zf.extract(member, folder)
             except ConfigError:
                 raise

@@ -677,3 +677,21 @@ def test_osp_out_a_mount_point_is_refused_in_words(
     finally:
         subprocess.run(["umount", str(mnt)], check=True)
     assert [p.name for p in tmp_path.iterdir()] == ["mnt"]
+
+
+def test_a_parameter_set_that_claims_gigabytes_is_refused_before_it_is_extracted(
+    unpacked: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # a named .ssv entry was extracted whole (a bomb's gigabytes into TMPDIR), and only then refused by its size
+    _edit_ssd(unpacked, "<ssd:ParameterBinding>", '<ssd:ParameterBinding source="big.ssv">')
+    text = (unpacked / ssp.SSD_NAME).read_text()
+    text = text[: text.index("<ssd:ParameterValues>")] + text[text.index("</ssd:ParameterValues>") + 22 :]
+    (unpacked / ssp.SSD_NAME).write_text(text)
+    archive = _repacked(unpacked, tmp_path / "big.ssp")
+    size = 8 << 24  # 128 MiB of blanks: over the limit, quick to write
+    with zipfile.ZipFile(archive, "a", zipfile.ZIP_DEFLATED) as zf, zf.open("big.ssv", "w", force_zip64=True) as f:
+        for _ in range(8):
+            f.write(b" " * (1 << 24))
+    assert _run(archive, tmp_path / "out") == 2
+    line = _one_error(capsys, "run")
+    assert f"{archive}: big.ssv is {size:,} bytes" in line, line
