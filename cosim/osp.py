@@ -267,6 +267,9 @@ def write(
         The folder to write.
     replace : bool
         Replace an existing ``out`` (the CLI's ``--force``).
+    should_stop : callable, optional
+        Asked just before the result is renamed into place: True stops the write
+        (:class:`cosim.master.Interrupted`), and nothing is left of it.
 
     Returns
     -------
@@ -281,9 +284,6 @@ def write(
         nothing is written.
     OSError
         The folder or a file could not be written; nothing is left of the attempt.
-    should_stop : callable, optional
-        Asked just before the result is renamed into place: True stops the write
-        (:class:`cosim.master.Interrupted`), and nothing is left of it.
     """
     out = given = Path(out)
     shown = str(given)
