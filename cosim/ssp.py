@@ -859,6 +859,11 @@ def _read(root: Any, base: Path, where: str, *, archive: bool, shown: str, stack
         bound = parameters[rule.component].pop(rule.parameter, None)
         if bound is None:
             continue
+        if not (math.isfinite(bound) and bound > 0.0):  # it is the component's step
+            raise ConfigError(
+                f"{where}: ssv:Parameter {rule.component}.{rule.parameter} = {bound!r} s is not allowed: it is the "
+                f"{rule.component}'s step, and it must be a finite number > 0"
+            )
         given = steps.get(rule.component)
         if given is None:
             steps[rule.component] = float(bound)

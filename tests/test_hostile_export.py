@@ -695,3 +695,15 @@ def test_a_parameter_set_that_claims_gigabytes_is_refused_before_it_is_extracted
     assert _run(archive, tmp_path / "out") == 2
     line = _one_error(capsys, "run")
     assert f"{archive}: big.ssv is {size:,} bytes" in line, line
+
+
+@pytest.mark.parametrize("value", ["NaN", "INF", "-0.01", "0"])
+def test_a_bound_step_parameter_that_is_no_step_is_said_so(
+    unpacked: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], value: str
+) -> None:
+    # controller.Ts = NaN "differs from the controller step 0.01 s of the mk:CoSimulation annotation"
+    _edit_ssd(unpacked, '<ssv:Real value="0.01"', f'<ssv:Real value="{value}"')
+    assert _run(unpacked, tmp_path / "out") == 2
+    line = _one_error(capsys, "run")
+    assert "ssv:Parameter controller.Ts = " in line, line
+    assert "it must be a finite number > 0" in line, line
