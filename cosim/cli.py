@@ -127,7 +127,8 @@ def _config(args: argparse.Namespace, ssp: SspSystem | None = None) -> RunConfig
         stop_time = base["stop_time"]
     else:
         stop_time = None if args.stop_time is None else parse_number("stop time", args.stop_time)
-    steps = {**base.get("steps", {}), **_parse_steps(args.step)}
+    args_steps = _parse_steps(args.step)
+    steps = {**base.get("steps", {}), **args_steps}
     exchange = args.exchange if ssp is None or "exchange" in given else base["exchange"]
     merged = {i: dict(v) for i, v in base.get("parameters", {}).items()}
     for instance, values in parameters.items():
@@ -140,6 +141,10 @@ def _config(args: argparse.Namespace, ssp: SspSystem | None = None) -> RunConfig
             raise ConfigError(
                 f"{err.target} is the {err.instance}'s step: give it as --step {err.instance}=SECONDS"
             ) from None
+        if ssp is not None and ssp.origin(err) is not None:  # a setting the SSD gave, unless an option did
+            typed = {"dt": "dt" in given, "stop_time": "stop_time" in given, "step": err.instance in args_steps}
+            if not typed.get(err.parameter or "", False):
+                raise ConfigError(f"{ssp.where}: {ssp.origin(err)}: {err}") from None
         raise
 
 
@@ -338,8 +343,10 @@ def cmd_export(args: argparse.Namespace, caught: list[int]) -> int:
     """
     import importlib
 
-    from .build import BuildError, ensure_fmus
+    from . import build
+    from .build import BuildError
     from .config import ConfigError
+    from .master import Interrupted
 
     prefix = f"cosim export {args.format}"
     exporter = importlib.import_module(f".{args.format}", __package__)
@@ -347,6 +354,10 @@ def cmd_export(args: argparse.Namespace, caught: list[int]) -> int:
         config = _config(args)
         if args.out is not None and not str(args.out):
             raise ConfigError("--out '' is empty; give a path")
+        if args.out is not None and not str(args.out).strip():
+            raise ConfigError(f"--out {args.out!r} is blank; give a path")
+        if args.format == "ssp" and args.out is not None and str(args.out).endswith(("/", os.sep)):
+            raise ConfigError(f"--out {args.out!r} ends in '/', a folder; an SSP is a file: give its name")
         out = Path(exporter.DEFAULT_OUT if args.out is None else args.out)
         if not args.force and (out.exists() or out.is_symlink()):
             raise ConfigError(f"--out {str(out)!r} exists; give --force to replace it")
@@ -359,8 +370,13 @@ def cmd_export(args: argparse.Namespace, caught: list[int]) -> int:
         if caught:
             _error(f"{prefix}: interrupted by signal {caught[0]}; nothing written")
             return 128 + caught[0]
-        fmus = ensure_fmus()
-        written = exporter.write(config, fmus, out, replace=args.force)
+        fmus = build.ensure_fmus()
+        written = exporter.write(config, fmus, out, replace=args.force, should_stop=lambda: bool(caught))
+    except Interrupted as err:  # during the build, or before the export was renamed into place
+        signum = caught[0] if caught else (getattr(err, "signum", None) or 2)  # 2: SIGINT
+        during = " (during the FMU build)" if isinstance(err, build.BuildInterrupted) else ""
+        _error(f"{prefix}: interrupted by signal {signum}{during}; nothing written")
+        return 128 + signum
     except ConfigError as err:
         _error(f"{prefix}: error: {_phrased(err)}")
         return 2
@@ -492,7 +508,8 @@ def _build_parser() -> argparse.ArgumentParser:
         "system",
         nargs="?",
         default=None,
-        help="an SSP archive (.ssp) or an unpacked SystemStructure.ssd to run (default: the built-in MK system)",
+        help="an SSP archive (.ssp), an unpacked SystemStructure.ssd or the folder that holds one: its system and "
+        "settings, which the options given override (default: the built-in MK system)",
     )
     _add_run_options(p)
     p.add_argument("--out", action=_Once, default=None, help="output folder, new or empty (default: results/run-*)")
@@ -504,22 +521,31 @@ def _build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("export", help="write the system, configured as for cosim run, for another co-simulation tool")
     p.add_argument("format", choices=EXPORT_FORMATS, help="ssp: an SSP 1.0 archive; osp: OspSystemStructure.xml")
     _add_run_options(p)
-    p.add_argument("--out", action=_Once, default=None, help="the file (ssp) or folder (osp) to write")
+    p.add_argument(
+        "--out",
+        action=_Once,
+        default=None,
+        help="the file (ssp, default MK.ssp) or folder (osp, default MK-osp) to write",
+    )
     p.add_argument(
         "--force",
         action=_Once,
         nargs=0,
         default=False,
-        help="replace an existing --out, and export what the target tool cannot run as configured",
+        help="replace an existing --out that is an export (an SSP; a folder of OspSystemStructure.xml and FMUs), never "
+        "another file or folder; and export what the target tool cannot run as configured",
     )
     p.set_defaults(func=cmd_export)
     p = sub.add_parser("doctor", help="check what a non-Python host needs to load the FMUs on this machine")
     p.add_argument(
         "--libpython",
+        action=_Once,
         metavar="PATH",
         help="check this shared libpython (one your host uses) instead of this Python's",
     )
-    p.add_argument("--json", action="store_true", help="print the values and checks as one JSON object")
+    p.add_argument(
+        "--json", action=_Once, nargs=0, default=False, help="print the values and checks as one JSON object"
+    )
     p.set_defaults(func=cmd_doctor)
     return parser
 

@@ -42,15 +42,16 @@ import contextlib
 import hashlib
 import math
 import os
+import posixpath
 import re
 import shutil
 import tempfile
 import urllib.parse
 import zipfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NoReturn
 
 from .errors import ConfigError
 from .mk_system import MK
@@ -240,7 +241,14 @@ def ssd_document(config: RunConfig, sources: Mapping[str, str]) -> bytes:
     return bytes(etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True))
 
 
-def write(config: RunConfig, fmus: Mapping[str, Path], out: Path, *, replace: bool) -> Path:
+def write(
+    config: RunConfig,
+    fmus: Mapping[str, Path],
+    out: Path,
+    *,
+    replace: bool,
+    should_stop: Callable[[], bool] | None = None,
+) -> Path:
     """Write the SSP archive of ``config`` to ``out`` (a temporary sibling, then renamed); return ``out``.
 
     Parameters
@@ -253,19 +261,28 @@ def write(config: RunConfig, fmus: Mapping[str, Path], out: Path, *, replace: bo
         The archive to write.
     replace : bool
         Replace an existing ``out``; without it an existing ``out`` is a :class:`ConfigError`.
+        Only an SSP archive (a zip with a ``SystemStructure.ssd``) or an empty file is
+        replaced, never another file; a symbolic link is written through (the link stays).
+    should_stop : callable, optional
+        Asked just before the result is renamed into place: True stops the write
+        (:class:`cosim.master.Interrupted`), and nothing is left of it.
     """
-    out = Path(out)
+    out = given = Path(out)
+    shown = str(given)
+
+    def refuse(reason: str) -> NoReturn:
+        raise ConfigError(f"{shown!r} {reason}", parameter="out", value=shown, reason=reason)
+
     if not replace and (out.exists() or out.is_symlink()):
-        raise ConfigError(
-            f"{str(out)!r} exists; give replace=True to replace it",
-            parameter="out",
-            value=str(out),
-            reason="exists; give --force to replace it",
-        )
+        refuse("exists; give --force to replace it")
+    if out.is_symlink():
+        if not out.exists():
+            refuse("is a symbolic link to nothing: not replaced, even with --force; give a file name")
+        out = Path(os.path.realpath(out))  # write through the link, as into a file
     if out.is_dir():
-        raise ConfigError(
-            f"{str(out)!r} is a folder, not an SSP file", parameter="out", value=str(out), reason="is a folder"
-        )
+        refuse("is a folder")
+    if out.exists() and not _replaceable(out):
+        refuse(f"is not an SSP archive (a zip with a {SSD_NAME}) nor empty: not replaced, even with --force")
     sources = _sources(config, fmus)
     document = ssd_document(config, sources)
     _validate(_parse(document, SSD_NAME), SSD_NAME)  # what we write, we read
@@ -277,7 +294,10 @@ def write(config: RunConfig, fmus: Mapping[str, Path], out: Path, *, replace: bo
             value=str(out),
             reason=f"is in a folder that does not exist ({str(parent)!r})",
         )
-    fd, temporary = tempfile.mkstemp(dir=parent, prefix=f".{out.name}.", suffix=".tmp")
+    try:
+        fd, temporary = tempfile.mkstemp(dir=parent, prefix=f".{out.name[:64]}.", suffix=".tmp")  # short: NAME_MAX
+    except OSError as err:
+        raise type(err)(err.errno, err.strerror, shown) from None
     try:
         with os.fdopen(fd, "wb") as f, zipfile.ZipFile(f, "w", zipfile.ZIP_DEFLATED) as zf:
             zf.writestr(SSD_NAME, document)
@@ -288,12 +308,31 @@ def write(config: RunConfig, fmus: Mapping[str, Path], out: Path, *, replace: bo
                     zf.write(fmus[component.name], name, compress_type=zipfile.ZIP_STORED)
                     written.add(name)
         os.chmod(temporary, 0o666 & ~_umask())
+        if should_stop is not None and should_stop():
+            from .master import Interrupted
+
+            raise Interrupted("before the archive was renamed into place")
         os.replace(temporary, out)
-    except BaseException:
+    except BaseException as err:
         with contextlib.suppress(OSError):
             os.unlink(temporary)
+        if isinstance(err, OSError):  # a full disk: name the file being written, not the hidden temporary
+            raise type(err)(err.errno, err.strerror, shown) from None
         raise
-    return out
+    return given
+
+
+def _replaceable(path: Path) -> bool:
+    """Whether ``--force`` may replace the file ``path``: an SSP archive (ours or another's) or an empty file."""
+    if not path.is_file():
+        return False
+    if path.stat().st_size == 0:
+        return True
+    try:
+        with zipfile.ZipFile(path) as zf:
+            return SSD_NAME in zf.namelist()
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError):
+        return False
 
 
 def _umask() -> int:
@@ -367,6 +406,8 @@ class SspSystem:
     defaults: dict[str, str] = field(default_factory=dict)
     sha256: str = ""
     where: str = ""  # the SSD as errors name it
+    #: The SSD element each setting came from: ``"dt"``, ``"stop_time"``, ``"step controller"``.
+    origins: dict[str, str] = field(default_factory=dict)
 
     @property
     def config(self) -> RunConfig:
@@ -378,9 +419,16 @@ class SspSystem:
     def binding(self, instance: str, parameter: str, value: object) -> str | None:
         """The SSD element that bound ``instance.parameter`` to ``value``, for an error message; None if none did."""
         bound = self.settings["parameters"].get(instance, {})
-        if parameter in bound and bound[parameter] == value:
+        given = bound.get(parameter)
+        nan = isinstance(given, float) and isinstance(value, float) and math.isnan(given) and math.isnan(value)
+        if parameter in bound and (given == value or nan):
             return f"{self.where}: ssv:Parameter {instance}.{parameter}"
         return None
+
+    def origin(self, err: ConfigError) -> str | None:
+        """The SSD element that gave the setting ``err`` refuses (``dt``, a step, the stop time), or None."""
+        key = {"dt": "dt", "stop_time": "stop_time", "step": f"step {err.instance}"}.get(err.parameter or "")
+        return None if key is None else self.origins.get(key)
 
     def describe(self) -> dict[str, str]:
         """What ``metrics.json`` records of it: the path and the SHA-256 of the file that was read."""
@@ -388,13 +436,48 @@ class SspSystem:
 
 
 def check_members(zf: zipfile.ZipFile, what: str) -> None:
-    """Refuse an archive with an entry that would extract outside its folder (see :func:`cosim.fmu.check_archive`)."""
+    """Refuse an archive with an entry that would extract outside its folder (see :func:`cosim.fmu.check_archive`).
+
+    And one with an encrypted entry, which cannot be read without a password.
+    """
     from .fmu import unsafe_member
 
     for info in zf.infolist():
         problem = unsafe_member(info)
+        if problem is None and info.flag_bits & 0x1:  # zipfile would raise RuntimeError when it reads it
+            problem = "is encrypted (an SSP's entries are not)"
         if problem is not None:
             raise ConfigError(f"{what}: entry {info.filename!r} {problem}; nothing extracted")
+
+
+#: The largest SSD or SSV read [bytes]: it is read into memory (an SSD of two FMUs is about 20 KB).
+MAX_DOCUMENT = 64 << 20
+
+
+def _referenced(root: Any, members: list[str]) -> list[tuple[str, bool]]:
+    """The archive entries the SSD names as a source (FMUs, parameter sets): all that is extracted.
+
+    Each with whether it is a document (a parameter set, read whole: its size is checked before it
+    is extracted).  An entry that nothing names (a zip bomb's gigabytes) is never written out.
+    """
+    by_name = {posixpath.normpath(m): m for m in members if not m.endswith("/")}
+    wanted: list[tuple[str, bool]] = []
+    for tag in ("Component", "ParameterBinding"):
+        for el in root.iter(_q(SSD, tag)):
+            source = el.get("source")
+            if not source:
+                continue
+            for path in (source, urllib.parse.urlsplit(source).path):  # as _source and _bindings read it
+                member = by_name.get(posixpath.normpath(urllib.parse.unquote(path)))
+                if member is not None and (member, tag == "ParameterBinding") not in wanted:
+                    wanted.append((member, tag == "ParameterBinding"))
+    return wanted
+
+
+def _check_size(size: int, what: str) -> None:
+    """Refuse a document of ``size`` bytes over :data:`MAX_DOCUMENT` before it is read (a zip bomb's claim)."""
+    if size > MAX_DOCUMENT:
+        raise ConfigError(f"{what} is {size:,} bytes; an SSP document over {MAX_DOCUMENT:,} bytes is refused")
 
 
 def _parse(data: bytes, what: str) -> Any:
@@ -402,11 +485,16 @@ def _parse(data: bytes, what: str) -> Any:
 
     parser = etree.XMLParser(resolve_entities=False, no_network=True, huge_tree=False)
     try:
-        return etree.fromstring(data, parser).getroottree()
+        tree = etree.fromstring(data, parser).getroottree()
     except etree.XMLSyntaxError as err:
         line = err.lineno if err.lineno else "?"
         message = err.msg.splitlines()[0] if err.msg else "not well-formed"
         raise ConfigError(f"{what}: malformed XML at line {line}: {message}") from None
+    if tree.docinfo.doctype or tree.docinfo.internalDTD is not None:
+        # entities are never resolved (no file is read, no network), but one left in the tree breaks the
+        # schema validator; SSP documents have no DTD
+        raise ConfigError(f"{what}: has a DOCTYPE (entity declarations); an SSP document has none")
+    return tree
 
 
 def _short(text: str) -> str:
@@ -431,8 +519,14 @@ def _schema(name: str) -> Any:
 
 def _validate(tree: Any, what: str, schema: str = "SystemStructureDescription.xsd") -> None:
     """Validate against fmpy's SSP 1.0 schema, as ``fmpy.ssp.ssd.validate_tree`` does; the first error only."""
+    from lxml import etree
+
     checker = _schema(schema)
-    if not checker.validate(tree):
+    try:
+        valid = checker.validate(tree)
+    except etree.Error as err:  # lxml's "Internal error in XML Schema validation"
+        raise ConfigError(f"{what}: cannot be checked against the SSP 1.0 schema ({err})") from None
+    if not valid:
         entry = checker.error_log[0]
         raise ConfigError(f"{what} line {entry.line}: fails the SSP 1.0 schema: {_short(entry.message)}")
 
@@ -442,12 +536,23 @@ def _q(ns: str, tag: str) -> str:
 
 
 def _float(text: str | None, where: str) -> float | None:
+    """An xs:double attribute as a float (None if absent); ASCII, no ``_``: Python's float reads '0_01' as 1.0."""
     if text is None:
         return None
     try:
+        if not text.isascii() or "_" in text:
+            raise ValueError
         return float(text)
     except ValueError:
         raise ConfigError(f"{where} = {text!r} is not a number") from None
+
+
+def _step(text: str | None, where: str) -> float | None:
+    """A step attribute [s]: a finite number > 0 (None if absent), refused here so that the error names it."""
+    value = _float(text, where)
+    if value is not None and not (math.isfinite(value) and value > 0.0):
+        raise ConfigError(f"{where} = {value!r} is not allowed: it must be a finite number > 0")
+    return value
 
 
 def _digest(path: Path) -> str:
@@ -463,7 +568,8 @@ def open_system(path: Path) -> Iterator[SspSystem]:
     """Open an SSP archive (``.ssp``), an unpacked ``SystemStructure.ssd`` or the folder that holds one.
 
     Everything is checked before the FMUs are extracted: the archive's entries
-    (none may extract outside its folder), the SSD (well-formed, the SSP 1.0
+    (none may extract outside its folder; only those the SSD names are extracted),
+    the SSD (well-formed, no DOCTYPE, at most :data:`MAX_DOCUMENT` bytes, the SSP 1.0
     schema), the components (the MK plant and controller), their FMUs (present,
     of the model identifier), the connections, the parameter bindings, the
     annotations.  The files extracted are removed when the context ends.
@@ -477,6 +583,8 @@ def open_system(path: Path) -> Iterator[SspSystem]:
     shown = str(path)
     if not path.exists():
         raise ConfigError(f"SYSTEM {shown!r} does not exist; give an .ssp archive or a SystemStructure.ssd")
+    if not (path.is_dir() or path.is_file()):  # a FIFO would block the read for ever (a stop signal only sets a flag)
+        raise ConfigError(f"SYSTEM {shown!r} is not a regular file; give an .ssp archive or a SystemStructure.ssd")
     with contextlib.ExitStack() as stack:
         if zipfile.is_zipfile(path) and path.is_file():
             where, archive, digest_of = f"{shown}: {SSD_NAME}", True, path
@@ -487,9 +595,13 @@ def open_system(path: Path) -> Iterator[SspSystem]:
                     check_members(zf, shown)
                     if SSD_NAME not in zf.namelist():
                         raise ConfigError(f"{shown}: the archive has no {SSD_NAME}; it is not an SSP")
+                    _check_size(zf.getinfo(SSD_NAME).file_size, f"{shown}: {SSD_NAME}")
                     tree = _parse(zf.read(SSD_NAME), where)
                     _validate(tree, where)  # before anything is extracted
-                    zf.extractall(folder)
+                    for member, document in _referenced(tree.getroot(), zf.namelist()):
+                        if document:
+                            _check_size(zf.getinfo(member).file_size, f"{shown}: {member}")
+                        zf.extract(member, folder)
             except ConfigError:
                 raise
             except (zipfile.BadZipFile, OSError, EOFError, ValueError, NotImplementedError) as err:
@@ -506,6 +618,7 @@ def open_system(path: Path) -> Iterator[SspSystem]:
                 ssd_path, where = path, shown
             archive, digest_of, base = False, ssd_path, ssd_path.parent
             try:
+                _check_size(ssd_path.stat().st_size, where)
                 data = ssd_path.read_bytes()
             except OSError as err:
                 raise ConfigError(f"{where}: cannot be read ({err.strerror or err})") from None
@@ -549,8 +662,8 @@ def _resolved(source: str, base: Path, what: str) -> Path:
     target = base / urllib.parse.unquote(parsed.path)
     if not os.path.realpath(target).startswith(os.path.realpath(base) + os.sep):
         raise ConfigError(f"{what}: source {source!r} is outside the SSP's folder")
-    if not target.is_file():
-        raise ConfigError(f"{what}: source {source!r} does not exist")
+    if not target.is_file():  # a folder, a FIFO (which would block the read)
+        raise ConfigError(f"{what}: source {source!r} " + ("is not a file" if target.exists() else "does not exist"))
     return target
 
 
@@ -564,14 +677,21 @@ def _source(el: Any, base: Path, where: str, archive: bool) -> Path:
     if parsed.scheme not in ("", "file") or parsed.netloc:
         raise ConfigError(f"{what}: source {source!r} is no relative path or file: URI")
     relative = urllib.parse.unquote(parsed.path)
+    if parsed.scheme == "file" and not relative.startswith("/"):  # it would be read from the current folder
+        raise ConfigError(f"{what}: source {source!r} is a relative file: URI; give file:///PATH or a relative path")
     target = Path(relative) if parsed.scheme == "file" else base / relative
-    if archive:
-        inside = os.path.realpath(target).startswith(os.path.realpath(base) + os.sep)
-        if not inside or not target.is_file():
-            raise ConfigError(f"{what}: source {source!r} is not in the archive")
-    elif not target.is_file():
+    if archive and not (_inside(target, base) and target.exists()):
+        raise ConfigError(f"{what}: source {source!r} is not in the archive")
+    if not target.exists():
         raise ConfigError(f"{what}: source {source!r} does not exist ({target})")
+    if not target.is_file():  # a folder, a FIFO (which would block the read)
+        raise ConfigError(f"{what}: source {source!r} is not a file ({target})")
     return target
+
+
+def _inside(target: Path, base: Path) -> bool:
+    """Whether ``target`` is in the folder ``base`` (symbolic links and ``..`` followed)."""
+    return os.path.realpath(target).startswith(os.path.realpath(base) + os.sep)
 
 
 def _connector_check(el: Any, component: Component, where: str) -> None:
@@ -613,6 +733,7 @@ def _bindings(el: Any, component: Component, base: Path, where: str) -> dict[str
         if source is not None:
             ssv = _resolved(source, base, what)
             ssv_where = f"{where}: {source}"
+            _check_size(ssv.stat().st_size, ssv_where)
             ssv_tree = _parse(ssv.read_bytes(), ssv_where)
             _validate(ssv_tree, ssv_where, "SystemStructureParameterValues.xsd")
             sets = [ssv_tree.getroot()]
@@ -621,9 +742,13 @@ def _bindings(el: Any, component: Component, base: Path, where: str) -> dict[str
             for pset in sets:  # the SSD's schema leaves inline content unchecked (xs:any, lax)
                 _validate(_detached(pset), what, "SystemStructureParameterValues.xsd")
         for pset in sets:
+            seen: set[str] = set()
             for p in pset.iter(_q(SSV, "Parameter")):
                 name = p.get("name")
                 here = f"{where}: ssv:Parameter {component.name}.{name}"
+                if name in seen:
+                    raise ConfigError(f"{here} is given twice in one ssv:ParameterSet; give it once")
+                seen.add(name)
                 var = component.variable(name)
                 if var is None or var.causality != "parameter":
                     valid = ", ".join(component.names("parameter"))
@@ -655,6 +780,7 @@ def _detached(element: Any) -> Any:
 
 
 def _read(root: Any, base: Path, where: str, *, archive: bool, shown: str, stack: contextlib.ExitStack) -> SspSystem:
+    from .config import EXCHANGES
     from .fmu import ExtractedFmu
 
     elements = _components(root, where)
@@ -694,29 +820,36 @@ def _read(root: Any, base: Path, where: str, *, archive: bool, shown: str, stack
             elif a.get("type") == OSP_TYPE:
                 fixed = a.find(f"{_q(OSP, 'Algorithm')}/{_q(OSP, 'FixedStepAlgorithm')}")
                 if fixed is not None:
-                    osp_step = _float(fixed.get("baseStepSize"), f"{where}: osp:FixedStepAlgorithm baseStepSize")
+                    osp_step = _step(fixed.get("baseStepSize"), f"{where}: osp:FixedStepAlgorithm baseStepSize")
     steps: dict[str, float] = {}
+    origins: dict[str, str] = {}
     order = MK.order
     if ours is not None:
+        origins["dt"] = "mk:CoSimulation baseStep"
         what = f"{where}: mk:CoSimulation"
-        dt = _float(ours.get("baseStep"), f"{what} baseStep")
+        dt = _step(ours.get("baseStep"), f"{what} baseStep")
         if dt is None:
             raise ConfigError(f"{what}: no baseStep")
         exchange = ours.get("exchange", "gauss-seidel")
+        if exchange not in EXCHANGES:
+            raise ConfigError(f"{what} exchange = {exchange!r} is not allowed; choose one of: {', '.join(EXCHANGES)}")
         listed = [c for c in ours if isinstance(c.tag, str) and c.tag == _q(NAMESPACE, "Component")]
         for c in listed:
             name = c.get("name")
             if name not in components:
                 valid = ", ".join(MK.names)
                 raise ConfigError(f"{what}: mk:Component {name!r} is no component; choose one of: {valid}")
-            step = _float(c.get("step"), f"{what}: mk:Component {name!r} step")
+            step = _step(c.get("step"), f"{what}: mk:Component {name!r} step")
             if step is not None:
                 steps[name] = step
+                origins[f"step {name}"] = f"mk:Component {name!r} step"
         order = tuple(c.get("name") for c in listed) or MK.order
         if sorted(order) != sorted(MK.names):
             raise ConfigError(f"{what}: the mk:Component elements {list(order)} must name each component once")
     else:
         dt = osp_step if osp_step is not None else 0.01
+        if osp_step is not None:
+            origins["dt"] = "osp:FixedStepAlgorithm baseStepSize"
         exchange = "gauss-seidel"
         defaults["dt"] = f"dt = {dt:g} s" + (" (osp:FixedStepAlgorithm)" if osp_step is not None else " (default)")
         defaults["exchange"] = "exchange = gauss-seidel, controller first (default)"
@@ -726,9 +859,15 @@ def _read(root: Any, base: Path, where: str, *, archive: bool, shown: str, stack
         bound = parameters[rule.component].pop(rule.parameter, None)
         if bound is None:
             continue
+        if not (math.isfinite(bound) and bound > 0.0):  # it is the component's step
+            raise ConfigError(
+                f"{where}: ssv:Parameter {rule.component}.{rule.parameter} = {bound!r} s is not allowed: it is the "
+                f"{rule.component}'s step, and it must be a finite number > 0"
+            )
         given = steps.get(rule.component)
         if given is None:
             steps[rule.component] = float(bound)
+            origins[f"step {rule.component}"] = f"ssv:Parameter {rule.component}.{rule.parameter}"
             if ours is None:
                 defaults["steps"] = f"{rule.component} step = {float(bound):g} s from its bound {rule.parameter}"
         elif bound != given:
@@ -745,7 +884,9 @@ def _read(root: Any, base: Path, where: str, *, archive: bool, shown: str, stack
         start = _float(experiment.get("startTime"), f"{where}: ssd:DefaultExperiment startTime")
         if start not in (None, 0.0):
             raise ConfigError(f"{where}: ssd:DefaultExperiment startTime = {start!r}; cosim run starts at 0")
-        stop_time = _float(experiment.get("stopTime"), f"{where}: ssd:DefaultExperiment stopTime")
+        stop_time = _step(experiment.get("stopTime"), f"{where}: ssd:DefaultExperiment stopTime")
+        if stop_time is not None:
+            origins["stop_time"] = "ssd:DefaultExperiment stopTime"
 
     try:
         if set(connections) == set(MK.connections) and len(connections) == len(MK.connections) and order == MK.order:
@@ -802,4 +943,4 @@ def _read(root: Any, base: Path, where: str, *, archive: bool, shown: str, stack
         "parameters": {name: values for name, values in parameters.items() if values},
         "exchange": exchange,
     }
-    return SspSystem(Path(shown), system, settings, fmus, defaults, where=where)
+    return SspSystem(Path(shown), system, settings, fmus, defaults, where=where, origins=origins)
