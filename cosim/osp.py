@@ -42,7 +42,7 @@ from ._version import __version__
 from .config import RunConfig
 from .errors import ConfigError
 from .system import Component
-from .targets import Limitation
+from .targets import Limitation, xs_number
 
 __all__ = ["CONFIG_FILE", "DEFAULT_OUT", "NAMESPACE", "limitations", "step_size", "structure", "write"]
 
@@ -160,15 +160,6 @@ def limitations(config: RunConfig) -> list[Limitation]:
     return found
 
 
-def _double(value: float) -> str:
-    """``value`` as an ``xs:double`` (the shortest text that reads back to it; ``NaN``, ``INF``, ``-INF``)."""
-    if value != value:
-        return "NaN"
-    if value in (float("inf"), float("-inf")):
-        return "INF" if value > 0 else "-INF"
-    return repr(value)
-
-
 def structure(config: RunConfig, sources: Mapping[str, str]) -> ET.Element:
     """The ``OspSystemStructure`` element of ``config``; ``sources`` maps component name to its FMU's file name.
 
@@ -185,12 +176,13 @@ def structure(config: RunConfig, sources: Mapping[str, str]) -> ET.Element:
     )
     root.append(ET.Comment(text.replace("--", "- -")))  # XML forbids "--" in a comment
     ET.SubElement(root, "StartTime").text = "0.0"
-    ET.SubElement(root, "EndTime").text = _double(stop)
-    ET.SubElement(root, "BaseStepSize").text = _double(config.dt)
+    ET.SubElement(root, "EndTime").text = xs_number(stop)
+    ET.SubElement(root, "BaseStepSize").text = xs_number(config.dt)
     ET.SubElement(root, "Algorithm").text = "fixedStep"
     simulators = ET.SubElement(root, "Simulators")
     for c in system.components:
-        attributes = {"name": c.name, "source": quote(sources[c.name]), "stepSize": _double(step_size(config, c.name))}
+        step = xs_number(step_size(config, c.name))
+        attributes = {"name": c.name, "source": quote(sources[c.name]), "stepSize": step}
         element = ET.SubElement(simulators, "Simulator", attributes)
         given = config.instance_parameters(c.name)
         if given:
@@ -199,7 +191,7 @@ def structure(config: RunConfig, sources: Mapping[str, str]) -> ET.Element:
                 var = c.variable(name)
                 assert var is not None  # RunConfig checked it
                 item = ET.SubElement(initial, "InitialValue", {"variable": name})
-                text = str(int(value)) if var.type == "Integer" else _double(float(value))
+                text = str(int(value)) if var.type == "Integer" else xs_number(float(value))
                 ET.SubElement(item, var.type, {"value": text})
     connections = ET.SubElement(root, "Connections")
     for connection in system.connections:

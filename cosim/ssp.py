@@ -44,6 +44,7 @@ import math
 import os
 import posixpath
 import re
+import secrets
 import shutil
 import tempfile
 import urllib.parse
@@ -58,7 +59,7 @@ from .mk_system import MK
 from .osp import limitations as osp_limitations
 from .osp import step_size as osp_step_size
 from .system import Component, Connection, System
-from .targets import Limitation
+from .targets import Limitation, xs_number
 
 if TYPE_CHECKING:
     from .config import RunConfig
@@ -143,17 +144,6 @@ def base_units(unit: str) -> dict[str, int]:
 # -- writing -------------------------------------------------------------------------------------
 
 
-def _number(value: float | int) -> str:
-    """``value`` as xs:double or xs:int text that reads back to the same number."""
-    if isinstance(value, int):
-        return str(value)
-    if math.isnan(value):
-        return "NaN"
-    if math.isinf(value):
-        return "INF" if value > 0 else "-INF"
-    return repr(float(value))
-
-
 def _sources(config: RunConfig, fmus: Mapping[str, Path]) -> dict[str, str]:
     """Component name to its FMU's name in the archive (``resources/<model>.fmu``; one per distinct file)."""
     names: dict[str, str] = {}
@@ -211,12 +201,12 @@ def ssd_document(config: RunConfig, sources: Mapping[str, str]) -> bytes:
                 var = component.variable(name)
                 assert var is not None  # RunConfig checked it
                 p = sub(parameters, SSV, "Parameter", name=name)
-                typed = sub(p, SSV, var.type, value=_number(value))
+                typed = sub(p, SSV, var.type, value=xs_number(value))
                 if var.type == "Real" and var.unit is not None:
                     typed.set("unit", var.unit)
         annotation = sub(sub(el, SSD, "Annotations"), SSC, "Annotation", type=OSP_TYPE)
         # as in the OSP export: the double libcosim reads as exactly this many base steps of integer ns
-        sub(annotation, OSP, "StepSizeHint", value=_number(osp_step_size(config, component.name)))
+        sub(annotation, OSP, "StepSizeHint", value=xs_number(osp_step_size(config, component.name)))
     connections = sub(sys_el, SSD, "Connections")
     for link in system.connections:
         (start, start_var), (end, end_var) = link.source.split(".", 1), link.target.split(".", 1)
@@ -227,17 +217,17 @@ def ssd_document(config: RunConfig, sources: Mapping[str, str]) -> bytes:
         for unit in sorted(units):
             exponents = {k: str(v) for k, v in base_units(unit).items()}
             sub(sub(units_el, SSC, "Unit", name=unit), SSC, "BaseUnit", **exponents)
-    experiment = sub(root, SSD, "DefaultExperiment", startTime="0", stopTime=_number(config.resolved_stop_time))
+    experiment = sub(root, SSD, "DefaultExperiment", startTime="0", stopTime=xs_number(config.resolved_stop_time))
     annotations = sub(experiment, SSD, "Annotations")
     ours = sub(sub(annotations, SSC, "Annotation", type=ANNOTATION_TYPE), NAMESPACE, "CoSimulation", version="1",
-               baseStep=_number(config.dt), exchange=config.exchange)  # fmt: skip
+               baseStep=xs_number(config.dt), exchange=config.exchange)  # fmt: skip
     for name in system.order:
-        step = sub(ours, NAMESPACE, "Component", name=name, step=_number(steps[name]))
+        step = sub(ours, NAMESPACE, "Component", name=name, step=xs_number(steps[name]))
         parameter = system.step_parameter(name)
         if parameter is not None:
             step.set("stepParameter", parameter)
     osp = sub(sub(sub(annotations, SSC, "Annotation", type=OSP_TYPE), OSP, "Algorithm"), OSP, "FixedStepAlgorithm")
-    osp.set("baseStepSize", _number(config.dt))
+    osp.set("baseStepSize", xs_number(config.dt))
     return bytes(etree.tostring(root, xml_declaration=True, encoding="UTF-8", pretty_print=True))
 
 
@@ -294,8 +284,9 @@ def write(
             value=str(out),
             reason=f"is in a folder that does not exist ({str(parent)!r})",
         )
-    try:
-        fd, temporary = tempfile.mkstemp(dir=parent, prefix=f".{out.name[:64]}.", suffix=".tmp")  # short: NAME_MAX
+    temporary = str(parent / f".{out.name[:64]}.{secrets.token_hex(6)}.tmp")  # short: NAME_MAX
+    try:  # the mode the umask gives, as any new file (no process-wide umask dance)
+        fd = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
     except OSError as err:
         raise type(err)(err.errno, err.strerror, shown) from None
     try:
@@ -307,12 +298,18 @@ def write(
                 if name not in written:  # an FMU is a zip archive already: stored as it is
                     zf.write(fmus[component.name], name, compress_type=zipfile.ZIP_STORED)
                     written.add(name)
-        os.chmod(temporary, 0o666 & ~_umask())
         if should_stop is not None and should_stop():
             from .master import Interrupted
 
             raise Interrupted("before the archive was renamed into place")
-        os.replace(temporary, out)
+        if replace:
+            os.replace(temporary, out)
+        else:  # a file that appeared at out since the check above is kept: link fails where it exists
+            try:
+                os.link(temporary, out)
+            except FileExistsError:
+                refuse("exists; give --force to replace it")
+            os.unlink(temporary)
     except BaseException as err:
         with contextlib.suppress(OSError):
             os.unlink(temporary)
@@ -333,12 +330,6 @@ def _replaceable(path: Path) -> bool:
             return SSD_NAME in zf.namelist()
     except (zipfile.BadZipFile, OSError, EOFError, ValueError):
         return False
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def limitations(config: RunConfig) -> list[Limitation]:

@@ -4,7 +4,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["Limitation"]
+__all__ = ["Limitation", "xs_number"]
+
+
+def xs_number(value: float | int) -> str:
+    """``value`` as ``xs:int`` or ``xs:double`` text that reads back to the same number (``NaN``, ``INF``, ``-INF``)."""
+    if isinstance(value, int):
+        return str(value)
+    if value != value:
+        return "NaN"
+    if value in (float("inf"), float("-inf")):
+        return "INF" if value > 0 else "-INF"
+    return repr(float(value))
 
 
 @dataclass(frozen=True)

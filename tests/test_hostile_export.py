@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import shutil
 import signal
+import stat
 import subprocess
 import sys
 import time
@@ -707,3 +708,36 @@ def test_a_bound_step_parameter_that_is_no_step_is_said_so(
     line = _one_error(capsys, "run")
     assert "ssv:Parameter controller.Ts = " in line, line
     assert "it must be a finite number > 0" in line, line
+
+
+def test_ssp_write_keeps_a_file_that_appears_while_it_writes(fmus: dict[str, Path], tmp_path: Path) -> None:
+    """Without ``replace``, a file made at ``out`` after the existence check is kept: the write is refused.
+
+    Once the archive was renamed over it (``os.replace`` after the check).
+    """
+
+    from cosim.config import RunConfig
+    from cosim.errors import ConfigError
+
+    out = tmp_path / "MK.ssp"
+
+    def someone_writes() -> bool:  # asked just before the rename, after every check
+        out.write_text("results of another program")
+        return False
+
+    with pytest.raises(ConfigError, match="exists; give --force to replace it"):
+        ssp.write(RunConfig(), fmus, out, replace=False, should_stop=someone_writes)
+    assert out.read_text() == "results of another program"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["MK.ssp"]  # no temporary left
+
+
+def test_ssp_write_gives_the_archive_the_mode_of_a_new_file(fmus: dict[str, Path], tmp_path: Path) -> None:
+
+    from cosim.config import RunConfig
+
+    mask = os.umask(0o027)
+    try:
+        written = ssp.write(RunConfig(), fmus, tmp_path / "MK.ssp", replace=False)
+    finally:
+        os.umask(mask)
+    assert stat.S_IMODE(written.stat().st_mode) == 0o640
