@@ -372,12 +372,8 @@ def host_requirements(
         found = os.path.abspath(os.fspath(libpython))
         match = re.fullmatch(r"lib(python(\d+)\.(\d+)[a-z]*)\.so(\.[0-9.]+)?", os.path.basename(found))
         if match is None:
-            raise ConfigError(
-                f"libpython {found!r} is not named like a shared libpython (libpython3.X.so, libpython3.X.so.1.0)",
-                parameter="libpython",
-                value=found,
-                reason="not a libpython",
-            )
+            reason = "is not named like a shared libpython (libpython3.X.so, libpython3.X.so.1.0)"
+            raise ConfigError(f"libpython {found!r} {reason}", parameter="libpython", value=found, reason=reason)
         name, version = match[1], (int(match[2]), int(match[3]))
         base_prefix = _installation(found, f"python{version[0]}.{version[1]}")
     return HostRequirements(
@@ -713,7 +709,7 @@ def main(options: argparse.Namespace | None = None) -> int:
     try:
         req = host_requirements(libpython=libpython)
     except ConfigError as err:
-        print(f"cosim doctor: error: --{err}", file=sys.stderr)
+        print(f"cosim doctor: error: --libpython {err.value!r} {err.reason}", file=sys.stderr)
         return 2
     except BuildError as err:
         print(f"FMUs: FAILED: they could not be built: {err}", file=sys.stdout)
