@@ -1,4 +1,4 @@
-"""The metrics of the MK system: tracking error of the true control point, saturation, effort, onboard errors.
+"""The metrics of the MK system: tracking error of the true control point, saturation, effort, body angle, onboard.
 
 :data:`cosim.mk_system.MK` names :func:`run_metrics` as its metrics; it lives here so
 that reading the system description does not load numpy.
@@ -17,7 +17,16 @@ from .metrics import number, rms, rms_integral
 from .mk_system import trajectory_name
 from .system import Values
 
-__all__ = ["METRIC_NAMES", "reference", "run_metrics", "tracking_error", "true_control_point", "window_rms"]
+__all__ = [
+    "ALPHA_THRESHOLD",
+    "METRIC_NAMES",
+    "alpha_metrics",
+    "reference",
+    "run_metrics",
+    "tracking_error",
+    "true_control_point",
+    "window_rms",
+]
 
 #: The numbers of :func:`run_metrics`, flattened as a sweep's table has them (a nested key as ``outer.inner``),
 #: in table order; ``error_rms_window`` is the sweep's own (:func:`window_rms`, with ``--window``).
@@ -32,6 +41,9 @@ METRIC_NAMES = (
     "controller_samples",
     "missed_samples",
     "effort",
+    "alpha_max",
+    "alpha_rms",
+    "alpha_beyond_fraction",
     "final_time",
     "rows",
     "grid_step",
@@ -50,6 +62,38 @@ METRIC_NAMES = (
     "operations_per_step.trig",
     "execution_time_estimate",
 )
+
+
+#: The body angle [rad] beyond which ``alpha_beyond_fraction`` counts the time: 0.1 rad (5.7°), where the terms
+#: the paper's controller drops with alpha = 0 stop being small — sin(alpha) departs from alpha by 0.17 %, the
+#: Coriolis coefficient 2·mc·l·sin(alpha) of (4) reaches 0.17 kg·m for the paper's robot, and the body's centre
+#: moves l·sin(alpha) = 12 mm along the track.
+ALPHA_THRESHOLD = 0.1
+
+
+def alpha_metrics(sim: SimulationResult, threshold: float = ALPHA_THRESHOLD) -> dict[str, Any]:
+    """``alpha_max`` (largest |alpha| [rad]), ``alpha_rms`` [rad] over the rows, ``alpha_beyond_fraction``.
+
+    From the plant's output ``alpha_body`` (the simplified plant's is its frozen angle, so the numbers
+    say what it assumed); ``alpha_beyond_fraction`` is the share of the run's time with
+    ``|alpha| > threshold``, each row standing for the step that starts at it (the last row for none).
+    All None where the plant has no ``alpha_body``; of a run with non-finite rows, the first two are of the
+    finite ones and the fraction is None.
+    """
+    if "plant.alpha_body" not in sim.columns:
+        return {"alpha_max": None, "alpha_rms": None, "alpha_beyond_fraction": None}
+    alpha = np.abs(sim.column("plant.alpha_body"))
+    if not np.all(np.isfinite(alpha)):
+        alpha = alpha[np.isfinite(alpha)]
+    times = sim.column("time")
+    steps = np.diff(times)
+    span = float(times[-1] - times[0])
+    beyond = float(np.sum(steps[alpha[:-1] > threshold]) / span) if span > 0 and alpha.size == times.size else None
+    return {
+        "alpha_max": number(float(np.max(alpha))) if alpha.size else None,
+        "alpha_rms": number(rms(alpha)) if alpha.size else None,
+        "alpha_beyond_fraction": beyond,
+    }
 
 
 def reference(times: np.ndarray, trajectory: str) -> np.ndarray:
@@ -95,7 +139,8 @@ def run_metrics(sim: SimulationResult, values: Values) -> dict[str, Any]:
     command; ``effort`` [N²·m²·s] is ``∫(u1² + u2²)dt`` of the torques the plant
     applied, after its actuator limit (its output ``effort``); ``missed_samples``
     is the controller's ``n_missed``: the sampling instants it was stepped past
-    (our master steps it to its ``t_next``, so 0; another host may not).
+    (our master steps it to its ``t_next``, so 0; another host may not); ``alpha_*``: the body angle
+    (:func:`alpha_metrics`).
     """
     e, delta = float(values["controller"]["e"]), float(values["controller"]["delta"])
     with np.errstate(over="ignore", invalid="ignore"):  # a failed run may hold huge values
@@ -125,6 +170,7 @@ def _metrics(sim: SimulationResult, trajectory: str, e: float, delta: float) -> 
         "missed_samples": sim.integers.get("controller.n_missed"),  # 0 whenever the host steps to t_next, as ours
         "communication_steps": dict(sim.n_instance_steps),  # per instance; the plant's count shows its cuts
         "effort": number(float(sim.column("plant.effort")[-1])),
+        **alpha_metrics(sim),
         "control_point": {"e": e, "delta": delta},
         **_onboard(sim),
     }

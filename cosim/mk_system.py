@@ -33,10 +33,11 @@ __all__ = [
 PLANT = Component("plant", "MKRobotPlant", "mk_plant", mk_variables.PLANT)
 CONTROLLER = Component("controller", "MKRobotController", "mk_controller", mk_variables.CONTROLLER)
 
-#: What the plant feeds the controller: its true pose and wheel velocities (``feedback = ideal``)
-#: and the wheel angles its encoders read (``feedback = odometry``).  A host that leaves
+#: What the plant feeds the controller: its true pose and wheel velocities (``feedback = ideal``),
+#: the wheel angles its encoders read and the body rate of the odometry (11) (``feedback = odometry``;
+#: the simplified plant's ``alpha_dot`` is 0).  A host that leaves
 #: ``phi1``/``phi2`` unconnected runs odometry on wheels that never turn.
-FEEDBACK_SIGNALS = ("x", "y", "theta", "eta1", "eta2", "phi1", "phi2")
+FEEDBACK_SIGNALS = ("x", "y", "theta", "eta1", "eta2", "phi1", "phi2", "alpha_dot")
 #: What the controller feeds the plant.
 TORQUES = ("u1", "u2")
 
@@ -91,7 +92,7 @@ def _summary(values: Values) -> dict[str, Any]:
 
 MK = System(
     name="MK",
-    description="MK mobile robot (simplified model (3)-(4)) with its sampled linearising controller (8)-(10)",
+    description="MK mobile robot (simplified (3)-(4) or full model) with its sampled linearising controller (8)-(10)",
     components=(PLANT, CONTROLLER),
     connections=(
         *(Connection(f"plant.{v}", f"controller.{v}") for v in FEEDBACK_SIGNALS),

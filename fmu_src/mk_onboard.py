@@ -258,10 +258,11 @@ class Inputs(Protocol):
     eta2: float
     phi1: float
     phi2: float
+    alpha_dot: float
 
 
 class Measured(NamedTuple):
-    """The controller's inputs at a sample: pose [m, m, rad], eta [m/s], wheel angles [rad]."""
+    """The controller's inputs at a sample: pose [m, m, rad], eta [m/s], wheel angles [rad], body rate [rad/s]."""
 
     x: float = 0.0
     y: float = 0.0
@@ -270,6 +271,7 @@ class Measured(NamedTuple):
     eta2: float = 0.0
     phi1: float = 0.0
     phi2: float = 0.0
+    alpha_dot: float = 0.0
 
 
 #: The outputs of ``MKRobotController``, by the step that sets them: at initialisation, at a
@@ -335,6 +337,7 @@ class Onboard:
         self.x0, self.y0, self.theta0 = values["x0"], values["y0"], values["theta0"]
         self._odometry: mk_sensors.OdometryState | None = None
         self._phi0 = (0.0, 0.0)  # the encoders' first reading
+        self._alpha_dot = 0.0  # the body rate at the latest sample, for the odometry's body term
         self._history: deque[tuple[float, float, float]] = deque(maxlen=max(2, int(values["velocity_window"])))
         kind = values["arithmetic"]
         self._arith: mk_arith.Float64 | None = None  # None: the float64 law, control_float64
@@ -455,11 +458,17 @@ class Onboard:
         m = self.law.m
         phi1 = mk_sensors.encoder_angle(measured.phi1, self.encoder_counts)
         phi2 = mk_sensors.encoder_angle(measured.phi2, self.encoder_counts)
+        alpha_dot = measured.alpha_dot
         if self._odometry is None:
             self._phi0 = (phi1, phi2)
             self._odometry = mk_sensors.odometry_start(self.x0, self.y0, self.theta0, phi1, phi2)
         else:
-            self._odometry = mk_sensors.odometry_update(self._odometry, phi1, phi2, m.R, m.d, self.theta0, self._phi0)
+            # the body's turn since the latest sample: trapezoidal rule on the sampled rate (0 when alpha_dot = 0)
+            dalpha = 0.5 * (self._alpha_dot + alpha_dot) * (t - self._history[-1][0])
+            self._odometry = mk_sensors.odometry_update(
+                self._odometry, phi1, phi2, m.R, m.d, self.theta0, self._phi0, dalpha
+            )
+        self._alpha_dot = alpha_dot
         self._history.append((t, phi1, phi2))
         times = [h[0] for h in self._history]
         w1 = mk_sensors.wheel_rate(times, [h[1] for h in self._history], self.velocity_estimator)

@@ -1,9 +1,27 @@
-"""``MKRobotPlant``: the simplified MK robot (3)-(4) as an FMI 2.0 co-simulation slave.
+"""``MKRobotPlant``: the MK robot as an FMI 2.0 co-simulation slave, simplified (3)-(4) or full model.
 
-The class only declares variables and calls :mod:`mk_model`; its settings are
-checked by ``mk_settings.plant_settings_problem``.  Inside one
+The parameter ``model`` chooses the equations: ``simplified`` (the default), the paper's
+6-state model (3)-(4) with the body angle frozen at the parameter ``alpha``
+(:mod:`mk_model`), or ``full``, the 8-state model with the body swinging about the axle
+under gravity ``g`` and the motors' reaction torques (:mod:`mk_full_model`, from
+``alpha0``, ``alpha_dot0``).  The class only declares variables and calls those modules;
+its settings are checked by ``mk_settings.plant_settings_problem``.  Inside one
 ``do_step`` it integrates with classical RK4 on ``n = ceil(h / h_max)`` equal
 internal steps, the wheel torques held (clipped to the actuator limit ``u_max``).
+
+**The body angle.**  The outputs ``alpha_body``, ``alpha_dot`` follow the full model's sign:
+``alpha > 0`` puts the body's centre behind the axle, the sense in which the paper's
+odometry (11) adds ``R·dalpha/dt``.  The paper's N in (4), and so the simplified
+model's parameter ``alpha``, has the opposite sense (``mk_full_model``'s docstring):
+the simplified plant outputs ``alpha_body = -alpha`` (the parameter), frozen, and
+``alpha_dot = 0``.  The full model's body **falls over** when ``|alpha|`` reaches
+``mk_settings.ALPHA_LIMIT`` = pi/2 (swung up to the horizontal, it no longer hangs): the
+step fails there (``fmi2Discard``, the rows up to the step before are kept).
+
+**Accuracy.**  RK4's error grows with ``h_max`` times the fastest motion: the full model's
+body swings freely at ~11 rad/s for the paper's robot, and ``h_max = 0.002`` s keeps
+the energy drift below 1e-8 over 10 s (7.6e-6 at the default 0.01); the README gives
+the rule, ``tests/test_fmus.py`` the comparison with a tight integration.
 
 **The bound on h_max.**  A run must end in finite time, so the plant takes at most
 :data:`MAX_INTERNAL_STEPS` (10^7, the master's cap on base steps,
@@ -23,10 +41,10 @@ import math
 
 from pythonfmu import DefaultExperiment
 
-from . import mk_model
+from . import mk_full_model, mk_model
 from .fmi_support import MKSlave
-from .mk_settings import MAX_INTERNAL_STEPS, plant_settings_problem
-from .mk_variables import PLANT
+from .mk_settings import ALPHA_LIMIT, MAX_INTERNAL_STEPS, full_robot, plant_settings_problem
+from .mk_variables import MODELS, PLANT
 
 __all__ = ["MAX_INTERNAL_STEPS", "MKRobotPlant"]
 
@@ -35,12 +53,16 @@ class MKRobotPlant(MKSlave):
     """The robot: torques ``u1, u2`` [N·m] in, pose and wheel states out."""
 
     author = "mk-cosim"
-    description = "MK mobile robot, simplified 6-state model (Muszynski & Wronka 2003, eqs. 3-4)"
+    description = (
+        "MK mobile robot: the simplified 6-state model (Muszynski & Wronka 2003, eqs. 3-4) "
+        "or the full 8-state model with the swinging body (parameter model)"
+    )
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=32.0, step_size=0.01)
 
     def _declare(self) -> None:
         self.declare_all(PLANT)
         self._coef = mk_model.coefficients(mk_model.PAPER_ROBOT)
+        self._full: mk_full_model.FullRobot | None = None  # the full model's parameters, if chosen
         self._state: tuple[float, ...] = mk_model.initial_state(0.0, 0.0, 0.0, self.R, self.d)
         self._publish()
 
@@ -48,7 +70,13 @@ class MKRobotPlant(MKSlave):
         return mk_model.Robot(**{name: float(getattr(self, name)) for name in mk_model.Robot._fields})
 
     def _publish(self) -> None:
-        self.x, self.y, self.phi1, self.phi2, self.eta1, self.eta2 = self._state
+        if self._full is None:
+            self.x, self.y, self.phi1, self.phi2, self.eta1, self.eta2 = self._state
+            self.alpha_body = 0.0 - self.alpha  # the full model's sense (module docstring); +0.0 at alpha = 0
+            self.alpha_dot = 0.0
+        else:
+            self.x, self.y, self.phi1, self.phi2, self.alpha_body, self.eta1, self.eta2, eta3 = self._state
+            self.alpha_dot = eta3 / self._full.R
         self.theta = mk_model.theta_of(self.phi1, self.phi2, self._coef.R, self._coef.d)
         self.dphi1 = 2.0 / self._coef.R * self.eta1
         self.dphi2 = 2.0 / self._coef.R * self.eta2
@@ -60,6 +88,11 @@ class MKRobotPlant(MKSlave):
         robot = self._robot()
         self._coef = mk_model.coefficients(robot)
         self._state = mk_model.initial_state(self.x0, self.y0, self.theta0, robot.R, robot.d)
+        self._full = None
+        if self.model == MODELS["full"]:
+            self._full = full_robot(values)
+            x, y, phi1, phi2, eta1, eta2 = self._state
+            self._state = (x, y, phi1, phi2, float(self.alpha0), eta1, eta2, robot.R * self.alpha_dot0)
         self.effort = 0.0
         self._publish()
 
@@ -80,10 +113,21 @@ class MKRobotPlant(MKSlave):
         u1 = min(max(self.u1, -lim), lim)
         u2 = min(max(self.u2, -lim), lim)
         s = self._state
-        coef = self._coef
+        full = self._full
         try:
-            for _ in range(n):
-                s = mk_model.rk4_step(mk_model.derivatives, s, u1, u2, coef, h)
+            if full is None:
+                coef = self._coef
+                for _ in range(n):
+                    s = mk_model.rk4_step(mk_model.derivatives, s, u1, u2, coef, h)
+            else:
+                for k in range(n):
+                    s = mk_model.rk4_step(mk_full_model.derivatives, s, u1, u2, full, h)  # type: ignore[arg-type]
+                    if not abs(s[4]) < ALPHA_LIMIT and math.isfinite(s[4]):
+                        self.log_error(
+                            f"the body fell over: |alpha| = {abs(s[4]):.4g} rad reached pi/2 (swung up to the "
+                            f"horizontal) by t = {current_time + (k + 1) * h:.6g} s"
+                        )
+                        return False
         except (ValueError, OverflowError, ZeroDivisionError):  # e.g. cos(inf): "math domain error"
             s = (math.nan,) * len(s)
         effort = self.effort + (u1 * u1 + u2 * u2) * step_size  # exact: the torques are held over the step

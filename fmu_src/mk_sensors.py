@@ -5,9 +5,11 @@ Plain functions on floats, standard library only.
 * Encoders: an incremental encoder with ``counts`` per wheel revolution reports
   ``floor(phi / q)·q`` with ``q = 2π / counts`` (the count since start; within
   one count of the true angle).  ``counts = 0`` is an ideal encoder.
-* Odometry (11) with α̇ = 0 (the simplified model freezes α): between two
-  samples the wheels turn by Δφ1, Δφ2; the axle centre travels
-  ``Δs = R/2·(Δφ1 + Δφ2)`` and the heading, from the encoders directly, is
+* Odometry (11): between two samples the wheels turn by Δφ1, Δφ2 relative to the
+  body and the body by Δα; the axle centre travels ``Δs = R/2·(Δφ1 + Δφ2) + R·Δα``
+  (the paper's ``η1 + η2 + R·α̇``; Δα = 0 when the plant gives α̇ = 0, as the
+  simplified model does; the controller integrates its input ``alpha_dot`` by the
+  trapezoidal rule between samples) and the heading, from the encoders directly, is
   ``θ = θ0 + R/(2d)·(φ2 - φ1)``.  The position is integrated with the
   **midpoint-heading rule** ``x += Δs·cos((θ_prev + θ)/2)`` (likewise y), which
   is second order in the sample period for smooth motion (tested).
@@ -79,10 +81,22 @@ def odometry_start(x0: float, y0: float, theta0: float, phi1: float, phi2: float
 
 
 def odometry_update(
-    s: OdometryState, phi1: float, phi2: float, R: float, d: float, theta0: float, phi0: tuple[float, float]
+    s: OdometryState,
+    phi1: float,
+    phi2: float,
+    R: float,
+    d: float,
+    theta0: float,
+    phi0: tuple[float, float],
+    dalpha: float = 0.0,
 ) -> OdometryState:
-    """Advance the estimate to new encoder angles with formula (11) and the midpoint-heading rule."""
+    """Advance the estimate to new encoder angles with formula (11) and the midpoint-heading rule.
+
+    ``dalpha`` [rad]: the body's turn since the latest sample (its term ``R·dalpha`` of the travel).
+    """
     ds = 0.5 * R * ((phi1 - s.phi1) + (phi2 - s.phi2))
+    if dalpha != 0.0:  # exactly the simplified odometry without it
+        ds += R * dalpha
     theta = theta0 + R / (2.0 * d) * ((phi2 - phi0[1]) - (phi1 - phi0[0]))
     mid = 0.5 * (s.theta + theta)
     return OdometryState(s.x + ds * math.cos(mid), s.y + ds * math.sin(mid), theta, phi1, phi2)

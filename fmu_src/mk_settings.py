@@ -23,16 +23,37 @@ import math
 import sys
 from collections.abc import Mapping
 
-from . import mk_model
-from .mk_variables import ARITHMETIC, CONTROLLER, MAX_STEPS, PLANT, Rejection, by_name, limits_problem
+from . import mk_full_model, mk_model
+from .mk_variables import (
+    ARITHMETIC,
+    CONTROLLER,
+    MAX_STEPS,
+    MODELS,
+    PLANT,
+    Rejection,
+    by_name,
+    limits_problem,
+    parameter_defaults,
+)
 
-__all__ = ["MAX_INTERNAL_STEPS", "Rejection", "controller_settings_problem", "plant_settings_problem"]
+__all__ = [
+    "ALPHA_LIMIT",
+    "MAX_INTERNAL_STEPS",
+    "Rejection",
+    "controller_settings_problem",
+    "full_robot",
+    "plant_settings_problem",
+]
 
 Values = Mapping[str, float | int]
 
 #: Most internal RK4 steps for the time a plant integrates: the master's cap on base steps
 #: (``mk_variables.MAX_STEPS``, which ``cosim.config`` uses too).
 MAX_INTERNAL_STEPS = MAX_STEPS
+
+#: The full model's state limit [rad]: a body at |alpha| >= pi/2 has swung up to the horizontal and no
+#: longer hangs below the axle (``mk_plant``: the run fails there, "the body fell over").
+ALPHA_LIMIT = math.pi / 2
 
 
 def _robot(values: Values) -> mk_model.Robot:
@@ -58,7 +79,7 @@ def plant_settings_problem(values: Values, start_time: float = 0.0, stop_time: f
         time the bound on ``h_max`` is left to the per-step guard.
     """
     robot = _robot(values)
-    found = limits_problem(PLANT, values) or mk_model.model_problem(robot)
+    found = limits_problem(PLANT, values) or mk_model.model_problem(robot) or _model_choice_problem(values)
     if found is not None:
         return found
     theta0 = values["theta0"]
@@ -71,6 +92,75 @@ def plant_settings_problem(values: Values, start_time: float = 0.0, stop_time: f
             f"{_largest_theta0(robot.d, robot.R)!r}",
         )
     return _h_max_problem(values["h_max"], start_time, stop_time)
+
+
+def full_robot(values: Values) -> mk_full_model.FullRobot:
+    """The full model's parameters from the plant's parameter ``values`` (by name)."""
+    return mk_full_model.FullRobot(**{name: float(values[name]) for name in mk_full_model.FullRobot._fields})
+
+
+def _model_choice_problem(values: Values) -> Rejection | None:
+    """The parameters of the model not chosen must keep their defaults; the full model's body must hang."""
+    full = values["model"] == MODELS["full"]
+    if full and values["alpha"] != 0.0:
+        return Rejection(
+            "alpha",
+            f"alpha = {values['alpha']!r} is not allowed with model = full: the full model's body angle is a "
+            "state; give its initial value as alpha0",
+        )
+    if not full:
+        for name in ("alpha0", "alpha_dot0"):
+            if values[name] != 0.0:
+                return Rejection(
+                    name,
+                    f"{name} = {values[name]!r} is not allowed with model = simplified: its body angle is frozen "
+                    "(the parameter alpha); choose model = full for a swinging body",
+                )
+        return None
+    alpha0 = values["alpha0"]
+    if not abs(alpha0) < ALPHA_LIMIT:
+        return Rejection(
+            "alpha0",
+            f"alpha0 = {alpha0!r} is not allowed: the body must start hanging below the axle, |alpha0| < pi/2",
+        )
+    return _full_mass_problem(values)
+
+
+def _full_mass_problem(values: Values) -> Rejection | None:
+    """The full model's mass matrix must be positive definite where the body can be: a body that can hang.
+
+    With every mass and size > 0 it is, physically (it is the kinetic energy's matrix), but its leading
+    minors, computed as ``mk_full_model.derivatives`` computes them, cancel to <= 0 or overflow for
+    extreme values that the simplified model still accepts (mo = 1e56: det M = 0).  Checked at alpha0
+    and on a grid over (-pi/2, pi/2); ``mk_model.explain`` names the parameter and its range.
+    """
+    found = _full_mass_text(values)
+    if found is None:
+        return None
+    defaults = {name: float(value) for name, value in parameter_defaults(PLANT).items()}
+    return mk_model.explain(found, {k: float(v) for k, v in values.items()}, defaults, _full_mass_text)
+
+
+_FULL_MASS = ("R", "d", "l", "lc", "rc", "mc", "mo", "mk")
+
+
+def _full_mass_text(values: Values) -> tuple[str, tuple[str, ...]] | None:
+    p = full_robot(values)
+    for alpha in (values["alpha0"], *(ALPHA_LIMIT * k / 8.0 for k in range(-7, 8))):
+        try:
+            (m11, m12, m13), (_, m22, m23), (_, _, m33) = mk_full_model.mass_matrix(
+                (0.0,) * 4 + (alpha,) + (0.0,) * 3, p
+            )
+            minor2 = m11 * m22 - m12 * m12
+            det = m11 * (m22 * m33 - m23 * m23) + m12 * (m13 * m23 - m12 * m33) + m13 * (m12 * m23 - m13 * m22)
+        except (ArithmeticError, ValueError):
+            m11 = minor2 = det = math.nan
+        if not (m11 > 0.0 and minor2 > 0.0 and det > 0.0 and math.isfinite(det) and math.isfinite(minor2)):
+            return (
+                "with model = full, the full model's mass matrix must be positive definite (a body that can hang), "
+                f"but at alpha = {alpha!r} its leading minors are {m11!r}, {minor2!r}, {det!r}"
+            ), _FULL_MASS
+    return None
 
 
 def _largest_theta0(d: float, R: float) -> float:

@@ -67,6 +67,31 @@ def test_paper_runs(tmp_path: Path, args: tuple[str, ...], stop: float, hold: fl
 
 
 @pytest.mark.pythonfmu_binary
+def test_the_full_plant_runs_the_circle(tmp_path: Path) -> None:
+    """The simplified controller on the full plant: the run completes and the body stays bounded.
+
+    Measured (h_max = 0.002, Ts = 0.01): alpha between -0.392 and +0.511 rad (the phase-1 numbers of the model
+    alone), alpha_rms 0.188 rad, beyond 0.1 rad 62 % of the time; error_rms 0.182 m (0.187 on the simplified plant).
+    """
+    out = tmp_path / "full"
+    proc = _cosim("run", "--no-plot", "--set", "plant.model=full", "--set", "plant.h_max=0.002", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    metrics, cols = _load(out)
+    assert metrics["status"] == "ok"
+    alpha = cols["plant.alpha_body"]
+    assert np.all(np.isfinite(alpha))
+    assert metrics["alpha_max"] == np.abs(alpha).max()
+    assert 0.3 < metrics["alpha_max"] < 0.7  # swings, bounded well below pi/2: measured 0.511 rad
+    assert alpha.min() < -0.3  # both ways: measured -0.392 rad
+    assert 0.0 < metrics["alpha_rms"] < metrics["alpha_max"]
+    assert 0.0 < metrics["alpha_beyond_fraction"] < 1.0
+    # the share of time beyond 0.1 rad, each row standing for the step it starts
+    assert metrics["alpha_beyond_fraction"] == pytest.approx(np.mean(np.abs(alpha[:-1]) > 0.1), rel=1e-12)
+    assert np.abs(cols["plant.alpha_dot"]).max() > 0.0
+    assert metrics["error_final"] < 0.05  # it still converges after the hold (measured 0.0074 m)
+
+
+@pytest.mark.pythonfmu_binary
 def test_cli_options_reach_the_fmus(tmp_path: Path) -> None:
     out = tmp_path / "r"
     code = main(
@@ -133,6 +158,21 @@ def test_cli_options_reach_the_fmus(tmp_path: Path) -> None:
             marks=NEEDS_FMUS,
         ),
         pytest.param(["--set", "plant.R=0"], "plant.R = 0.0 is not allowed", marks=NEEDS_FMUS),
+        pytest.param(
+            ["--set", "plant.g=-1"], "plant.g = -1.0 is not allowed: it must be a finite number > 0", marks=NEEDS_FMUS
+        ),
+        pytest.param(
+            ["--set", "plant.model=full", "--set", "plant.l=-0.1"], "plant.l = -0.1 is not allowed", marks=NEEDS_FMUS
+        ),
+        (
+            ["--set", "plant.model=rigid"],
+            "plant.model = 'rigid' is not a known model choice; choose one of: simplified, full",
+        ),
+        pytest.param(
+            ["--set", "plant.model=full", "--set", "plant.mo=1e56"],
+            "plant.mo = 1e+56 is not allowed: with model = full, the full model's mass matrix must be positive",
+            marks=NEEDS_FMUS,
+        ),
         pytest.param(["--set", "controller.d=-0.2"], "controller.d = -0.2 is not allowed", marks=NEEDS_FMUS),
         pytest.param(
             ["--set", "controller.e=0"],

@@ -34,7 +34,7 @@ def test_model_description(fmus: dict[str, Path], name: str) -> None:
     assert md.defaultExperiment.stopTime == "32.0"
     assert md.defaultExperiment.stepSize == "0.01"
     units = {u.name for u in md.unitDefinitions}
-    assert units <= UNITS | {"1/s", "1/s2", "Hz", "N2.m2.s"}
+    assert units <= UNITS | {"1/s", "1/s2", "m/s2", "Hz", "N2.m2.s"}
     reals = [v for v in md.modelVariables if v.type == "Real"]
     assert all(v.unit in units for v in reals), [v.name for v in reals if v.unit not in units]
     assert all(o.dependencies == [] for o in md.outputs)  # no output depends on an input: no algebraic loop

@@ -32,6 +32,15 @@ PLANT_CASES = [
     ({"d": 1e-300}, "d", "d = 1e-300 is not allowed:"),
     ({"theta0": sys.float_info.max, "d": 0.5, "R": 0.25}, "theta0", "theta0 = 1.7976931348623157e+308 is not"),
     ({"h_max": 1e-9}, "h_max", "h_max = 1e-09 is not allowed: the run from 0.0 to 32.0 s would take"),
+    ({"model": 2}, "model", "model = 2 is not allowed: choose 0 = simplified, 1 = full"),
+    ({"model": 1, "g": -1.0}, "g", "g = -1.0 is not allowed: it must be a finite number > 0"),
+    ({"model": 1, "g": 0.0}, "g", "g = 0.0 is not allowed: it must be a finite number > 0"),
+    ({"model": 1, "alpha": 0.2}, "alpha", "alpha = 0.2 is not allowed with model = full: the full model's body"),
+    ({"alpha0": 0.2}, "alpha0", "alpha0 = 0.2 is not allowed with model = simplified: its body angle is frozen"),
+    ({"alpha_dot0": 1.0}, "alpha_dot0", "alpha_dot0 = 1.0 is not allowed with model = simplified"),
+    ({"model": 1, "alpha0": -math.pi / 2}, "alpha0", "alpha0 = -1.5707963267948966 is not allowed: the body must"),
+    # a body that cannot hang: the full model's det M cancels to 0 (the simplified model accepts mo = 1e56)
+    ({"model": 1, "mo": 1e56}, "mo", "mo = 1e+56 is not allowed: with model = full, the full model's mass matrix"),
 ]
 CONTROLLER_CASES = [
     ({"K1_1": 0.0}, "K1_1", "K1_1 = 0.0 is not allowed: the gains must be > 0"),

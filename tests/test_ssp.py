@@ -133,7 +133,7 @@ def test_export_validates_and_reads_back(exported: Path) -> None:
         assert kinds == {v.name: v.causality for v in component.variables}  # every input, output and parameter
     links = {(c.startElement, c.startConnector, c.endElement, c.endConnector) for c in doc.system.connections}
     assert links == {(*c.source.split("."), *c.target.split(".")) for c in MK.connections}
-    assert len(links) == 9
+    assert len(links) == 10
     assert {("plant", "phi1", "controller", "phi1"), ("plant", "phi2", "controller", "phi2")} <= links
     config = RunConfig(
         dt=0.01,
@@ -306,7 +306,7 @@ def test_a_removed_connection_is_not_made(exported: Path, tmp_path: Path, fmus: 
         step_parameters=MK.step_parameters,
         rules=MK.rules,
     )
-    assert len(without.connections) == 8
+    assert len(without.connections) == 9
     config = RunConfig(
         dt=0.01,
         stop_time=4.0,

@@ -74,8 +74,10 @@ def test_named_choices_are_those_declared() -> None:
     choices = MK.named_choices()
     assert choices[("controller", "trajectory")] is mk_model.TRAJECTORIES
     assert choices[("controller", "feedback")] == {"ideal": 0, "odometry": 1}
-    declared = {(v.name) for v in mk_variables.CONTROLLER if v.choices is not None}
-    assert {name for _, name in choices} == declared
+    assert choices[("plant", "model")] == {"simplified": 0, "full": 1}
+    declared = {("controller", v.name) for v in mk_variables.CONTROLLER if v.choices is not None}
+    declared |= {("plant", v.name) for v in mk_variables.PLANT if v.choices is not None}
+    assert set(choices) == declared
 
 
 def test_records_are_built_by_name_from_the_declarations() -> None:
