@@ -63,6 +63,16 @@ def _delays() -> dict[tuple[float, float], float]:
     return table
 
 
+def _full() -> dict[tuple[str, str, float], dict[str, Any]]:
+    table = {(r["plant.model"], r["controller.feedback"], r["controller.Ts"]): r for r in _rows("full")}
+    assert set(table) == {(m, f, ts) for m in MODELS for f in FEEDBACKS for ts in PERIODS}
+    return table
+
+
+MODELS = ("simplified", "full")
+FEEDBACKS = ("ideal", "odometry")
+
+
 def _block(name: str) -> str:
     match = re.search(rf"<!-- table: {name} -->\n(.*?)\n<!-- end -->", TEXT, re.S)
     assert match is not None, name
@@ -83,6 +93,46 @@ def test_the_tables_are_the_sweeps_tables() -> None:
         f"| {ts * 1e3:g} ms | " + " | ".join(f"{delay[ts, f]:.3g}" for f in FRACTIONS) + " |" for ts in (0.01, 0.04)
     ]
     assert _block("delay") == "\n".join(lines)
+
+
+def test_the_full_plant_tables_are_the_sweeps_table() -> None:
+    full = _full()
+    head = ["| --- |" + " --- |" * len(PERIODS)]
+    lines = ["| plant, feedback \\ Ts | " + " | ".join(f"{ts * 1e3:g} ms" for ts in PERIODS) + " |", *head]
+    lines += [
+        f"| {m}, {f} | " + " | ".join(f"{full[m, f, ts]['error_rms_window']:.3g}" for ts in PERIODS) + " |"
+        for m in MODELS
+        for f in FEEDBACKS
+    ]
+    assert _block("full") == "\n".join(lines)
+    lines = ["| feedback \\ Ts | " + " | ".join(f"{ts * 1e3:g} ms" for ts in PERIODS) + " |", *head]
+    for f in FEEDBACKS:
+        cells = [full["full", f, ts] for ts in PERIODS]
+        shown = [f"{r['alpha_max']:.2f} / {r['alpha_rms']:.3f} / {r['alpha_beyond_fraction']:.2f}" for r in cells]
+        lines.append(f"| {f} | " + " | ".join(shown) + " |")
+    assert _block("full-alpha") == "\n".join(lines)
+
+
+def test_every_number_the_full_plant_text_quotes() -> None:
+    full = _full()
+    body = [full["full", f, ts] for f in FEEDBACKS for ts in PERIODS]
+    _quoted(f"The body swings up to\n  {max(r['alpha_max'] for r in body if r['controller.Ts'] < 0.04):.2f} rad")
+    _quoted(
+        f"beyond 0.1 rad for {full['full', 'ideal', 0.002]['alpha_beyond_fraction'] * 100:.0f} % of the run at 2 ms"
+    )
+    simplified = max(full["simplified", f, ts]["error_rms_window"] for f in FEEDBACKS for ts in PERIODS)
+    _quoted(f"at most {simplified:.3g} m")
+    steady = [full["full", f, ts]["error_rms_window"] for f in FEEDBACKS for ts in PERIODS[:-1]]
+    _quoted(f"it is {min(steady):.3g}–{max(steady):.3g} m\n  from 2 to 20 ms")
+    ratio = full["full", "ideal", 0.01]["error_rms_window"] / full["simplified", "odometry", 0.01]["error_rms_window"]
+    _quoted(f"at 10 ms, {ratio:.0f}× the odometry's error")
+    odometry, ideal = (full["full", f, 0.01]["error_rms_window"] for f in ("odometry", "ideal"))
+    _quoted(f"({odometry:.3g} m against {ideal:.3g} m at 10 ms)")
+    slow = [full["full", f, 0.04] for f in FEEDBACKS]
+    _quoted(
+        f"({slow[0]['error_rms_window']:.3g} m with the true state, {slow[1]['error_rms_window']:.3g} m with odometry)"
+    )
+    _quoted(f"({slow[0]['alpha_rms']:.3f} and {slow[1]['alpha_rms']:.3f} rad)")
 
 
 def _quoted(text: str) -> None:
@@ -134,6 +184,7 @@ def test_every_number_the_text_quotes() -> None:
             },
         ),
         ("delay", {"controller.Ts": 0.04, "controller.delay": 0.02}),
+        ("full", {"controller.Ts": 0.01, "controller.feedback": "odometry", "plant.model": "full"}),
     ],
 )
 def test_a_committed_row_is_what_this_code_gives(fmus: dict[str, Path], sweep: str, pick: dict[str, Any]) -> None:
@@ -143,11 +194,11 @@ def test_a_committed_row_is_what_this_code_gives(fmus: dict[str, Path], sweep: s
     study = json.loads((DOCS / "study" / sweep / "study.json").read_text())["study"]
     base = study["base"]
     parameters = {i: dict(v) for i, v in base["parameters"].items()}
-    estimator = {"backward": 0, "least_squares": 1}
+    codes = {"backward": 0, "least_squares": 1, "odometry": 1, "full": 1}
     for key, value in pick.items():
         instance, name = key.split(".")
         if name != "Ts":
-            parameters.setdefault(instance, {})[name] = estimator.get(value, value)
+            parameters.setdefault(instance, {})[name] = codes.get(value, value)
     config = RunConfig(dt=base["dt"], steps={"controller": pick["controller.Ts"]}, parameters=parameters)
     # the very configuration and FMUs the row was made with: its digest covers both (and the window)
     assert point_digest(fmu_digest(fmus), config.digest(), tuple(study["window"])) == row["digest"]
