@@ -204,5 +204,10 @@ def test_a_committed_row_is_what_this_code_gives(fmus: dict[str, Path], sweep: s
     assert point_digest(fmu_digest(fmus), config.digest(), tuple(study["window"])) == row["digest"]
     result = run(config, fmus)
     start, stop = study["window"]
-    assert window_rms(result.simulation, config.values(), start, stop) == row["error_rms_window"]  # to the bit
-    assert result.metrics["error_rms"] == row["error_rms"]
+    # the configuration and FMUs are the row's (the digest above); the metrics are numpy's means over the rows,
+    # which differ between numpy versions in the last bits (measured on the full plant's row: error_rms
+    # 0.18225848375432585 with numpy 2.1.3, the lowest pyproject allows, against ...582 with the newest):
+    # within a few ulps
+    ulps = {"rel": 4 * 2.0**-52, "abs": 0}
+    assert window_rms(result.simulation, config.values(), start, stop) == pytest.approx(row["error_rms_window"], **ulps)
+    assert result.metrics["error_rms"] == pytest.approx(row["error_rms"], **ulps)
