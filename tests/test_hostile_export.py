@@ -741,3 +741,26 @@ def test_ssp_write_gives_the_archive_the_mode_of_a_new_file(fmus: dict[str, Path
     finally:
         os.umask(mask)
     assert stat.S_IMODE(written.stat().st_mode) == 0o640
+
+
+def test_a_sweep_refuses_an_fmu_with_an_entry_outside_its_folder_before_any_point(
+    fmus: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``cosim sweep --fmu`` checks the archive up front, as ``cosim run SYSTEM.ssp`` does.
+
+    Once only the workers' extraction refused it, and the sweep exited 0.
+    """
+    hostile = tmp_path / "hostile.fmu"
+    shutil.copy(fmus["plant"], hostile)
+    with zipfile.ZipFile(hostile, "a") as zf:
+        zf.writestr("../escaped.txt", "outside")
+    out = tmp_path / "sweep"
+    options = ["--grid", "plant.mc=7,8", "--stop-time", "0.1", "--fmu", f"plant={hostile}", "--out", str(out)]
+    code = main(["sweep", *options])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2
+    [line] = err
+    assert line.startswith("cosim sweep: error: --fmu 'plant=")
+    assert line.endswith("entry '../escaped.txt' climbs out of the folder (..); refused"), line
+    assert not out.exists()
+    assert not (tmp_path.parent / "escaped.txt").exists()

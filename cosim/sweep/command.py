@@ -269,8 +269,13 @@ def _check_fmu(item: str, instance: str, path: Path) -> None:
     """ConfigError unless ``path`` is an FMU with every variable the system connects on ``instance``."""
     from fmpy import read_model_description
 
+    from ..fmu import check_archive
     from ..mk_system import MK
 
+    try:  # before anything is read: an entry that would extract outside its folder (the workers refuse it too)
+        check_archive(path)
+    except ConfigError as err:
+        raise ConfigError(f"--fmu {item!r}: {err.reason}; refused") from None
     try:
         md = read_model_description(str(path))
     except Exception as err:  # fmpy raises what zipfile and lxml raise: a bad zip, no modelDescription.xml, ...
