@@ -39,7 +39,7 @@ from typing import NamedTuple, Protocol
 
 from . import mk_arith, mk_model, mk_sensors
 from .mk_law import control_float64, control_law, law_constants
-from .mk_variables import ARITHMETIC, CONTROLLER, FEEDBACK, JITTER_DISTRIBUTIONS, MAX_STEPS
+from .mk_variables import ARITHMETIC, BODY_RATE, CONTROLLER, FEEDBACK, JITTER_DISTRIBUTIONS, MAX_STEPS
 
 __all__ = [
     "INITIAL_OUTPUTS",
@@ -289,6 +289,7 @@ SAMPLE_OUTPUTS = (
     "theta_hat",
     "eta1_hat",
     "eta2_hat",
+    "alpha_dot_hat",
     "pose_error",
     "pose_error_max",
     "heading_error",
@@ -338,6 +339,10 @@ class Onboard:
         self._odometry: mk_sensors.OdometryState | None = None
         self._phi0 = (0.0, 0.0)  # the encoders' first reading
         self._alpha_dot = 0.0  # the body rate at the latest sample, for the odometry's body term
+        self.body_rate = int(values["body_rate"])
+        self.gyro = (values["gyro_bias"], values["gyro_noise"], values["gyro_lsb"])
+        # the gyro's noise: its own seeded sequence, so that jitter and noise do not shift each other's draws
+        self._gyro_rng = random.Random(f"gyro {int(values['seed'])}")
         self._history: deque[tuple[float, float, float]] = deque(maxlen=max(2, int(values["velocity_window"])))
         kind = values["arithmetic"]
         self._arith: mk_arith.Float64 | None = None  # None: the float64 law, control_float64
@@ -352,7 +357,7 @@ class Onboard:
         self.exec_time = mk_arith.execution_time(counts, values["clock_hz"], *costs)
         self.u1 = self.u2 = self.u1_cmd = self.u2_cmd = 0.0
         self.zeta1 = self.zeta2 = self.zeta1_d = self.zeta2_d = 0.0
-        self.x_hat = self.y_hat = self.theta_hat = self.eta1_hat = self.eta2_hat = 0.0
+        self.x_hat = self.y_hat = self.theta_hat = self.eta1_hat = self.eta2_hat = self.alpha_dot_hat = 0.0
         self.pose_error = self.pose_error_max = self.heading_error = self.heading_error_max = 0.0
         self.velocity_error = self.velocity_error_max = 0.0
         self.n_saturated = self.n_samples = self.n_overflow = self.n_missed = 0
@@ -458,7 +463,7 @@ class Onboard:
         m = self.law.m
         phi1 = mk_sensors.encoder_angle(measured.phi1, self.encoder_counts)
         phi2 = mk_sensors.encoder_angle(measured.phi2, self.encoder_counts)
-        alpha_dot = measured.alpha_dot
+        alpha_dot = self._body_rate(measured.alpha_dot)
         if self._odometry is None:
             self._phi0 = (phi1, phi2)
             self._odometry = mk_sensors.odometry_start(self.x0, self.y0, self.theta0, phi1, phi2)
@@ -468,10 +473,20 @@ class Onboard:
             self._odometry = mk_sensors.odometry_update(
                 self._odometry, phi1, phi2, m.R, m.d, self.theta0, self._phi0, dalpha
             )
-        self._alpha_dot = alpha_dot
+        self._alpha_dot = self.alpha_dot_hat = alpha_dot
         self._history.append((t, phi1, phi2))
         times = [h[0] for h in self._history]
         w1 = mk_sensors.wheel_rate(times, [h[1] for h in self._history], self.velocity_estimator)
         w2 = mk_sensors.wheel_rate(times, [h[2] for h in self._history], self.velocity_estimator)
         o = self._odometry
         return o.x, o.y, o.theta, 0.5 * m.R * w1, 0.5 * m.R * w2
+
+    def _body_rate(self, alpha_dot: float) -> float:
+        """The body rate [rad/s] the odometry uses for the plant's ``alpha_dot``: as is, through the gyro, or 0."""
+        if self.body_rate == BODY_RATE["plant"]:
+            return alpha_dot
+        if self.body_rate == BODY_RATE["none"]:
+            return 0.0
+        bias, noise, lsb = self.gyro
+        draw = self._gyro_rng.gauss(0.0, noise) if noise > 0.0 else 0.0
+        return mk_sensors.gyro_rate(alpha_dot, bias, draw, lsb)

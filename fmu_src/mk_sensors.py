@@ -20,6 +20,11 @@ Plain functions on floats, standard library only.
   velocity estimation from discrete position versus time data", IEEE Trans.
   Industrial Electronics 39(1), 1992): it averages the quantisation noise over
   the window at the price of a lag of about (window - 1)/2 samples.
+* Rate gyro on the body (``body_rate = gyro``): a reading of the body rate is
+  ``round((dα/dt + bias + n_k) / lsb)·lsb`` with n_k white Gaussian of standard
+  deviation ``noise`` (one draw per reading; ``lsb = 0``: no rounding).  Its
+  bias integrates into the odometry's body term R·Δα: the travel estimate
+  drifts by R·bias per second.
 * DAC: ``bits`` (>= 2) over ±u_max, symmetric levels ``k·LSB`` for
   ``|k| <= 2^(bits-1) - 1`` with ``LSB = u_max / (2^(bits-1) - 1)`` (sign and
   magnitude: zero and both full scales are levels), rounded to the nearest level
@@ -41,6 +46,7 @@ __all__ = [
     "OdometryState",
     "dac",
     "encoder_angle",
+    "gyro_rate",
     "odometry_start",
     "odometry_update",
     "wheel_rate",
@@ -53,6 +59,14 @@ def encoder_angle(phi: float, counts: int) -> float:
         return phi
     q = 2.0 * math.pi / counts
     return math.floor(phi / q) * q
+
+
+def gyro_rate(rate: float, bias: float, noise: float, lsb: float) -> float:
+    """The reading [rad/s] of a rate gyro for the true ``rate``, with ``bias`` and the noise draw ``noise``."""
+    reading = rate + bias + noise
+    if lsb == 0.0:
+        return reading
+    return round(reading / lsb) * lsb
 
 
 def dac(u: float, u_max: float, bits: int) -> float:

@@ -26,6 +26,7 @@ from collections.abc import Mapping
 from . import mk_full_model, mk_model
 from .mk_variables import (
     ARITHMETIC,
+    BODY_RATE,
     CONTROLLER,
     MAX_STEPS,
     MODELS,
@@ -228,6 +229,15 @@ def _onboard_problem(values: Values) -> Rejection | None:
             f"u_max = {u_max!r} is not allowed with dac_bits = {bits}: the DAC step "
             f"LSB = u_max/(2^{bits - 1} - 1) underflows to 0; u_max must be at least {least!r}",
         )
+    if values["body_rate"] != BODY_RATE["gyro"]:
+        for name in ("gyro_bias", "gyro_noise", "gyro_lsb"):
+            if values[name] != 0.0:
+                chosen = next(k for k, v in BODY_RATE.items() if v == values["body_rate"])
+                return Rejection(
+                    name,
+                    f"{name} = {values[name]!r} is not allowed with body_rate = {chosen}: the gyro's parameters "
+                    "apply with body_rate = gyro",
+                )
     default_fraction = by_name(CONTROLLER)["fraction_length"].start
     if fraction == default_fraction and fraction > word - 3:
         return Rejection(  # the word set too short for the default fraction: name the word

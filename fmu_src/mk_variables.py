@@ -20,6 +20,7 @@ from typing import NamedTuple
 
 __all__ = [
     "ARITHMETIC",
+    "BODY_RATE",
     "CONTROLLER",
     "FEEDBACK",
     "GAINS",
@@ -55,6 +56,10 @@ FEEDBACK = {"ideal": 0, "odometry": 1}
 JITTER_DISTRIBUTIONS = {"uniform": 0, "normal": 1}
 #: The wheel-rate estimate from the encoders (``mk_sensors.wheel_rate``).
 VELOCITY_ESTIMATORS = {"backward": 0, "least_squares": 1}
+#: Where the odometry (11) takes the body rate d(alpha)/dt from: the plant's value, a rate gyro on the body
+#: (``mk_sensors.gyro_rate``: bias, white noise, resolution), or nowhere (the term dropped, as the paper
+#: allows for a body that hardly swings).
+BODY_RATE = {"plant": 0, "gyro": 1, "none": 2}
 #: The number format of the control law (``mk_arith``).
 ARITHMETIC = {"float64": 0, "float32": 1, "fixed": 2}
 #: The plant's model: the paper's (3)-(4) with the body angle frozen, or the 8-state model with the
@@ -275,9 +280,27 @@ CONTROLLER = (
         "wheel-rate estimate from the encoders",
     ),
     _i("velocity_window", 4, "samples in the least-squares wheel-rate estimate (>= 2)", minimum=2),
+    _choice("body_rate", BODY_RATE["plant"], BODY_RATE, "body rate in the odometry (11), feedback = odometry"),
+    _p("gyro_bias", 0.0, "rad/s", "body_rate = gyro: the gyro's constant bias", **_FINITE),
+    _p(
+        "gyro_noise",
+        0.0,
+        "rad/s",
+        "body_rate = gyro: standard deviation of the white Gaussian noise of each reading (seeded by seed)",
+        minimum=0.0,
+        rule="it must be >= 0 (0: no noise)",
+    ),
+    _p(
+        "gyro_lsb",
+        0.0,
+        "rad/s",
+        "body_rate = gyro: resolution of a reading, rounded to the nearest multiple (0: ideal)",
+        minimum=0.0,
+        rule="it must be >= 0 (0: ideal)",
+    ),
     _i("dac_bits", 0, "DAC resolution in bits over +-u_max, symmetric levels (0: ideal DAC)", bounds="0 or 2..32"),
     _choice("jitter_distribution", JITTER_DISTRIBUTIONS["uniform"], JITTER_DISTRIBUTIONS, "distribution of j_k"),
-    _i("seed", 1, "seed of the jitter's random sequence"),
+    _i("seed", 1, "seed of the jitter's random sequence (and of the gyro's noise, a separate sequence)"),
     _choice(
         "arithmetic",
         ARITHMETIC["float64"],
@@ -310,6 +333,7 @@ CONTROLLER = (
     _d("theta_hat", "rad", "heading the control law used"),
     _d("eta1_hat", "m/s", "eta1 the control law used"),
     _d("eta2_hat", "m/s", "eta2 the control law used"),
+    _d("alpha_dot_hat", "rad/s", "body rate the odometry used at the latest sample (0: body_rate = none)"),
     _d("pose_error", "m", "|(x_hat, y_hat) - (x, y)| at the latest sample"),
     _d("pose_error_max", "m", "largest pose_error so far"),
     _d("heading_error", "rad", "|theta_hat - theta| at the latest sample"),

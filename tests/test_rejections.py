@@ -57,6 +57,11 @@ CONTROLLER_CASES = [
     ({"d": 1e10, "e": 5e-324}, "e", "e = 5e-324 is not allowed: e/d (of H, eq. 7) must be finite"),
     ({"arithmetic": 1, "K0_1": 1e39}, "K0_1", "K0_1 = 1e+39 is not allowed: the control law's constant K0_1"),
     ({"clock_hz": 5e-324}, "clock_hz", "clock_hz = 5e-324 is not allowed: the execution-time estimate"),
+    ({"body_rate": 3}, "body_rate", "body_rate = 3 is not allowed: choose 0 = plant, 1 = gyro, 2 = none"),
+    ({"gyro_bias": 0.01}, "gyro_bias", "gyro_bias = 0.01 is not allowed with body_rate = plant: the gyro's"),
+    ({"body_rate": 2, "gyro_lsb": 0.1}, "gyro_lsb", "gyro_lsb = 0.1 is not allowed with body_rate = none"),
+    ({"body_rate": 1, "gyro_noise": -1.0}, "gyro_noise", "gyro_noise = -1.0 is not allowed: it must be >= 0"),
+    ({"body_rate": 1, "gyro_bias": math.inf}, "gyro_bias", "gyro_bias = inf is not allowed: it must be finite"),
 ]
 
 
