@@ -131,7 +131,14 @@ _GAIN = {"minimum": 0.0, "exclusive_minimum": True, "rule": "the gains must be >
 ROBOT = (
     _p("R", 0.254, "m", "wheel radius", **_SIZE),
     _p("d", 0.225, "m", "half the distance between the wheels", **_SIZE),
-    _p("l", 0.12, "m", "distance of the body's centre of mass from the axle", **_SIZE),
+    _p(
+        "l",
+        0.12,
+        "m",
+        "distance of the body's centre of mass from the axle (0: on the axle)",
+        minimum=0.0,
+        rule="it must be >= 0 (0: the body's centre on the axle)",
+    ),
     _p("lc", 0.165, "m", "half the length of the body cylinder", **_SIZE),
     _p("rc", 0.035, "m", "radius of the body cylinder", **_SIZE),
     _p("mc", 7.0, "kg", "mass of the body", **_SIZE),

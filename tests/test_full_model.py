@@ -416,3 +416,19 @@ def test_equal_positive_torques() -> None:
     # mc·g·l·alpha* = −2u + mc·l·(2u/(R·Mt)) (small angles); the oscillation about it averages out to ~3%
     lean = (-2 * u + p.mc * p.l * 2 * u / (p.R * mt)) / (p.mc * p.g * p.l)
     assert np.mean([s[4] for s in states]) == pytest.approx(lean, rel=0.05)
+
+
+@pytest.mark.parametrize("alpha", [0.0, 0.7, -1.2])
+def test_a_body_centred_on_the_axle(alpha: float) -> None:
+    """l = 0: the body spins about its own axis, decoupled from the cart (Newton–Euler by hand).
+
+    The axle's forces act through the body's centre, so only the motors' reaction turns it:
+    mc·rc²·α̈ = −(u1 + u2) (a thin shell).  Wheels (rings, mk·R²·ψ̈ = u − F·R, ψ = s/R) and the whole
+    mass (mc + mo + 2mk)·s̈ = 2F give s̈ = 2u/(R·(mc + mo + 4mk)), at any body angle; no gravity torque.
+    """
+    p, u = PAPER._replace(k1=0.0, l=0.0), 0.5
+    ds = fm.derivatives((0.0, 0.0, 0.0, 0.0, alpha, 0.0, 0.0, 0.0), u, u, p)
+    assert ds[7] / p.R == pytest.approx(-2 * u / (p.mc * p.rc**2), rel=1e-12)
+    assert ds[5] + ds[6] + ds[7] == pytest.approx(2 * u / (p.R * (p.mc + p.mo + 4 * p.mk)), rel=1e-12)
+    free = fm.derivatives((0.0, 0.0, 0.0, 0.0, alpha, 0.0, 0.0, 0.0), 0.0, 0.0, p)
+    assert free[5:] == (0.0, 0.0, 0.0)  # no torque: the body stays where it is put

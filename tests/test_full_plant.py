@@ -120,6 +120,23 @@ def test_the_body_falling_over_fails_the_run_honestly(fmus: dict[str, Path]) -> 
     assert np.abs(sim.column("plant.alpha_body")).max() < math.pi / 2
 
 
+def test_a_body_centred_on_the_axle_spins_over(fmus: dict[str, Path]) -> None:
+    """l = 0 is allowed, but nothing makes such a body hang: the motors' reaction spins it (mc·rc²·α̈ = −(u1 + u2)).
+
+    Under the paper's controller on the circle it passes pi/2 at t = 0.502 s (measured): a failed run that says
+    so, the rows before it finite.
+    """
+    config = RunConfig(
+        dt=TS, stop_time=2.0, parameters={"plant": {"model": 1, "l": 0.0, "h_max": 0.002}, "controller": {"l": 0.0}}
+    )
+    sim = run(config, fmus).simulation
+    assert sim.status == "failed"
+    assert sim.message is not None
+    assert sim.message.startswith("plant: the body fell over")
+    assert np.all(np.isfinite(sim.data))
+    assert 0.4 < sim.column("time")[-1] < 0.6
+
+
 def _odometry_error(sim: SimulationResult, body_term: bool) -> float:
     """Largest |odometry - true position| [m] recomputed from the recorded rows (the controller samples each)."""
     phi1, phi2, rate = sim.column("plant.phi1"), sim.column("plant.phi2"), sim.column("plant.alpha_dot")

@@ -194,7 +194,7 @@ def test_rk4_is_fourth_order() -> None:
     [
         ({"mc": 0.0}, "mc = 0.0"),
         ({"R": -1.0}, "R = -1.0"),
-        ({"l": 0.0}, "l = 0.0"),
+        ({"l": -0.01}, "l = -0.01"),  # l = 0 is allowed: the body centred on the axle
         ({"k1": -0.1}, "k1 = -0.1"),
         ({"d": math.nan}, "d = nan"),
         ({"alpha": math.inf}, "alpha = inf"),

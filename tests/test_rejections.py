@@ -33,6 +33,8 @@ PLANT_CASES = [
     ({"theta0": sys.float_info.max, "d": 0.5, "R": 0.25}, "theta0", "theta0 = 1.7976931348623157e+308 is not"),
     ({"h_max": 1e-9}, "h_max", "h_max = 1e-09 is not allowed: the run from 0.0 to 32.0 s would take"),
     ({"model": 2}, "model", "model = 2 is not allowed: choose 0 = simplified, 1 = full"),
+    ({"l": -0.1}, "l", "l = -0.1 is not allowed: it must be >= 0 (0: the body's centre on the axle)"),
+    ({"model": 1, "l": -0.1}, "l", "l = -0.1 is not allowed: it must be >= 0"),
     ({"model": 1, "g": -1.0}, "g", "g = -1.0 is not allowed: it must be a finite number > 0"),
     ({"model": 1, "g": 0.0}, "g", "g = 0.0 is not allowed: it must be a finite number > 0"),
     ({"model": 1, "alpha": 0.2}, "alpha", "alpha = 0.2 is not allowed with model = full: the full model's body"),
