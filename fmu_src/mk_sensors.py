@@ -64,9 +64,10 @@ def encoder_angle(phi: float, counts: int) -> float:
 def gyro_rate(rate: float, bias: float, noise: float, lsb: float) -> float:
     """The reading [rad/s] of a rate gyro for the true ``rate``, with ``bias`` and the noise draw ``noise``."""
     reading = rate + bias + noise
-    if lsb == 0.0:
+    steps = reading / lsb if lsb != 0.0 else math.inf
+    if not math.isfinite(steps):  # no rounding; or a resolution too fine for any float: the reading is its own
         return reading
-    return round(reading / lsb) * lsb
+    return round(steps) * lsb
 
 
 def dac(u: float, u_max: float, bits: int) -> float:

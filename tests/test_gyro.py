@@ -71,6 +71,13 @@ def test_the_reading_is_rounded_to_its_resolution(rate: float, reading: float) -
     assert mk_sensors.gyro_rate(rate, 0.0, 0.0, 0.01) == hat
 
 
+def test_a_resolution_finer_than_any_float_leaves_the_reading() -> None:
+    """reading/lsb overflows for lsb = 5e-324 and any rate above ~1e-15 rad/s: the reading itself, not a failure."""
+    seen = _drive(_onboard(body_rate=GYRO, gyro_lsb=5e-324), [0.3, 0.0, -2.0])
+    assert [hat for _, hat in seen] == [0.3, 0.0, -2.0]
+    assert mk_sensors.gyro_rate(0.3, 0.0, 0.0, 5e-324) == 0.3
+
+
 def test_the_noise_is_white_gaussian_of_its_deviation_and_seeded() -> None:
     sigma, rate, n = 0.05, 0.3, 20_000
     errors = [hat - rate for _, hat in _drive(_onboard(body_rate=GYRO, gyro_noise=sigma), [rate] * n)]
