@@ -9,6 +9,7 @@ are what this code gives, to the bit.
 
 from __future__ import annotations
 
+import math
 import re
 from pathlib import Path
 from typing import Any
@@ -73,6 +74,83 @@ MODELS = ("simplified", "full")
 FEEDBACKS = ("ideal", "odometry")
 
 
+#: The gain pairs of gains.toml and lissajous.toml, as (K0, K1) on both axes: the paper's, softer, stiffer
+GAINS = ((10.0, 5.0), (2.5, 2.5), (40.0, 10.0))
+GAIN_PERIODS = (0.01, 0.02, 0.04)
+GAIN_SWEEPS = {"gains": "circle", "lissajous": "Lissajous"}  # the sweep's folder, the trajectory as the table says
+
+
+def _gains(name: str) -> dict[tuple[float, str, str, float], dict[str, Any]]:
+    """The rows of gains.toml's or lissajous.toml's table by (K0, plant model, feedback, Ts)."""
+    table = {}
+    for r in _rows(name):
+        k0, k1 = r["controller.K0_1"], r["controller.K1_1"]
+        assert (k0, k1) == (r["controller.K0_2"], r["controller.K1_2"])
+        assert (k0, k1) in GAINS
+        table[k0, r["plant.model"], r["controller.feedback"], r["controller.Ts"]] = r
+    expected = {(g[0], m, f, ts) for g in GAINS for m in MODELS for f in FEEDBACKS for ts in GAIN_PERIODS}
+    assert set(table) == expected
+    return table
+
+
+def gain_tables() -> dict[str, str]:
+    """The study's tables of the two gain sweeps, as docs/study.md shows them (between its table markers)."""
+    head = "| --- |" + " --- |" * len(GAIN_PERIODS)
+    periods = " | ".join(f"{ts * 1e3:g} ms" for ts in GAIN_PERIODS)
+    blocks = {}
+    alpha = [f"| trajectory, gains, feedback \\ Ts | {periods} |", head]
+    for name, trajectory in GAIN_SWEEPS.items():
+        rows = _gains(name)
+        lines = [f"| gains, plant, feedback \\ Ts | {periods} |", head]
+        for k0, k1 in GAINS:
+            for m in MODELS:
+                for f in FEEDBACKS:
+                    cells = " | ".join(f"{rows[k0, m, f, ts]['error_rms_window']:.3g}" for ts in GAIN_PERIODS)
+                    lines.append(f"| K0 = {k0:g}, K1 = {k1:g}; {m}, {f} | {cells} |")
+            for f in FEEDBACKS:
+                cells = " | ".join(
+                    f"{r['alpha_max']:.2f} / {r['alpha_rms']:.3f} / {r['alpha_beyond_fraction']:.2f}"
+                    for r in (rows[k0, "full", f, ts] for ts in GAIN_PERIODS)
+                )
+                alpha.append(f"| {trajectory}; K0 = {k0:g}, K1 = {k1:g}; {f} | {cells} |")
+        blocks[name] = "\n".join(lines)
+    blocks["gains-alpha"] = "\n".join(alpha)
+    return blocks
+
+
+SERIES_SPANS = ((2.0, 4.0), (10.0, 12.0), (18.0, 20.0), (22.0, 24.0))  # [s] the envelope's columns, then the last 2 s
+
+
+def _series() -> dict[tuple[str, float, str, str], dict[str, Any]]:
+    """The committed runs of docs/study/series.py by (trajectory, Ts, plant, feedback)."""
+    import json
+
+    runs = json.loads((DOCS / "study" / "full" / "series.json").read_text())["runs"]
+    table = {(r["trajectory"], r["Ts"], r["plant"], r["feedback"]): r for r in runs}
+    assert len(table) == len(runs)
+    assert all(r["status"] == "ok" for r in runs)
+    return table
+
+
+def series_table() -> str:
+    """The full plant's swing over time (series.json), as docs/study.md shows it."""
+    spans = " | ".join(f"{a:g}–{b:g} s" for a, b in SERIES_SPANS)
+    lines = [
+        f"| trajectory, Ts, feedback | {spans} | last 2 s | frequency [rad/s] | error_rms_window [m] |",
+        "| --- |" + " --- |" * (len(SERIES_SPANS) + 3),
+    ]
+    for (trajectory, ts, plant, feedback), r in _series().items():
+        if plant != "full":
+            continue
+        envelope = {(a, b): m for a, b, m in r["metrics"]["alpha_envelope"]}
+        cells = [f"{envelope[span]:.2f}" for span in SERIES_SPANS]
+        cells.append(f"{r['metrics']['alpha_envelope'][-1][2]:.2f}")
+        cells.append(f"{r['metrics']['alpha_frequency']:.2f}")
+        cells.append(f"{r['metrics']['error_rms_window']:.3g}")
+        lines.append(f"| {trajectory}, {ts * 1e3:g} ms, {feedback} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def _block(name: str) -> str:
     match = re.search(rf"<!-- table: {name} -->\n(.*?)\n<!-- end -->", TEXT, re.S)
     assert match is not None, name
@@ -113,6 +191,12 @@ def test_the_full_plant_tables_are_the_sweeps_table() -> None:
     assert _block("full-alpha") == "\n".join(lines)
 
 
+def test_the_gain_tables_are_the_sweeps_tables() -> None:
+    for name, text in gain_tables().items():
+        assert _block(name) == text, name
+    assert _block("series") == series_table()
+
+
 def test_every_number_the_full_plant_text_quotes() -> None:
     full = _full()
     body = [full["full", f, ts] for f in FEEDBACKS for ts in PERIODS]
@@ -133,6 +217,76 @@ def test_every_number_the_full_plant_text_quotes() -> None:
         f"({slow[0]['error_rms_window']:.3g} m with the true state, {slow[1]['error_rms_window']:.3g} m with odometry)"
     )
     _quoted(f"({slow[0]['alpha_rms']:.3f} and {slow[1]['alpha_rms']:.3f} rad)")
+
+
+def _span(values: list[float], digits: str) -> str:
+    """``min–max`` of ``values`` in the format ``digits`` (a range the text quotes)."""
+    return f"{min(values):{digits}}–{max(values):{digits}}"
+
+
+def test_every_number_the_gain_text_quotes() -> None:
+    circle, liss, series, full = _gains("gains"), _gains("lissajous"), _series(), _full()
+    paper = [liss[10.0, "full", f, ts] for f in FEEDBACKS for ts in GAIN_PERIODS]
+    _quoted(f"beyond 0.1 rad for {_span([r['alpha_beyond_fraction'] * 100 for r in paper], '.0f')} % of the run")
+    _quoted(f"the steady\n  error is {_span([r['error_rms_window'] for r in paper], '.3g')} m")
+    simplified = [liss[10.0, "simplified", f, ts]["error_rms_window"] for f in FEEDBACKS for ts in GAIN_PERIODS]
+    _quoted(f"where the simplified plant's is {_span(simplified, '.3g')} m")
+    swinging = [r for k, r in series.items() if k[2] == "full"]
+    _quoted(f"at {_span([r['metrics']['alpha_frequency'] for r in swinging], '.2f')} rad/s")
+    _quoted(f"near the\n  error dynamics' {math.sqrt(10):.2f} rad/s")
+    envelope = {k: {(a, b): m for a, b, m in r["metrics"]["alpha_envelope"]} for k, r in series.items()}
+    growing = envelope["lissajous", 0.01, "full", "ideal"]
+    _quoted(f"from {growing[2.0, 4.0]:.2f} rad in 2–4 s to {growing[18.0, 20.0]:.2f} rad by 18–20 s at 10 ms")
+    saturated = [liss[10.0, m, "ideal", 0.01]["saturation_fraction"] for m in ("full", "simplified")]
+    _quoted(f"saturated at {saturated[0] * 100:.1f} % of the samples at 10 ms ({saturated[1] * 100:.1f} % on the")
+    last = series["lissajous", 0.01, "full", "ideal"]["metrics"]["alpha_envelope"][-1]
+    assert last[:2] == [254.0, 256.0]  # the reference stops at 192 s
+    _quoted(f"({last[2]:.2f} rad in the last 2 s)")
+    soft = [liss[2.5, "full", f, ts] for f in FEEDBACKS for ts in GAIN_PERIODS]
+    _quoted(f"the largest |α| is {max(r['alpha_max'] for r in soft):.2f} rad")
+    assert {f"{r['alpha_rms']:.3f}" for r in soft} == {"0.012"}
+    _quoted("(RMS 0.012 rad)")
+    soft_circle = [circle[2.5, "full", f, ts]["alpha_beyond_fraction"] * 100 for f in FEEDBACKS for ts in GAIN_PERIODS]
+    _quoted(f"beyond 0.1 rad for\n  {_span(soft_circle, '.0f')} % of the run")
+    _quoted(
+        f"({circle[10.0, 'full', 'ideal', 0.01]['alpha_beyond_fraction'] * 100:.0f} % at the paper's gains at 10 ms)"
+    )
+    _quoted(f"{circle[2.5, 'full', 'ideal', 0.01]['error_rms_window']:.3g} m on\n  the circle at 10 ms")
+    _quoted(f"and {_span([r['error_rms_window'] for r in soft], '.3g')} m on the Lissajous figure")
+    ratio = (
+        liss[2.5, "full", "ideal", 0.01]["error_rms_window"]
+        / liss[2.5, "simplified", "ideal", 0.01]["error_rms_window"]
+    )
+    _quoted(
+        f"({ratio:.0f}× the simplified plant's\n  {liss[2.5, 'simplified', 'ideal', 0.01]['error_rms_window']:.3g} m"
+    )
+    stiff = [circle[40.0, "full", f, ts] for f in FEEDBACKS for ts in GAIN_PERIODS]
+    errors = _span([r["error_rms_window"] for r in stiff], ".3g")
+    _quoted(f"(errors of\n  {errors} m, torques saturated nearly all the time)")
+    assert min(r["saturation_fraction"] for r in stiff) > 0.99
+    lost = [circle[40.0, "simplified", f, ts]["error_rms_window"] for f in FEEDBACKS for ts in (0.02, 0.04)]
+    assert min(lost) > 0.4  # "loses the circle": the radius is 1 m
+    _quoted(f"({circle[40.0, 'simplified', 'ideal', 0.02]['error_rms_window']:.3g} m at 20 ms with the true state)")
+    kept = [liss[40.0, "simplified", f, ts]["error_rms_window"] for f in FEEDBACKS for ts in GAIN_PERIODS]
+    _quoted(f"the simplified plant within\n  {_span(kept, '.3g')} m")
+    kept = [liss[40.0, "full", f, ts]["error_rms_window"] for f in FEEDBACKS for ts in GAIN_PERIODS]
+    _quoted(f"and the full plant within {_span(kept, '.3g')} m")
+    fast, slow = envelope["circle", 0.01, "full", "ideal"], envelope["circle", 0.04, "full", "ideal"]
+    _quoted(f"before the window opens ({fast[10.0, 12.0]:.2f} rad in 10–12 s)")
+    _quoted(f"({slow[10.0, 12.0]:.2f} rad in 10–12 s, {slow[18.0, 20.0]:.2f} rad only in 18–20 s)")
+    window = [circle[10.0, "full", "ideal", ts]["error_rms_window"] for ts in (0.04, 0.01)]
+    _quoted(f"lower ({window[0]:.3g} m against {window[1]:.3g} m)")
+    odometry = envelope["circle", 0.04, "full", "odometry"]
+    shown = [odometry[span] for span in SERIES_SPANS]
+    _quoted(f"it stays at\n  {_span(shown, '.2f')} rad up to the reference's stop")
+    _quoted(f"hence {circle[10.0, 'full', 'odometry', 0.04]['error_rms_window']:.3g} m here")
+    _quoted(f"(full.toml's ideal encoders: {full['full', 'odometry', 0.04]['error_rms_window']:.3g} m)")
+    long = [liss[10.0, "full", "ideal", ts]["error_rms_window"] for ts in (0.04, 0.01)]
+    _quoted(f"({long[0]:.3g} m against {long[1]:.3g} m with the true state)")
+    # "the recording grid (gains.toml's 10 ms grid gives full.toml's number)", as the text shows it
+    same = circle[10.0, "full", "ideal", 0.04]["error_rms_window"], full["full", "ideal", 0.04]["error_rms_window"]
+    assert f"{same[0]:.3g}" == f"{same[1]:.3g}"
+    _quoted(f"gives\n{same[1]:.3g} m at 40 ms here as in `full.toml`")
 
 
 def _quoted(text: str) -> None:
@@ -185,6 +339,24 @@ def test_every_number_the_text_quotes() -> None:
         ),
         ("delay", {"controller.Ts": 0.04, "controller.delay": 0.02}),
         ("full", {"controller.Ts": 0.01, "controller.feedback": "odometry", "plant.model": "full"}),
+        (
+            "gains",
+            {
+                "controller.Ts": 0.04,
+                "controller.feedback": "odometry",
+                "plant.model": "full",
+                **{"controller.K0_1": 2.5, "controller.K0_2": 2.5, "controller.K1_1": 2.5, "controller.K1_2": 2.5},
+            },
+        ),
+        (
+            "lissajous",
+            {
+                "controller.Ts": 0.04,
+                "controller.feedback": "odometry",
+                "plant.model": "full",
+                **{"controller.K0_1": 10.0, "controller.K0_2": 10.0, "controller.K1_1": 5.0, "controller.K1_2": 5.0},
+            },
+        ),
     ],
 )
 def test_a_committed_row_is_what_this_code_gives(fmus: dict[str, Path], sweep: str, pick: dict[str, Any]) -> None:

@@ -37,7 +37,8 @@ E = 0.1  # [m] the paper's control point e (delta = 0): the controller's default
 def _module() -> ModuleType:
     """The script as a module (registered, as its dataclass needs)."""
     spec = importlib.util.spec_from_file_location("study_series", SCRIPT)
-    assert spec is not None and spec.loader is not None
+    assert spec is not None
+    assert spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module
     spec.loader.exec_module(module)
@@ -95,10 +96,13 @@ def test_what_it_draws_is_what_cosim_run_writes(
     rows = _read_csv(run / "results.csv")
     t = rows["time"]
     np.testing.assert_array_equal(table["time"], t)  # the same rows: one per base step of 10 ms
-    zeta = np.column_stack((rows["plant.x"] + E * np.cos(rows["plant.theta"]), rows["plant.y"] + E * np.sin(rows["plant.theta"])))
+    zeta = np.column_stack(
+        (rows["plant.x"] + E * np.cos(rows["plant.theta"]), rows["plant.y"] + E * np.sin(rows["plant.theta"]))
+    )
     error = np.hypot(*(zeta - _reference(trajectory, t)).T)
     # the same doubles in, two ways of writing (5) and the reference: they round apart by a few ulps of the
-    # positions (about 1 m, 2.2e-16 m an ulp), far below the 1e-4 m the four runs' errors differ by (below; measured: at least 4.0e-4 m)
+    # positions (about 1 m, 2.2e-16 m an ulp), far below the 1e-4 m the four runs' errors differ by (below;
+    # measured: at least 4.0e-4 m)
     np.testing.assert_allclose(table[f"{plant}/{feedback}/error"], error, rtol=0, atol=1e-12)
     # alpha is the plant's output, written with 17 significant digits by both: equal to the bit
     np.testing.assert_array_equal(table[f"{plant}/{feedback}/alpha"], rows["plant.alpha_body"])
@@ -145,7 +149,8 @@ def test_swing_on_signals_of_known_frequency() -> None:
     # crossings are found to a row (10 ms) at each end of a span of 13 s: 2 x 0.01 / 13 = 0.15 % of omega
     assert got["alpha_frequency"] == pytest.approx(omega, rel=2e-3)
     assert got["torque_reversals"] == 1.0
-    assert got["alpha_envelope"][0][:2] == [0.0, 2.0] and len(got["alpha_envelope"]) == 16
+    assert got["alpha_envelope"][0][:2] == [0.0, 2.0]
+    assert len(got["alpha_envelope"]) == 16
     assert all(e[2] == pytest.approx(0.32, abs=1e-3) for e in got["alpha_envelope"])  # 0.3 + 0.02, sampled
     held = series.swing(time, alpha, np.ones(time.size), 0.04, (10.0, 24.0))
     assert held["torque_reversals"] == 0.0
@@ -169,7 +174,8 @@ def test_bad_arguments_are_one_line_and_exit_2(tmp_path: Path, args: list[str], 
     out = tmp_path / "out"
     done = _script("--out", str(out), *args) if args else _script()
     assert done.returncode == 2, done.stderr
-    assert done.stderr.count("\n") == 1 and done.stderr.startswith("series.py: "), done.stderr
+    assert done.stderr.count("\n") == 1, done.stderr
+    assert done.stderr.startswith("series.py: "), done.stderr
     assert says in done.stderr
     assert not out.exists()  # nothing made, nothing run
 
@@ -198,7 +204,9 @@ def test_the_committed_series_are_the_sweeps_points() -> None:
     """Each committed series run has the metrics of the sweep's point of the same configuration (paper's gains)."""
     folder = ROOT / "docs" / "study" / "full"
     runs = json.loads((folder / "series.json").read_text())["runs"]
-    assert {(r["trajectory"], r["Ts"]) for r in runs} == {(t, ts) for t in ("circle", "lissajous") for ts in (0.01, 0.04)}
+    assert {(r["trajectory"], r["Ts"]) for r in runs} == {
+        (t, ts) for t in ("circle", "lissajous") for ts in (0.01, 0.04)
+    }
     for run in runs:
         assert (folder / run["figure"]).is_file()
         row = _sweep_row({"circle": "gains", "lissajous": "lissajous"}[run["trajectory"]], run)

@@ -185,7 +185,7 @@ def simulate(trajectory: str, plant: str, feedback: str, config: Any, fmus: Any)
         feedback=feedback,
         config=config.to_dict(),
         status=sim.status,
-        message=sim.message,
+        message=sim.message or "",
         time=sim.column("time"),
         error=tracking_error(sim, trajectory, e, delta),
         alpha=sim.column("plant.alpha_body"),
@@ -228,9 +228,10 @@ def figure(table: dict[str, np.ndarray], title: str, window: tuple[float, float]
             for k, edge in enumerate(edges):
                 ax.axvline(edge, color="0.5", ls=":", lw=0.8, label="window of the metrics" if k == 0 else None)
             ax.grid(True, lw=0.3)
-            ax.legend(loc="upper right", fontsize="small")
     axes[0][0].set_ylabel("tracking error |ζ − ζ_d| [m]")
     axes[1][0].set_ylabel("body angle α [rad]")
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncols=len(labels))
     fig.suptitle(title)
     return fig
 
