@@ -151,6 +151,22 @@ def series_table() -> str:
     return "\n".join(lines)
 
 
+REVERSAL_SPANS = tuple((float(a), float(a + 2)) for a in range(2, 24, 4))  # [s] 2-4, 6-8, ..., 22-24
+
+
+def reversal_table() -> str:
+    """The share of the full plant's controller samples whose torque u1 reverses sign (series.json)."""
+    spans = " | ".join(f"{a:g}–{b:g} s" for a, b in REVERSAL_SPANS)
+    lines = [f"| trajectory, Ts, feedback | {spans} | window |", "| --- |" + " --- |" * (len(REVERSAL_SPANS) + 1)]
+    for (trajectory, ts, plant, feedback), r in _series().items():
+        if plant != "full":
+            continue
+        shares = {(a, b): s for a, b, s in r["metrics"]["torque_reversal_spans"]}
+        cells = [f"{shares[span]:.2f}" for span in REVERSAL_SPANS] + [f"{r['metrics']['torque_reversals']:.2f}"]
+        lines.append(f"| {trajectory}, {ts * 1e3:g} ms, {feedback} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def _block(name: str) -> str:
     match = re.search(rf"<!-- table: {name} -->\n(.*?)\n<!-- end -->", TEXT, re.S)
     assert match is not None, name
@@ -195,6 +211,7 @@ def test_the_gain_tables_are_the_sweeps_tables() -> None:
     for name, text in gain_tables().items():
         assert _block(name) == text, name
     assert _block("series") == series_table()
+    assert _block("series-reversals") == reversal_table()
 
 
 def test_every_number_the_full_plant_text_quotes() -> None:
@@ -283,6 +300,16 @@ def test_every_number_the_gain_text_quotes() -> None:
     _quoted(f"(full.toml's ideal encoders: {full['full', 'odometry', 0.04]['error_rms_window']:.3g} m)")
     long = [liss[10.0, "full", "ideal", ts]["error_rms_window"] for ts in (0.04, 0.01)]
     _quoted(f"({long[0]:.3g} m against {long[1]:.3g} m with the true state)")
+    shares = {k: {(a, b): s for a, b, s in r["metrics"]["torque_reversal_spans"]} for k, r in series.items()}
+    early = [shares["circle", 0.04, "full", "ideal"][span] for span in REVERSAL_SPANS if span[1] <= 12]
+    _quoted(f"state, {_span(early, '.2f')} of the samples reverse in the spans from 2 to 12 s")
+    late = {f"{shares['circle', 0.04, 'full', 'ideal'][span]:.2f}" for span in REVERSAL_SPANS if span[0] >= 18}
+    assert len(late) == 1
+    _quoted(f"and {late.pop()} from 18 s on")
+    lasting = [shares["circle", 0.04, "full", "odometry"][span] for span in REVERSAL_SPANS if span[0] >= 6]
+    _quoted(f"the alternation lasts ({_span(lasting, '.2f')} from 6 s on)")
+    calm = [s for k, r in shares.items() if k[1:] == (0.01, "full", "ideal") for s in r.values() if s is not None]
+    _quoted(f"at most {max(calm):.2f} of the samples reverse")
     # "the recording grid (gains.toml's 10 ms grid gives full.toml's number)", as the text shows it
     same = circle[10.0, "full", "ideal", 0.04]["error_rms_window"], full["full", "ideal", 0.04]["error_rms_window"]
     assert f"{same[0]:.3g}" == f"{same[1]:.3g}"

@@ -152,8 +152,15 @@ def test_swing_on_signals_of_known_frequency() -> None:
     assert got["alpha_envelope"][0][:2] == [0.0, 2.0]
     assert len(got["alpha_envelope"]) == 16
     assert all(e[2] == pytest.approx(0.32, abs=1e-3) for e in got["alpha_envelope"])  # 0.3 + 0.02, sampled
+    assert [s[:2] for s in got["torque_reversal_spans"]] == [e[:2] for e in got["alpha_envelope"]]
+    assert {s[2] for s in got["torque_reversal_spans"]} == {1.0}
     held = series.swing(time, alpha, np.ones(time.size), 0.04, (10.0, 24.0))
     assert held["torque_reversals"] == 0.0
+    assert {s[2] for s in held["torque_reversal_spans"]} == {0.0}
+    # alternating only before the window (t < 10 s): no sample of the window reverses, all of the first five spans do
+    switched = series.swing(time, alpha, np.where(time < 10.0, u1, 1.0), 0.04, (10.0, 24.0))
+    assert switched["torque_reversals"] == 0.0
+    assert [s[2] for s in switched["torque_reversal_spans"]][:6] == [1.0] * 5 + [0.0]
 
 
 @pytest.mark.parametrize(

@@ -144,7 +144,8 @@ def swing(
     ``alpha_frequency`` [rad/s]: pi times the number of crossings of alpha's mean in the window, less one, over
     the time from the first to the last crossing (None with fewer than three); ``torque_reversals``: the share
     of the controller's samples in the window whose torque ``u1`` (the plant's input row at the sample) has
-    the opposite sign of the sample before (1 for a torque that alternates every sample, at pi/Ts rad/s).
+    the opposite sign of the sample before (1 for a torque that alternates every sample, at pi/Ts rad/s);
+    ``torque_reversal_spans``: the same share over each 2 s interval of ``alpha_envelope``.
     """
     envelope = []
     for k in range(math.ceil(time[-1] / 2.0)):
@@ -161,9 +162,18 @@ def swing(
             t = time[inside]
             frequency = math.pi * (crossings.size - 1) / float(t[crossings[-1]] - t[crossings[0]])
     step = round(ts / float(time[1] - time[0]))  # rows per controller period
-    samples = u1[::step][inside[::step]]
-    reversals = float(np.mean(samples[1:] * samples[:-1] < 0)) if samples.size > 1 else None
-    return {"alpha_envelope": envelope, "alpha_frequency": frequency, "torque_reversals": reversals}
+    at, u = time[::step], u1[::step]  # the torque of each sample, at its instant
+
+    def reversals(start: float, stop: float) -> float | None:
+        samples = u[(at >= start) & (at < stop)]
+        return float(np.mean(samples[1:] * samples[:-1] < 0)) if samples.size > 1 else None
+
+    return {
+        "alpha_envelope": envelope,
+        "alpha_frequency": frequency,
+        "torque_reversals": reversals(start, stop),
+        "torque_reversal_spans": [[a, b, reversals(a, b)] for a, b, _ in envelope],
+    }
 
 
 def simulate(trajectory: str, plant: str, feedback: str, config: Any, fmus: Any) -> Series:
