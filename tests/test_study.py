@@ -1,10 +1,12 @@
 """The study in docs/: its tables and every number its text quotes are those of the sweeps' tables, which rerun alike.
 
-``docs/study/encoders/points.csv`` and ``docs/study/delay/points.csv`` are what
-``cosim sweep docs/study/*.toml`` wrote; ``docs/study.md`` shows them as two tables and
-draws conclusions from them.  These tests rebuild the tables from the CSV files,
-recompute each quoted number, and rerun two points to see that the committed rows
-are what this code gives, to the bit.
+``docs/study/{encoders,delay,full,gains,lissajous}/points.csv`` are what
+``cosim sweep docs/study/*.toml`` wrote, and ``docs/study/full/series.json`` what
+``docs/study/series.py`` wrote; ``docs/study.md`` shows them as tables and draws
+conclusions from them.  These tests rebuild the tables from those files (``python
+tests/test_study.py`` writes those of the later sections into the text), recompute each
+quoted number, and rerun a point of each sweep to see that the committed rows are what
+this code gives (the series are checked against the sweeps' rows in test_study_series.py).
 """
 
 from __future__ import annotations
@@ -208,10 +210,8 @@ def test_the_full_plant_tables_are_the_sweeps_table() -> None:
 
 
 def test_the_gain_tables_are_the_sweeps_tables() -> None:
-    for name, text in gain_tables().items():
+    for name, text in _blocks().items():
         assert _block(name) == text, name
-    assert _block("series") == series_table()
-    assert _block("series-reversals") == reversal_table()
 
 
 def test_every_number_the_full_plant_text_quotes() -> None:
@@ -313,7 +313,7 @@ def test_every_number_the_gain_text_quotes() -> None:
     # "the recording grid (gains.toml's 10 ms grid gives full.toml's number)", as the text shows it
     same = circle[10.0, "full", "ideal", 0.04]["error_rms_window"], full["full", "ideal", 0.04]["error_rms_window"]
     assert f"{same[0]:.3g}" == f"{same[1]:.3g}"
-    _quoted(f"gives\n{same[1]:.3g} m at 40 ms here as in `full.toml`")
+    _quoted(f"{same[1]:.3g} m at 40 ms here as in `full.toml`")
 
 
 def _quoted(text: str) -> None:
@@ -410,3 +410,18 @@ def test_a_committed_row_is_what_this_code_gives(fmus: dict[str, Path], sweep: s
     ulps = {"rel": 4 * 2.0**-52, "abs": 0}
     assert window_rms(result.simulation, config.values(), start, stop) == pytest.approx(row["error_rms_window"], **ulps)
     assert result.metrics["error_rms"] == pytest.approx(row["error_rms"], **ulps)
+
+
+def _blocks() -> dict[str, str]:
+    """The tables of the full plant's later sections, by the name of their marker in docs/study.md."""
+    return {**gain_tables(), "series": series_table(), "series-reversals": reversal_table()}
+
+
+if __name__ == "__main__":  # python tests/test_study.py: writes those tables into docs/study.md after a rerun
+    text = TEXT
+    for name, table in _blocks().items():
+        text, count = re.subn(
+            rf"(<!-- table: {name} -->\n).*?(\n<!-- end -->)", lambda m, t=table: m[1] + t + m[2], text, flags=re.S
+        )
+        assert count == 1, name
+    (DOCS / "study.md").write_text(text)
