@@ -67,3 +67,26 @@ def test_the_minimum_versions_ci_tests_are_the_declared_lower_bounds() -> None:
         assert spec.operator == "==", line
         pinned[canonicalize_name(req.name)] = Version(spec.version)
     assert pinned == declared  # as versions: 1.26 == 1.26.0
+
+
+def test_the_wheel_ships_every_module(tmp_path: Path) -> None:
+    """A non-editable install gets every module of ``cosim`` and ``fmu_src``, subpackages included.
+
+    Built as ``pip install .`` builds it (in an isolated environment with the build-system's setuptools).
+    """
+    import subprocess
+    import zipfile
+
+    build = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path), str(ROOT)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert build.returncode == 0, build.stderr
+    (wheel,) = tmp_path.glob("mk_cosim-*.whl")
+    shipped = set(zipfile.ZipFile(wheel).namelist())
+    wanted = {
+        p.relative_to(ROOT).as_posix() for package in ("cosim", "fmu_src") for p in (ROOT / package).rglob("*.py")
+    }
+    assert wanted - shipped == set()
