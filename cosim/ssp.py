@@ -752,6 +752,13 @@ def _bindings(el: Any, component: Component, base: Path, where: str) -> dict[str
                 if typed is None or typed.tag not in (_q(SSV, "Real"), _q(SSV, "Integer")):
                     kind = "none" if typed is None else _short(typed.tag)
                     raise ConfigError(f"{here}: a value of type {kind}; cosim run sets ssv:Real and ssv:Integer")
+                unit = typed.get("unit")  # SSP: the value is in this unit; cosim run converts none
+                if unit is not None and unit != var.unit:
+                    raise ConfigError(
+                        f"{here}: unit {unit!r} differs from the FMU's {var.unit!r}; give the value in {var.unit!r}",
+                        instance=component.name,
+                        parameter=name,
+                    )
                 text = typed.get("value")
                 number: float | int = int(text) if typed.tag == _q(SSV, "Integer") else float(text)
                 try:
