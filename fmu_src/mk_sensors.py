@@ -34,6 +34,7 @@ Plain functions on floats, standard library only.
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -64,10 +65,15 @@ def encoder_angle(phi: float, counts: int) -> float:
 def gyro_rate(rate: float, bias: float, noise: float, lsb: float) -> float:
     """The reading [rad/s] of a rate gyro for the true ``rate``, with ``bias`` and the noise draw ``noise``."""
     reading = rate + bias + noise
+    if math.isinf(reading):  # a sum past the largest float: the reading saturates there, never inf
+        reading = math.copysign(sys.float_info.max, reading)
     steps = reading / lsb if lsb != 0.0 else math.inf
     if not math.isfinite(steps):  # no rounding; or a resolution too fine for any float: the reading is its own
         return reading
-    return round(steps) * lsb
+    level = float(round(steps))
+    while not math.isfinite(level * lsb):  # the nearest level is beyond the largest float: the next toward 0
+        level = level - math.copysign(1.0, level) if abs(level) < 2.0**53 else math.nextafter(level, 0.0)
+    return level * lsb
 
 
 def dac(u: float, u_max: float, bits: int) -> float:

@@ -5,12 +5,17 @@ an SSP edited by hand.
 
 from __future__ import annotations
 
+import csv
+import json
+import math
+import sys
 import zipfile
 from pathlib import Path
 
 import pytest
 
 from cosim.cli import main
+from fmu_src import mk_sensors
 
 
 def _one_error(capsys: pytest.CaptureFixture[str], command: str) -> str:
@@ -83,3 +88,44 @@ def test_a_parameter_value_in_another_unit_is_refused(
     assert "ssv:Parameter controller.gyro_noise" in line
     assert f"unit {unit!r} differs from the FMU's 'rad/s'" in line
     assert not out.exists() or list(out.iterdir()) == []
+
+
+@pytest.mark.parametrize(("reading", "lsb"), [(1.7e308, 1e308), (-1.7e308, 1e308), (sys.float_info.max, 3.0)])
+def test_a_reading_rounded_past_the_largest_float_stays_finite(reading: float, lsb: float) -> None:
+    """Was: round(1.7) * 1e308 = inf, an infinite reading (and ``inf`` in results.csv) from a finite rate."""
+    got = mk_sensors.gyro_rate(reading, 0.0, 0.0, lsb)
+    assert math.isfinite(got)
+    # the nearest finite level, one toward zero from the one that overflows: within one lsb of the reading, or
+    # (lsb = 3 at the largest float) within the float grid there, 4 ulps (the levels k*lsb are floats too)
+    assert abs(got - reading) <= max(lsb, 4 * math.ulp(reading))
+    assert abs(got) <= abs(reading)
+
+
+def test_an_overflowing_gyro_reading_leaves_no_inf_in_the_results(tmp_path: Path) -> None:
+    """The run fails (the odometry's travel is beyond any float), but says so, and every cell is finite."""
+    out = tmp_path / "run"
+    sets = ["plant.model=full", "plant.h_max=0.002", "controller.feedback=odometry", "controller.body_rate=gyro"]
+    sets += ["controller.gyro_bias=1.7e308", "controller.gyro_lsb=1e308"]
+    code = main(["run", *(a for s in sets for a in ("--set", s)), "--stop-time", "0.1", "--no-plot", "--out", str(out)])
+    assert code == 1
+    with (out / "results.csv").open() as f:
+        rows = list(csv.reader(f))
+    assert len(rows) > 2
+    assert all(math.isfinite(float(cell)) for row in rows[1:] for cell in row)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["status"] == "failed" and "\n" not in metrics["message"]
+
+
+@pytest.mark.parametrize("seed", [2, 4])  # seeds whose first noise draw overflows the sum (measured)
+def test_a_gyro_reading_that_overflows_saturates_at_the_largest_float(seed: int, tmp_path: Path) -> None:
+    """Was: bias 1e308 plus a noise draw of 1e308 read inf (``inf`` in results.csv's alpha_dot_hat)."""
+    out = tmp_path / "run"
+    sets = ["plant.model=full", "plant.h_max=0.002", "controller.feedback=odometry", "controller.body_rate=gyro"]
+    sets += ["controller.gyro_bias=1e308", "controller.gyro_noise=1e308", f"controller.seed={seed}"]
+    code = main(["run", *(a for s in sets for a in ("--set", s)), "--stop-time", "0.1", "--no-plot", "--out", str(out)])
+    assert code == 1
+    with (out / "results.csv").open() as f:
+        rows = list(csv.reader(f))
+    assert all(math.isfinite(float(cell)) for row in rows[1:] for cell in row)
+    assert mk_sensors.gyro_rate(0.0, 1e308, 1e308, 0.0) == sys.float_info.max
+    assert mk_sensors.gyro_rate(0.0, -1e308, -math.inf, 0.0) == -sys.float_info.max
