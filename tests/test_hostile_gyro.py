@@ -113,7 +113,8 @@ def test_an_overflowing_gyro_reading_leaves_no_inf_in_the_results(tmp_path: Path
     assert len(rows) > 2
     assert all(math.isfinite(float(cell)) for row in rows[1:] for cell in row)
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["status"] == "failed" and "\n" not in metrics["message"]
+    assert metrics["status"] == "failed"
+    assert "\n" not in metrics["message"]
 
 
 @pytest.mark.parametrize("seed", [2, 4])  # seeds whose first noise draw overflows the sum (measured)
@@ -129,3 +130,23 @@ def test_a_gyro_reading_that_overflows_saturates_at_the_largest_float(seed: int,
     assert all(math.isfinite(float(cell)) for row in rows[1:] for cell in row)
     assert mk_sensors.gyro_rate(0.0, 1e308, 1e308, 0.0) == sys.float_info.max
     assert mk_sensors.gyro_rate(0.0, -1e308, -math.inf, 0.0) == -sys.float_info.max
+
+
+def test_a_gyro_bias_moves_the_estimate_on_the_simplified_plant_too(tmp_path: Path) -> None:
+    """The simplified plant's rate is 0, but the gyro reads its bias: the odometry's travel drifts by R·b per second.
+
+    Bounds: a travel error of R·b·Ts per sample along the heading adds up to at most R·b·T (all in one
+    direction); on the circle (ω = π/4 rad/s) it turns with the heading, which alone gives an amplitude of
+    2·R·b/ω = 0.013 m: the measured error must lie between half of that and R·b·T, and far above the plant
+    rate's (the README's 0.021 m against 1.4e-5 m).
+    """
+    metrics = {}
+    for name, extra in (("plant", []), ("gyro", ["controller.gyro_bias=0.02"])):
+        out = tmp_path / name
+        sets = ["controller.feedback=odometry", f"controller.body_rate={name}", *extra]
+        assert main(["run", *(a for s in sets for a in ("--set", s)), "--no-plot", "--out", str(out)]) == 0
+        metrics[name] = json.loads((out / "metrics.json").read_text())["odometry_pose_error_max"]
+    r, b, t_end, w = 0.254, 0.02, 32.0, math.pi / 4.0
+    assert 0.5 * 2.0 * r * b / w < metrics["gyro"] <= r * b * t_end
+    assert metrics["gyro"] > 100.0 * metrics["plant"]
+    assert metrics["gyro"] == pytest.approx(0.021, abs=5e-4)  # the README's number, to its digits
