@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from cosim.cli import main
+from cosim.sweep.spec import parse_axis, study_from
 from fmu_src import mk_sensors
 
 
@@ -150,3 +151,17 @@ def test_a_gyro_bias_moves_the_estimate_on_the_simplified_plant_too(tmp_path: Pa
     assert 0.5 * 2.0 * r * b / w < metrics["gyro"] <= r * b * t_end
     assert metrics["gyro"] > 100.0 * metrics["plant"]
     assert metrics["gyro"] == pytest.approx(0.021, abs=5e-4)  # the README's number, to its digits
+
+
+def test_points_whose_values_agree_to_six_digits_have_names_of_their_own() -> None:
+    """Was: gyro_bias = 0.001 and 0.0010000001 both named ``controller.gyro_bias=0.001`` (names must be unique)."""
+    base = {"dt": 0.01, "stop_time": None, "steps": {}, "parameters": {}, "exchange": "gauss-seidel"}
+    base["parameters"] = {"controller": {"feedback": 1, "body_rate": 1}}
+    study = study_from(base, dt_given=False, grid=[parse_axis("controller.gyro_bias", "0.001,0.0010000001,5e-324")])
+    names = [p.name for p in study.points]
+    # each name gives its value back exactly, with as few digits as that takes (6 at least, as %g shows them)
+    assert names == [
+        "controller.gyro_bias=0.001",
+        "controller.gyro_bias=0.0010000001",
+        "controller.gyro_bias=4.94066e-324",
+    ]

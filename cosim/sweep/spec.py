@@ -397,8 +397,20 @@ def _assign(data: dict[str, Any], column: str, code: Any) -> None:
         data["parameters"].setdefault(tgt.instance, {})[tgt.parameter] = code
 
 
+def _shown_float(value: float) -> str:
+    """``value`` as ``%g`` shows it, with more digits where six do not give it back (names must be unique)."""
+    for digits in range(6, 17):
+        text = f"{value:.{digits}g}"
+        if float(text) == value:
+            return text
+    return f"{value:.17g}"
+
+
 def _point_name(items: Sequence[tuple[str, Any]], draw: int | None) -> str:
-    parts = [f"{column}={value:g}" if isinstance(value, float) else f"{column}={value}" for column, value in items]
+    parts = [
+        f"{column}={_shown_float(value)}" if isinstance(value, float) else f"{column}={value}"
+        for column, value in items
+    ]
     if draw is not None:
         parts.append(f"draw {draw}")
     return " ".join(parts) or "base"
