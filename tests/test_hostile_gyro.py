@@ -15,8 +15,10 @@ from pathlib import Path
 import pytest
 
 from cosim.cli import main
+from cosim.sweep.sampling import parse_draw
 from cosim.sweep.spec import parse_axis, study_from
 from fmu_src import mk_sensors
+from fmu_src.mk_variables import PLANT, by_name
 
 
 def _one_error(capsys: pytest.CaptureFixture[str], command: str) -> str:
@@ -165,3 +167,33 @@ def test_points_whose_values_agree_to_six_digits_have_names_of_their_own() -> No
         "controller.gyro_bias=0.0010000001",
         "controller.gyro_bias=4.94066e-324",
     ]
+
+
+@pytest.mark.parametrize(
+    ("name", "text"),
+    [
+        ("controller.gyro_bias", "normal(0,1e308)"),  # was: a point drew -inf, and the FMU rejected it
+        ("controller.gyro_noise", "lognormal(0.01,1000)"),  # was: OverflowError (a traceback) in exp
+        ("plant.mc", "lognormal(7,1000)"),  # was: draws of 0.0 (exp underflows), rejected by the FMU; or a traceback
+        ("plant.l", "lognormal(0.12,200)"),
+    ],
+)
+def test_a_draw_beyond_the_float_range_is_refused(
+    name: str, text: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The README: a draw that could leave the parameter's limits is refused, so no drawn point is rejected."""
+    out = tmp_path / "sweep"
+    args = ["sweep", "--draw", f"{name}={text}", "--samples", "64", "--stop-time", "0.1", "--no-plot"]
+    assert main([*args, "--workers", "1", "--out", str(out)]) == 2
+    line = _one_error(capsys, "sweep")
+    assert name in line
+    assert "floating point" in line
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("text", ["lognormal(7,0.1)", "normal(7,1,1,13)", "lognormal(7,30)"])
+def test_a_draw_within_the_float_range_is_kept(text: str) -> None:
+    """The check costs nothing to draws whose extremes are finite (and > 0 for a mass)."""
+    variable = by_name(PLANT)["mc"]
+    draw = parse_draw("plant.mc", text, 7.0, variable=variable)
+    assert 0.0 < draw.ppf(0.0) <= draw.ppf(1.0) < math.inf  # the extreme draws, u clipped to [2^-53, 1 - 2^-53]

@@ -187,7 +187,10 @@ def _from_normal(mean: float, sd: float, z: float) -> float:
 
 
 def _from_lognormal(median: float, sigma: float, z: float) -> float:
-    return median * math.exp(sigma * z)
+    try:
+        return median * math.exp(sigma * z)
+    except OverflowError:  # beyond the float range: inf, which _checked refuses for a parameter
+        return math.inf
 
 
 def _problem(d: Draw) -> str | None:
@@ -350,6 +353,20 @@ def _checked(draw: Draw, variable: Variable | None) -> Draw:
         allowed = rule or f"it must be <= {variable.maximum:g}"
         _fail(
             draw.name, text, f"it can draw values up to {edge}, and {allowed}; give bounds ...,LOW,HIGH)", forms=False
+        )
+    # in floating point: the extreme draws (u clipped to [2^-53, 1 - 2^-53]) must be finite, and a log-normal's
+    # exp must not underflow to a value the limits exclude (0 for a mass)
+    lowest, highest = draw.ppf(0.0), draw.ppf(1.0)
+    minimum = -math.inf if variable.minimum is None else variable.minimum
+    too_low = lowest < minimum or (variable.exclusive_minimum and lowest == minimum)
+    if not (math.isfinite(lowest) and math.isfinite(highest)) or too_low:
+        allowed = rule if rule is not None and (too_low or "finite" in rule) else "it must be finite"
+        _fail(
+            draw.name,
+            text,
+            f"in floating point its draws reach {lowest:.6g} .. {highest:.6g}, and {allowed}; give a smaller "
+            "spread or bounds ...,LOW,HIGH)",
+            forms=False,
         )
     return draw
 
