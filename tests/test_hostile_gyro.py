@@ -18,7 +18,7 @@ from cosim.cli import main
 from cosim.sweep.sampling import parse_draw
 from cosim.sweep.spec import parse_axis, study_from
 from fmu_src import mk_sensors
-from fmu_src.mk_variables import PLANT, by_name
+from fmu_src.mk_variables import CONTROLLER, PLANT, by_name
 
 
 def _one_error(capsys: pytest.CaptureFixture[str], command: str) -> str:
@@ -197,3 +197,16 @@ def test_a_draw_within_the_float_range_is_kept(text: str) -> None:
     variable = by_name(PLANT)["mc"]
     draw = parse_draw("plant.mc", text, 7.0, variable=variable)
     assert 0.0 < draw.ppf(0.0) <= draw.ppf(1.0) < math.inf  # the extreme draws, u clipped to [2^-53, 1 - 2^-53]
+
+
+def test_a_uniform_draw_wider_than_the_float_range_spreads_over_it() -> None:
+    """Was: uniform(-1e308,1e308) drew 1e308 at every u (HIGH - LOW overflows to inf)."""
+    variable = by_name(CONTROLLER)["gyro_bias"]
+    draw = parse_draw("controller.gyro_bias", "uniform(-1e308,1e308)", 0.0, variable=variable)
+    # the quantile of a uniform is linear: u = 0.25 is a quarter of the way, 0.5 the middle (0 here)
+    assert draw.ppf(0.5) == 0.0
+    assert draw.ppf(0.25) == pytest.approx(-0.5e308, rel=1e-15)  # a few roundings of one operation each
+    # u is clipped to [2^-53, 1 - 2^-53]: the ends are 2^-52 (relative) inside LOW and HIGH
+    assert draw.ppf(0.0) == pytest.approx(-1e308, rel=1e-15)
+    assert draw.ppf(1.0) == pytest.approx(1e308, rel=1e-15)
+    assert draw.ppf(1.0) <= 1e308

@@ -131,7 +131,10 @@ class Draw:
         if self.kind == "uniform":
             assert self.low is not None
             assert self.high is not None
-            return min(self.low + u * (self.high - self.low), self.high)
+            span = self.high - self.low
+            if math.isinf(span):  # wider than the float range: the same line, without the span itself
+                return min((1.0 - u) * self.low + u * self.high, self.high)
+            return min(self.low + u * span, self.high)
         centre, scale, to_x = self._standard()
         a, b = self._standard_bounds()
         z = _truncated_normal_ppf(u, a, b) if self.truncated else _normal_ppf(u)
