@@ -468,7 +468,9 @@ def test_a_broken_symlink_on_the_way_is_refused(tmp_path: Path) -> None:
 
 def test_sighup_stops_the_run_like_sigterm(tmp_path: Path, fmus: dict[str, Path]) -> None:
     out = tmp_path / "run"
-    proc = _start_long(out)
+    # from a terminal, SIGHUP is not ignored: whatever this test runs under (nohup makes it ignored, and an
+    # ignored signal stays ignored, tested below with SIGINT)
+    proc = _start_long(out, preexec_fn=lambda: signal.signal(signal.SIGHUP, signal.SIG_DFL))
     _wait_for(out / STAGING, proc)
     proc.send_signal(signal.SIGHUP)  # the terminal closed
     assert proc.wait(timeout=300) == 128 + signal.SIGHUP
