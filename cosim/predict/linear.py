@@ -1,0 +1,873 @@
+"""Stationary statistics of a linear sampled-data loop with delay and jitter (Jitterbug's method).
+
+The loop: a continuous linear plant
+
+    dx = (A x + B u + E r) dt + dW,        E[dW dW'] = R1c dt,
+
+whose input ``u`` is held between the instants it changes (a zero-order hold), a
+deterministic forcing ``r(t)`` generated inside each period by ``dr = S_r r dt`` from a
+known value ``r_k`` at the period's start (``S_r = 0``: held constant; a nilpotent
+``S_r``: a polynomial in time; a rotation: a sinusoid), and a discrete linear controller
+
+    y_k = Cy x(kh + s_k) + v_k,                      E[v v'] = R2,
+    u_k = Cc xc_k + Dc y_k + d_k,                    E[d d'] = Ru,
+    xc_{k+1} = Ac xc_k + Bc y_k,
+
+that samples at ``kh + s_k`` and whose output takes effect at ``kh + a_k`` (``d`` whole
+samples later when the delay is longer than a period).  The timing ``(s_k, a_k)`` is drawn
+each period, independently, from a discrete distribution: the loop is then a Markov jump
+linear system with i.i.d. modes (Jitterbug's random delays; Lincoln & Cervin, "Jitterbug:
+a tool for analysis of real-time control performance", CDC 2002; Cervin, Henriksson,
+Lincoln, Eker, Årzén, "How does control timing affect performance?", IEEE Control Systems
+Magazine 23(3), 2003).
+
+How it is computed:
+
+1. Each piece of a period between two events (start, sample, actuation, end) is sampled
+   exactly: the transition matrix ``expm(F T)`` of the held system ``ξ = [x; u; r]`` and the
+   noise integrals ``∫ e^{Fs} R e^{F's} ds`` and ``∫∫`` by one block matrix exponential
+   (C. F. Van Loan, "Computing integrals involving the matrix exponential", IEEE TAC 23(3),
+   1978, Theorem 1).
+2. The pieces of a period, with the events between them, compose to one map per mode,
+   ``z_{k+1} = Φ_i z_k + Γ_i r_k + H_i e_k + w_i``, on the state at the period's start
+   ``z = [x; u acting; inputs computed, not yet acting; xc]`` (delay by state augmentation).
+3. The stationary second moment solves the coupled Lyapunov equation
+   ``Σ = Σ_i p_i (Φ_i Σ Φ_i' + H_i Re H_i' + W_i)`` as one linear system for the stacked
+   moments (one mode: :func:`scipy.linalg.solve_discrete_lyapunov`).  The loop is mean-square
+   stable iff the spectral radius of ``Σ ↦ Σ_i p_i Φ_i Σ Φ_i'`` is below 1 (for one mode it is
+   ``ρ(Φ)²``).
+4. The time average over the period of ``E[ξ ξ']`` (intersample included) follows by one more
+   Van Loan integral per piece; any quadratic output of ``[x; u]`` (the cost
+   ``E[x'Q1x + 2x'Q12u + u'Q2u]``, the RMS of ``y = C x``) is a trace against it.
+
+The deterministic forcing (a periodic sequence ``r_0 … r_{N-1}``) and the noise are solved
+separately: the state is the sum of a part driven by the forcing (random only through the
+jitter) and a zero-mean part driven by the noise, independent of it, so their second moments
+add and an RMS splits into a deterministic and a stochastic part with
+``rms² = deterministic² + stochastic²``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+import scipy.linalg
+
+from ..errors import ConfigError
+
+__all__ = [
+    "Controller",
+    "Forcing",
+    "Plant",
+    "Prediction",
+    "RmsParts",
+    "SampledPiece",
+    "Timing",
+    "TimingMode",
+    "double_integrator",
+    "double_integrator_loop",
+    "pd_controller",
+    "predict",
+    "sample_piece",
+    "van_loan",
+]
+
+Array = np.ndarray
+
+_TIME_TOL = 1e-12  # relative to the period: event offsets this close count as one instant
+
+
+def _matrix(name: str, value: object, shape: tuple[int, int]) -> Array:
+    """``value`` as a finite float matrix of ``shape``, or a ConfigError naming ``name``."""
+    a = np.array(value, dtype=float)
+    if a.ndim == 1 and shape[1] == 1 and a.shape == (shape[0],):
+        a = a.reshape(shape)
+    if a.ndim == 1 and shape[0] == 1 and a.shape == (shape[1],):
+        a = a.reshape(shape)
+    if a.ndim == 0 and shape == (1, 1):
+        a = a.reshape(shape)
+    if a.shape != shape:
+        raise ConfigError(f"{name}: shape {a.shape}, it must be {shape}", parameter=name, value=value)
+    if not np.all(np.isfinite(a)):
+        raise ConfigError(f"{name}: it must be finite", parameter=name, value=value)
+    return a
+
+
+def _covariance(name: str, value: object, size: int) -> Array:
+    """``value`` as a symmetric positive semidefinite matrix of ``size``, or a ConfigError."""
+    a = _matrix(name, np.zeros((size, size)) if value is None else value, (size, size))
+    scale = max(1.0, float(np.max(np.abs(a))) if a.size else 1.0)
+    if not np.allclose(a, a.T, rtol=0.0, atol=1e-12 * scale):
+        raise ConfigError(f"{name}: it must be symmetric", parameter=name, value=value)
+    if a.size and float(np.min(np.linalg.eigvalsh(a))) < -1e-12 * scale:
+        raise ConfigError(f"{name}: it must be positive semidefinite", parameter=name, value=value)
+    return (a + a.T) / 2.0
+
+
+@dataclass(frozen=True)
+class Plant:
+    """A continuous linear plant with held input, process noise and a quadratic cost.
+
+    Parameters
+    ----------
+    A : array_like, (n, n)
+        State matrix [1/s].
+    B : array_like, (n, m)
+        Input matrix [state unit / (input unit · s)].
+    R1c : array_like, (n, n), optional
+        Incremental covariance of the process noise, ``E[dW dW'] = R1c dt``
+        [state unit² / s] (a white noise of two-sided spectral density ``R1c``).  Default 0.
+    Q1 : array_like, (n, n), optional
+        Weight of the state in the cost (time-averaged ``x'Q1x + 2x'Q12u + u'Q2u``). Default 0.
+    Q12 : array_like, (n, m), optional
+        Cross weight in the cost. Default 0.
+    Q2 : array_like, (m, m), optional
+        Weight of the input in the cost. Default 0.
+    E : array_like, (n, p), optional
+        How the deterministic forcing ``r`` enters, ``dx = (… + E r) dt``. Default: none (p = 0).
+    S_r : array_like, (p, p), optional
+        The forcing's own dynamics inside a period, ``dr = S_r r dt`` [1/s]. Default 0 (held).
+    """
+
+    A: Array
+    B: Array
+    R1c: Array | None = None
+    Q1: Array | None = None
+    Q12: Array | None = None
+    Q2: Array | None = None
+    E: Array | None = None
+    S_r: Array | None = None
+
+    def __post_init__(self) -> None:
+        a = np.atleast_2d(np.array(self.A, dtype=float))
+        n = a.shape[0]
+        A = _matrix("A", self.A, (n, n))
+        b = np.array(self.B, dtype=float)
+        m = 1 if b.ndim < 2 else b.shape[1]
+        B = _matrix("B", self.B, (n, m))
+        p = 0 if self.E is None else (1 if np.ndim(self.E) < 2 else np.shape(self.E)[1])
+        values = {
+            "A": A,
+            "B": B,
+            "R1c": _covariance("R1c", self.R1c, n),
+            "Q1": _covariance("Q1", self.Q1, n),
+            "Q12": _matrix("Q12", np.zeros((n, m)) if self.Q12 is None else self.Q12, (n, m)),
+            "Q2": _covariance("Q2", self.Q2, m),
+            "E": _matrix("E", np.zeros((n, 0)) if self.E is None else self.E, (n, p)),
+            "S_r": _matrix("S_r", np.zeros((p, p)) if self.S_r is None else self.S_r, (p, p)),
+        }
+        for name, value in values.items():
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+
+    @property
+    def n(self) -> int:
+        """Number of states."""
+        return int(self.A.shape[0])
+
+    @property
+    def m(self) -> int:
+        """Number of (held) inputs."""
+        return int(self.B.shape[1])
+
+    @property
+    def p(self) -> int:
+        """Size of the deterministic forcing ``r``."""
+        return int(self.E.shape[1]) if self.E is not None else 0
+
+    def held(self) -> tuple[Array, Array]:
+        """``F`` and the noise ``R`` of the held system ``ξ = [x; u; r]``: ``dξ = F ξ dt + dW̃``."""
+        n, m, p = self.n, self.m, self.p
+        F = np.zeros((n + m + p, n + m + p))
+        F[:n, :n], F[:n, n : n + m], F[:n, n + m :] = self.A, self.B, self.E
+        F[n + m :, n + m :] = self.S_r
+        R = np.zeros_like(F)
+        R[:n, :n] = self.R1c
+        return F, R
+
+    def cost_weight(self) -> Array:
+        """The cost's weight on ``[x; u]``: ``[[Q1, Q12], [Q12', Q2]]``."""
+        assert self.Q1 is not None and self.Q12 is not None and self.Q2 is not None
+        return np.block([[self.Q1, self.Q12], [self.Q12.T, self.Q2]])
+
+
+@dataclass(frozen=True)
+class Controller:
+    """A discrete linear controller: ``u_k = Cc xc_k + Dc y_k + d_k``, ``xc_{k+1} = Ac xc_k + Bc y_k``.
+
+    The measurement is ``y_k = Cy x(t_s) + v_k`` at the sampling instant ``t_s``.
+
+    Parameters
+    ----------
+    Cy : array_like, (ny, n)
+        What the controller measures of the plant's state.
+    Dc : array_like, (m, ny)
+        Direct feedthrough from the measurement to the input.
+    Ac, Bc, Cc : array_like, optional
+        The controller's own state (``nc``; default none: a static law), shapes
+        ``(nc, nc)``, ``(nc, ny)``, ``(m, nc)``.
+    R2 : array_like, (ny, ny), optional
+        Covariance of the measurement noise ``v_k`` (white, per sample) [measurement unit²]. Default 0.
+    Ru : array_like, (m, m), optional
+        Covariance of the noise ``d_k`` added to each computed input (e.g. a DAC's
+        quantisation, LSB²/12) [input unit²]. Default 0.
+    """
+
+    Cy: Array
+    Dc: Array
+    Ac: Array | None = None
+    Bc: Array | None = None
+    Cc: Array | None = None
+    R2: Array | None = None
+    Ru: Array | None = None
+
+    def __post_init__(self) -> None:
+        cy = np.atleast_2d(np.array(self.Cy, dtype=float))
+        ny, n = cy.shape
+        dc = np.atleast_2d(np.array(self.Dc, dtype=float))
+        m = dc.shape[0]
+        nc = 0 if self.Ac is None else np.atleast_2d(np.array(self.Ac, dtype=float)).shape[0]
+        values = {
+            "Cy": _matrix("Cy", cy, (ny, n)),
+            "Dc": _matrix("Dc", dc, (m, ny)),
+            "Ac": _matrix("Ac", np.zeros((0, 0)) if self.Ac is None else self.Ac, (nc, nc)),
+            "Bc": _matrix("Bc", np.zeros((nc, ny)) if self.Bc is None else self.Bc, (nc, ny)),
+            "Cc": _matrix("Cc", np.zeros((m, nc)) if self.Cc is None else self.Cc, (m, nc)),
+            "R2": _covariance("R2", self.R2, ny),
+            "Ru": _covariance("Ru", self.Ru, m),
+        }
+        for name, value in values.items():
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+
+    @property
+    def nc(self) -> int:
+        """Number of the controller's states."""
+        return int(self.Ac.shape[0]) if self.Ac is not None else 0
+
+
+class TimingMode(NamedTuple):
+    """One outcome of a period's timing: probability, sampling offset and actuation offset [s]."""
+
+    probability: float
+    sample: float
+    actuation: float
+
+
+@dataclass(frozen=True)
+class Timing:
+    """When the controller samples and when its output takes effect, each period.
+
+    Parameters
+    ----------
+    h : float
+        The period [s] (the controller's Ts).
+    modes : sequence of TimingMode
+        The outcomes, drawn independently each period: ``(probability, sample, actuation)``
+        with ``0 <= sample, actuation <= h`` [s] offsets from the period's start ``kh``.  The
+        probabilities sum to 1.  One mode: a periodic loop.
+    whole_samples : int, optional
+        ``d >= 0``: the input computed in period ``k`` takes effect at ``(k + d) h + actuation``;
+        with ``d = 0``, ``actuation >= sample``.  Default 0.
+
+    Use :meth:`delay` and :meth:`delays` for the common cases.
+    """
+
+    h: float
+    modes: tuple[TimingMode, ...]
+    whole_samples: int = 0
+
+    def __post_init__(self) -> None:
+        h = float(self.h)
+        if not (math.isfinite(h) and h > 0.0):
+            raise ConfigError(f"h = {self.h!r}: it must be a finite number > 0 [s]", parameter="h", value=self.h)
+        if isinstance(self.whole_samples, bool) or not isinstance(self.whole_samples, int) or self.whole_samples < 0:
+            raise ConfigError(
+                f"whole_samples = {self.whole_samples!r}: it must be an integer >= 0",
+                parameter="whole_samples",
+                value=self.whole_samples,
+            )
+        modes = tuple(TimingMode(*map(float, mode)) for mode in self.modes)
+        if not modes:
+            raise ConfigError("modes: at least one timing mode", parameter="modes", value=self.modes)
+        for p, s, a in modes:
+            if not (math.isfinite(p) and 0.0 < p <= 1.0):
+                raise ConfigError(f"probability {p!r}: it must be in (0, 1]", parameter="modes", value=self.modes)
+            for what, t in (("sample", s), ("actuation", a)):
+                if not (math.isfinite(t) and -_TIME_TOL * h <= t <= h * (1 + _TIME_TOL)):
+                    raise ConfigError(
+                        f"{what} offset {t!r} s: it must be in [0, h] = [0, {h!r}]", parameter="modes", value=self.modes
+                    )
+            if self.whole_samples == 0 and a < s - _TIME_TOL * h:
+                raise ConfigError(
+                    f"actuation offset {a!r} s before the sample {s!r} s with no whole-sample delay",
+                    parameter="modes",
+                    value=self.modes,
+                )
+        total = math.fsum(mode.probability for mode in modes)
+        if abs(total - 1.0) > 1e-9:
+            raise ConfigError(f"probabilities sum to {total!r}: they must sum to 1", parameter="modes", value=self.modes)
+        clipped = tuple(
+            TimingMode(p / total, min(max(s, 0.0), h), min(max(a, 0.0), h)) for p, s, a in modes
+        )
+        object.__setattr__(self, "h", h)
+        object.__setattr__(self, "modes", clipped)
+
+    @classmethod
+    def delay(cls, h: float, tau: float = 0.0) -> Timing:
+        """Periodic sampling at ``kh`` and a constant delay ``tau >= 0`` [s] (longer than ``h``: whole samples)."""
+        return cls.delays(h, [tau], [1.0])
+
+    @classmethod
+    def delays(cls, h: float, taus: Sequence[float], probabilities: Sequence[float]) -> Timing:
+        """Sampling at ``kh``; the delay ``taus[i]`` [s] with probability ``probabilities[i]``, i.i.d. per period.
+
+        The delays must lie within one sample, ``[d h, (d + 1) h]`` for one integer ``d >= 0``
+        (the input register has a fixed length); jitter across a whole sample is rejected.
+        """
+        h = float(h)
+        if not (math.isfinite(h) and h > 0.0):
+            raise ConfigError(f"h = {h!r}: it must be a finite number > 0 [s]", parameter="h", value=h)
+        taus = [float(t) for t in taus]
+        if len(taus) != len(probabilities) or not taus:
+            raise ConfigError(
+                f"{len(taus)} delays and {len(probabilities)} probabilities: one probability per delay",
+                parameter="probabilities",
+                value=probabilities,
+            )
+        for tau in taus:
+            if not (math.isfinite(tau) and tau >= 0.0):
+                raise ConfigError(f"delay {tau!r} s: it must be a finite number >= 0", parameter="taus", value=taus)
+        d = int(math.floor(min(taus) / h * (1 + _TIME_TOL)))
+        if max(taus) > (d + 1) * h * (1 + _TIME_TOL):
+            raise ConfigError(
+                f"delays {min(taus)!r} … {max(taus)!r} s span more than one period h = {h!r} s: "
+                "jittered delays must lie within [d h, (d + 1) h] for one whole d",
+                parameter="taus",
+                value=taus,
+            )
+        modes = tuple(TimingMode(float(p), 0.0, tau - d * h) for p, tau in zip(probabilities, taus, strict=True))
+        return cls(h, modes, d)
+
+
+@dataclass(frozen=True)
+class Forcing:
+    """A deterministic forcing, periodic in samples: ``r(kh) = values[k mod N]``, then ``dr = S_r r dt``.
+
+    Parameters
+    ----------
+    values : array_like, (N, p)
+        The forcing's state at the start of each of the ``N`` periods of its cycle
+        (one row: constant from period to period).
+    """
+
+    values: Array
+
+    def __post_init__(self) -> None:
+        v = np.array(self.values, dtype=float)
+        if v.ndim == 1:
+            v = v.reshape(-1, 1) if v.size != 0 else v.reshape(0, 0)
+        if v.ndim != 2 or v.shape[0] < 1 or not np.all(np.isfinite(v)):
+            raise ConfigError("values: a finite (N, p) array with N >= 1", parameter="values", value=self.values)
+        v.setflags(write=False)
+        object.__setattr__(self, "values", v)
+
+
+def van_loan(F: Array, R: Array, T: float) -> tuple[Array, Array, Array]:
+    """``e^{FT}``, ``∫_0^T e^{Fs} R e^{F's} ds`` and ``∫_0^T ∫_0^t e^{Fs} R e^{F's} ds dt``.
+
+    Van Loan (1978), Theorem 1, with his ``A = F'``, ``Q = R``: the exponential of
+    ``C = [[-F, I, 0], [0, -F, R], [0, 0, F']] T`` is ``[[·, ·, H1], [0, ·, G2], [0, 0, e^{F'T}]]``
+    and the integrals are ``e^{FT} G2`` and ``e^{FT} H1``.
+
+    Parameters
+    ----------
+    F : ndarray, (k, k)
+        The system matrix [1/s].
+    R : ndarray, (k, k)
+        The incremental noise covariance [unit²/s].
+    T : float
+        The length of the interval [s], >= 0.
+
+    Returns
+    -------
+    Phi : ndarray, (k, k)
+        The transition matrix.
+    W : ndarray, (k, k)
+        The covariance the noise adds over ``[0, T]`` [unit²].
+    WW : ndarray, (k, k)
+        Its integral over the interval, ``∫_0^T W(t) dt`` [unit² s].
+    """
+    k = F.shape[0]
+    C = np.zeros((3 * k, 3 * k))
+    C[:k, :k] = -F
+    C[:k, k : 2 * k] = np.eye(k)
+    C[k : 2 * k, k : 2 * k] = -F
+    C[k : 2 * k, 2 * k :] = R
+    C[2 * k :, 2 * k :] = F.T
+    X = scipy.linalg.expm(C * T)
+    Phi = X[2 * k :, 2 * k :].T
+    W = Phi @ X[k : 2 * k, 2 * k :]
+    WW = Phi @ X[:k, 2 * k :]
+    return Phi, (W + W.T) / 2.0, (WW + WW.T) / 2.0
+
+
+def _moment_integral(F: Array, M: Array, T: float) -> Array:
+    """``∫_0^T e^{Ft} M e^{F't} dt`` (Van Loan: ``e^{FT}`` times the corner of ``expm([[-F, M], [0, F']] T)``)."""
+    k = F.shape[0]
+    C = np.zeros((2 * k, 2 * k))
+    C[:k, :k] = -F
+    C[:k, k:] = M
+    C[k:, k:] = F.T
+    X = scipy.linalg.expm(C * T)
+    out = X[k:, k:].T @ X[:k, k:]
+    return (out + out.T) / 2.0
+
+
+class SampledPiece(NamedTuple):
+    """The held system sampled over one piece of a period: see :func:`sample_piece`."""
+
+    T: float
+    Phi: Array
+    W: Array
+    WW: Array
+
+
+def sample_piece(plant: Plant, T: float) -> SampledPiece:
+    """The held system ``ξ = [x; u; r]`` of ``plant`` sampled exactly over ``T`` [s] (see :func:`van_loan`)."""
+    F, R = plant.held()
+    return SampledPiece(T, *van_loan(F, R, T))
+
+
+class _ModeMap(NamedTuple):
+    """One mode's period map and what the time average needs: see :func:`_compose`."""
+
+    probability: float
+    Phi: Array  # z_{k+1} from z_k
+    Gam: Array  # z_{k+1} from r_k
+    H: Array  # z_{k+1} from e_k = [v_k; d_k]
+    W: Array  # covariance of the continuous noise's contribution to z_{k+1}
+    pieces: tuple[tuple[SampledPiece, Array, Array], ...]  # (piece, T_ξ at its start, noise cov of ξ at its start)
+
+
+@dataclass
+class _Layout:
+    """Index ranges of the working vector ``ω = [x; u acting; r; pending inputs (d+1 slots); xc]``."""
+
+    n: int
+    m: int
+    p: int
+    d: int
+    nc: int
+    ny: int
+    k: int = field(init=False)  # size of ξ = [x; u; r]
+    size: int = field(init=False)
+    nz: int = field(init=False)  # the period state z = [x; u; pending d slots; xc]
+
+    def __post_init__(self) -> None:
+        self.k = self.n + self.m + self.p
+        self.size = self.k + self.m * (self.d + 1) + self.nc
+        self.nz = self.n + self.m + self.m * self.d + self.nc
+
+    def pending(self, j: int) -> slice:
+        """Slot ``j`` of the pending inputs (0: the newest)."""
+        start = self.k + self.m * j
+        return slice(start, start + self.m)
+
+    @property
+    def xc(self) -> slice:
+        return slice(self.size - self.nc, self.size)
+
+    def z_rows(self) -> Array:
+        """Indices of ``z`` in ``ω``."""
+        n, m = self.n, self.m
+        return np.r_[0 : n + m, self.k : self.k + m * self.d, self.size - self.nc : self.size].astype(int)
+
+
+def _compose(
+    plant: Plant, controller: Controller, timing: Timing, mode: TimingMode, cache: dict[float, SampledPiece]
+) -> _ModeMap:
+    """One period of one timing mode as a linear map on ``[z_k; r_k; e_k]``, composed event by event."""
+    L = _Layout(plant.n, plant.m, plant.p, timing.whole_samples, controller.nc, controller.Cy.shape[0])
+    n, m, p, k, d = L.n, L.m, L.p, L.k, L.d
+    ne = L.ny + m
+    cols = L.nz + p + ne
+    # ω = T [z; r; e] + w, w of covariance N: start of the period
+    Tm = np.zeros((L.size, cols))
+    zr = L.z_rows()
+    Tm[zr, np.arange(L.nz)] = 1.0
+    Tm[n + m : k, L.nz : L.nz + p] = np.eye(p)
+    N = np.zeros((L.size, L.size))
+    h = timing.h
+    events = sorted([(mode.sample, 0), (mode.actuation, 1)])  # at one instant: sample before release
+    t = 0.0
+    pieces = []
+
+    def flow(T: float) -> None:
+        nonlocal Tm, N
+        if T <= _TIME_TOL * h:
+            return
+        key = round(T / h, 12)
+        piece = cache.get(key)
+        if piece is None:
+            piece = cache[key] = sample_piece(plant, T)
+        pieces.append((piece, Tm[:k].copy(), N[:k, :k].copy()))
+        Tm = Tm.copy()
+        Tm[:k] = piece.Phi @ Tm[:k]
+        N = N.copy()
+        N[:k] = piece.Phi @ N[:k]
+        N[:, :k] = N[:, :k] @ piece.Phi.T
+        N[:k, :k] += piece.W
+
+    for at, kind in events:
+        flow(at - t)
+        t = max(t, at)
+        G = np.eye(L.size)
+        if kind == 0:  # sample: y = Cy x + v; u = Cc xc + Dc y + d; xc ← Ac xc + Bc y; push u
+            E = np.zeros((L.size, ne))
+            new = np.zeros((m, L.size))
+            new[:, :n] = controller.Dc @ controller.Cy
+            new[:, L.xc] = controller.Cc
+            G[L.k : L.k + m * (d + 1)] = 0.0
+            G[L.pending(0)] = new
+            for j in range(d):
+                G[L.pending(j + 1), L.pending(j)] = np.eye(m)
+            E[L.pending(0), : L.ny] = controller.Dc
+            E[L.pending(0), L.ny :] = np.eye(m)
+            if L.nc:
+                G[L.xc] = 0.0
+                G[L.xc, L.xc] = controller.Ac
+                G[L.xc, :n] = controller.Bc @ controller.Cy
+                E[L.xc, : L.ny] = controller.Bc
+            Tm = G @ Tm
+            Tm[:, L.nz + p :] += E
+        else:  # release the oldest pending input: u ← pending[d], slot cleared
+            G[n : n + m] = 0.0
+            G[n : n + m, L.pending(d)] = np.eye(m)
+            G[L.pending(d)] = 0.0
+            Tm = G @ Tm
+        N = G @ N @ G.T
+    flow(h - t)
+    Tz = Tm[zr]
+    return _ModeMap(
+        mode.probability,
+        Tz[:, : L.nz],
+        Tz[:, L.nz : L.nz + p],
+        Tz[:, L.nz + p :],
+        N[np.ix_(zr, zr)],
+        tuple(pieces),
+    )
+
+
+class RmsParts(NamedTuple):
+    """An RMS and its parts: ``total² = deterministic² + stochastic²`` [output unit]."""
+
+    total: float
+    deterministic: float
+    stochastic: float
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """The stationary statistics of a sampled loop (see :func:`predict`).
+
+    Attributes
+    ----------
+    stable : bool
+        Mean-square stable (``spectral_radius < 1``).  If not, the moments are NaN.
+    spectral_radius : float
+        Of the second-moment operator ``Σ ↦ Σ_i p_i Φ_i Σ Φ_i'`` (one mode: ``ρ(Φ)²``).
+    covariance : ndarray, (nz, nz)
+        Stationary second moment of the noise-driven part of ``z`` at the periods' starts.
+    moment_stochastic, moment_deterministic : ndarray, (n + m, n + m)
+        Time average over the period (the forcing's cycle) of ``E[ξ ξ']``, ``ξ = [x; u]``, of the
+        noise-driven and of the forcing-driven part (intersample included).
+    mean : ndarray, (N, nz)
+        The forcing-driven mean of ``z`` at the start of each period of the forcing's cycle.
+    cost_weight : ndarray, (n + m, n + m)
+        The plant's cost weight on ``[x; u]``.
+    h : float
+        The period [s].
+    """
+
+    stable: bool
+    spectral_radius: float
+    covariance: Array
+    moment_stochastic: Array
+    moment_deterministic: Array
+    mean: Array
+    cost_weight: Array
+    h: float
+    n: int
+
+    def mean_square(self, W: Array) -> RmsParts:
+        """Time-averaged ``E[ξ' W ξ]`` for a weight ``W`` on ``[x; u]`` (or on ``x`` alone), in parts."""
+        W = np.array(W, dtype=float)
+        k = self.moment_stochastic.shape[0]
+        if W.shape == (self.n, self.n):
+            W = np.pad(W, ((0, k - self.n), (0, k - self.n)))
+        if W.shape != (k, k):
+            raise ConfigError(f"W: shape {W.shape}, it must be ({self.n}, {self.n}) or ({k}, {k})", parameter="W")
+        det = float(np.sum(W * self.moment_deterministic))
+        sto = float(np.sum(W * self.moment_stochastic))
+        return RmsParts(det + sto, det, sto)
+
+    def rms(self, C: Array) -> RmsParts:
+        """The RMS over time of ``y = C ξ`` (``C`` on ``x`` or on ``[x; u]``; a vector output: of ``|y|``)."""
+        C = np.atleast_2d(np.array(C, dtype=float))
+        total, det, sto = self.mean_square(C.T @ C)
+        return RmsParts(*(math.sqrt(max(v, 0.0)) if math.isfinite(v) else math.nan for v in (total, det, sto)))
+
+    @property
+    def cost(self) -> RmsParts:
+        """The time-averaged cost ``J = E[x'Q1x + 2x'Q12u + u'Q2u]``, in parts."""
+        return self.mean_square(self.cost_weight)
+
+
+def _second_moment_operator(maps: Sequence[_ModeMap]) -> Array:
+    """``Σ p_i Φ_i ⊗ Φ_i``: ``vec Σ_{k+1} = L vec Σ_k`` + forcing terms."""
+    return sum(mm.probability * np.kron(mm.Phi, mm.Phi) for mm in maps)  # type: ignore[return-value]
+
+
+def _spectral_radius(maps: Sequence[_ModeMap], L: Array | None) -> float:
+    if len(maps) == 1:
+        return float(np.max(np.abs(np.linalg.eigvals(maps[0].Phi)))) ** 2 if maps[0].Phi.size else 0.0
+    assert L is not None
+    return float(np.max(np.abs(np.linalg.eigvals(L)))) if L.size else 0.0
+
+
+def _block_diag(a: Array, b: Array) -> Array:
+    """``[[a, 0], [0, b]]``."""
+    out = np.zeros((a.shape[0] + b.shape[0], a.shape[1] + b.shape[1]))
+    out[: a.shape[0], : a.shape[1]] = a
+    out[a.shape[0] :, a.shape[1] :] = b
+    return out
+
+
+def _average(plant: Plant, maps: Sequence[_ModeMap], joint: Array, Re: Array, noise: bool) -> Array:
+    """``(1/h) ∫ E[ξ ξ'] dt`` over one period of ``ξ = [x; u; r]``, given the joint moment of ``[z; r]``."""
+    F, _ = plant.held()
+    k = F.shape[0]
+    M = _block_diag(joint, Re if noise else np.zeros_like(Re))
+    out = np.zeros((k, k))
+    for mm in maps:
+        for piece, T, N in mm.pieces:
+            start = T @ M @ T.T + (N if noise else 0.0)
+            out += mm.probability * (_moment_integral(F, start, piece.T) + (piece.WW if noise else 0.0))
+    return out
+
+
+def predict(plant: Plant, controller: Controller, timing: Timing, forcing: Forcing | None = None) -> Prediction:
+    """Stationary statistics of the sampled loop ``plant`` – ``controller`` with ``timing``.
+
+    Parameters
+    ----------
+    plant : Plant
+        The continuous plant, its noise and cost.
+    controller : Controller
+        The discrete controller and its noises.
+    timing : Timing
+        The period, the sampling and actuation offsets (their distribution) and whole-sample delay.
+    forcing : Forcing, optional
+        The deterministic forcing's values at the periods' starts (``p`` columns, as ``plant.E``).
+
+    Returns
+    -------
+    Prediction
+        Stability, spectral radius, the stationary moments and from them the cost and any RMS.
+    """
+    if controller.Cy.shape[1] != plant.n or controller.Dc.shape[0] != plant.m:
+        raise ConfigError(
+            f"controller: Cy is {controller.Cy.shape} and Dc {controller.Dc.shape} for a plant of "
+            f"{plant.n} states and {plant.m} inputs",
+            parameter="controller",
+        )
+    p = plant.p
+    if forcing is not None and forcing.values.shape[1] != p:
+        raise ConfigError(
+            f"forcing: {forcing.values.shape[1]} columns for a plant with E of {p}", parameter="forcing"
+        )
+    cache: dict[float, SampledPiece] = {}
+    maps = [_compose(plant, controller, timing, mode, cache) for mode in timing.modes]
+    nz = maps[0].Phi.shape[0]
+    k = plant.n + plant.m
+    L = _second_moment_operator(maps) if len(maps) > 1 else None
+    rho = _spectral_radius(maps, L)
+    Re = _block_diag(controller.R2, controller.Ru)
+    values = forcing.values if forcing is not None else np.zeros((1, p))
+    nan_k = np.full((k, k), math.nan)
+    if not rho < 1.0:
+        return Prediction(
+            False, rho, np.full((nz, nz), math.nan), nan_k, nan_k.copy(), np.full((len(values), nz), math.nan),
+            plant.cost_weight(), timing.h, plant.n,
+        )
+    # the noise-driven part: Σ = Σ_i p_i (Φ_i Σ Φ_i' + H_i Re H_i' + W_i)
+    Cn = sum(mm.probability * (mm.H @ Re @ mm.H.T + mm.W) for mm in maps)
+    if L is None:
+        Sigma = scipy.linalg.solve_discrete_lyapunov(maps[0].Phi, Cn)
+    else:
+        Sigma = np.linalg.solve(np.eye(nz * nz) - L, np.ravel(Cn)).reshape(nz, nz)
+    Sigma = (Sigma + Sigma.T) / 2.0
+    joint = _block_diag(Sigma, np.zeros((p, p)))
+    sto = _average(plant, maps, joint, Re, noise=True)[:k, :k] / timing.h
+    # the forcing-driven part, periodic over the N periods of the forcing's cycle
+    means, seconds = _periodic_forcing(maps, values, L)
+    det = np.zeros((plant.n + plant.m + p,) * 2)
+    for mk, Sk, rk in zip(means, seconds, values, strict=True) if np.any(values) else ():
+        cross = np.outer(mk, rk)
+        jk = np.block([[Sk, cross], [cross.T, np.outer(rk, rk)]])
+        det += _average(plant, maps, jk, Re, noise=False)
+    det = det[:k, :k] / (timing.h * len(values))
+    return Prediction(True, rho, Sigma, sto, det, means, plant.cost_weight(), timing.h, plant.n)
+
+
+def _periodic_forcing(maps: Sequence[_ModeMap], values: Array, L: Array | None) -> tuple[Array, list[Array]]:
+    """The periodic mean ``m_k`` and second moment ``S_k`` of the forcing-driven part of ``z``.
+
+    ``m_{k+1} = Φ̄ m_k + Γ̄ r_k`` (``Φ̄ = Σ p_i Φ_i``); ``S_{k+1} = Σ_i p_i (Φ_i S_k Φ_i' + Φ_i m_k r_k' Γ_i'
+    + Γ_i r_k m_k' Φ_i' + Γ_i r_k r_k' Γ_i')``; each solved for the periodic solution over the ``N``
+    periods directly (``(I - Φ̄^N) m_0 = …``, and the same on the stacked second moments).
+    """
+    N = len(values)
+    nz = maps[0].Phi.shape[0]
+    Phibar = sum(mm.probability * mm.Phi for mm in maps)
+    Gambar = sum(mm.probability * mm.Gam for mm in maps)
+    if values.shape[1] == 0 or not np.any(values):
+        zeros = np.zeros((N, nz))
+        return zeros, [np.zeros((nz, nz)) for _ in range(N)]
+    # the mean: m_0 = (I - Φ̄^N)^{-1} Σ_k Φ̄^{N-1-k} Γ̄ r_k
+    b = np.zeros(nz)
+    P = np.eye(nz)
+    for rk in values:
+        b = Phibar @ b + Gambar @ rk  # type: ignore[operator]
+        P = Phibar @ P  # type: ignore[operator]
+    means = np.zeros((N, nz))
+    means[0] = np.linalg.solve(np.eye(nz) - P, b)
+    for j in range(1, N):
+        means[j] = Phibar @ means[j - 1] + Gambar @ values[j - 1]  # type: ignore[operator]
+    if L is None:  # one mode: the forcing-driven part is deterministic, S_k = m_k m_k'
+        return means, [np.outer(mk, mk) for mk in means]
+
+    def c(mk: Array, rk: Array) -> Array:
+        out = np.zeros((nz, nz))
+        for mm in maps:
+            g = mm.Gam @ rk
+            f = mm.Phi @ mk
+            out += mm.probability * (np.outer(f, g) + np.outer(g, f) + np.outer(g, g))
+        return out
+
+    cs = [np.ravel(c(mk, rk)) for mk, rk in zip(means, values, strict=True)]
+    bb = np.zeros(nz * nz)
+    PP = np.eye(nz * nz)
+    for ck in cs:
+        bb = L @ bb + ck
+        PP = L @ PP
+    s0 = np.linalg.solve(np.eye(nz * nz) - PP, bb)
+    seconds = [s0.reshape(nz, nz)]
+    for j in range(1, N):
+        seconds.append((L @ np.ravel(seconds[-1]) + cs[j - 1]).reshape(nz, nz))
+    return means, [(s + s.T) / 2.0 for s in seconds]
+
+
+# --- the first model: a double integrator per axis under the sampled PD law -------------------------
+
+
+def double_integrator(
+    accel_noise: float = 0.0,
+    weight_e: float = 1.0,
+    weight_w: float = 0.0,
+    forcing: Array | None = None,
+    forcing_dynamics: Array | None = None,
+) -> Plant:
+    """One axis of the linearised loop: the tracking error ``e``, ``ë = w + E r``, ``w`` held (ZOH).
+
+    State ``x = [e, ė]`` [m, m/s], input ``w`` [m/s²].
+
+    Parameters
+    ----------
+    accel_noise : float, optional
+        Two-sided spectral density of a white acceleration noise on ``ë`` [m²/s³]. Default 0.
+    weight_e, weight_w : float, optional
+        The cost ``J = E[weight_e e² + weight_w w²]``. Default ``E[e²]``.
+    forcing : array_like, (p,), optional
+        How the forcing's state enters ``ë`` (``E = [0; forcing]``), e.g. the reference's
+        acceleration change inside a period.  Default: none.
+    forcing_dynamics : array_like, (p, p), optional
+        ``S_r``, the forcing's own dynamics inside a period [1/s].  Default 0 (held).
+    """
+    A = np.array([[0.0, 1.0], [0.0, 0.0]])
+    B = np.array([[0.0], [1.0]])
+    E = None
+    if forcing is not None:
+        f = np.atleast_1d(np.array(forcing, dtype=float))
+        E = np.vstack([np.zeros_like(f), f])
+    return Plant(
+        A,
+        B,
+        R1c=np.diag([0.0, accel_noise]),
+        Q1=np.diag([weight_e, 0.0]),
+        Q2=np.array([[weight_w]]),
+        E=E,
+        S_r=forcing_dynamics,
+    )
+
+
+def pd_controller(K0: float, K1: float, position_noise: float = 0.0, rate_noise: float = 0.0, w_noise: float = 0.0) -> Controller:
+    """The sampled PD law of eq. (10) on one axis, ``w_k = -K1 ė_k - K0 e_k`` (the reference's ``ζ̈_d`` cancels in ``ë``).
+
+    Parameters
+    ----------
+    K0 : float
+        Position gain [1/s²].
+    K1 : float
+        Velocity gain [1/s].
+    position_noise, rate_noise : float, optional
+        Variances of white noise on the sampled ``e`` [m²] and ``ė`` [m²/s²]. Default 0.
+    w_noise : float, optional
+        Variance of white noise added to each computed ``w`` [m²/s⁴]. Default 0.
+    """
+    return Controller(
+        Cy=np.eye(2),
+        Dc=np.array([[-K0, -K1]]),
+        R2=np.diag([position_noise, rate_noise]),
+        Ru=np.array([[w_noise]]),
+    )
+
+
+def double_integrator_loop(
+    K0: float,
+    K1: float,
+    Ts: float,
+    tau: float | Sequence[float] = 0.0,
+    probabilities: Sequence[float] | None = None,
+    **noise: float,
+) -> tuple[Plant, Controller, Timing]:
+    """The double integrator, the PD law and the timing, ready for :func:`predict`.
+
+    Parameters
+    ----------
+    K0, K1 : float
+        The gains [1/s², 1/s].
+    Ts : float
+        The controller's period [s].
+    tau : float or sequence of float, optional
+        The computation delay [s] (``Ts``: one sample of delay); a sequence: the jittered
+        delay's values, with ``probabilities``.  Default 0.
+    probabilities : sequence of float, optional
+        The probabilities of the delays in ``tau``.
+    **noise : float
+        ``accel_noise`` (for :func:`double_integrator`), ``position_noise``, ``rate_noise``,
+        ``w_noise`` (for :func:`pd_controller`).
+    """
+    plant_keys = {"accel_noise"}
+    plant = double_integrator(**{k: v for k, v in noise.items() if k in plant_keys})
+    controller = pd_controller(K0, K1, **{k: v for k, v in noise.items() if k not in plant_keys})
+    if isinstance(tau, (int, float)):
+        timing = Timing.delay(Ts, float(tau))
+    else:
+        timing = Timing.delays(Ts, list(tau), list(probabilities) if probabilities is not None else [])
+    return plant, controller, timing
