@@ -1,0 +1,351 @@
+"""The linear sampled-data engine (cosim.predict.linear) against independent references.
+
+* Van Loan's integrals against ``scipy.integrate.quad_vec`` of the same integrands, and the sampled
+  double integrator against its closed forms.
+* The stationary prediction against a brute-force Monte-Carlo simulation of the same loop, written
+  here from the double integrator's closed-form substeps (no matrix exponential, no Lyapunov
+  equation): periodic, with a delay (within and beyond one period), with a jittered delay, with a
+  jittered sampling instant; noise and a deterministic forcing, apart and together.
+* The stability limits in Ts of the double integrator under the sampled PD law, with and without a
+  one-sample delay, from the Jury criterion, against the engine's spectral radius crossing 1.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+import scipy.integrate
+import scipy.linalg
+
+from cosim.errors import ConfigError
+from cosim.predict import (
+    Controller,
+    Forcing,
+    Plant,
+    Timing,
+    TimingMode,
+    double_integrator,
+    double_integrator_loop,
+    pd_controller,
+    predict,
+    sample_piece,
+    van_loan,
+)
+from cosim.predict import linear
+
+# --- Van Loan and exact sampling -------------------------------------------------------------------
+
+
+def _test_system() -> tuple[np.ndarray, np.ndarray]:
+    """A held system ξ = [x (3); u (1)] with a lightly damped mode and a full noise covariance."""
+    A = np.array([[0.0, 1.0, 0.0], [-4.0, -0.3, 1.0], [0.5, 0.0, -2.0]])
+    B = np.array([[0.0], [1.0], [0.5]])
+    F = np.zeros((4, 4))
+    F[:3, :3], F[:3, 3:] = A, B
+    G = np.array([[1.0, 0.2, 0.0, 0.0], [0.3, 1.0, 0.1, 0.0], [0.0, 0.4, 0.7, 0.0], [0.0, 0.0, 0.0, 0.0]])
+    return F, G @ G.T
+
+
+@pytest.mark.parametrize("T", [1e-3, 0.05, 0.7])
+def test_van_loan_integrals_equal_quadrature_of_the_integrands(T: float) -> None:
+    F, R = _test_system()
+
+    def W_of(t: float) -> np.ndarray:
+        return scipy.linalg.expm(F * t) @ R @ scipy.linalg.expm(F * t).T
+
+    Phi, W, WW = van_loan(F, R, T)
+    # quad_vec to epsrel 1e-12 on smooth integrands: its error is far below the 1e-9 compared with;
+    # the block exponential is accurate to a few ulps of its norm (Higham's scaling and squaring)
+    W_ref, _ = scipy.integrate.quad_vec(W_of, 0.0, T, epsabs=1e-15, epsrel=1e-12)
+    WW_ref, _ = scipy.integrate.quad_vec(lambda s: (T - s) * W_of(s), 0.0, T, epsabs=1e-15, epsrel=1e-12)
+    np.testing.assert_allclose(Phi, scipy.linalg.expm(F * T), rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(W, W_ref, rtol=1e-9, atol=1e-9 * np.max(np.abs(W_ref)))
+    np.testing.assert_allclose(WW, WW_ref, rtol=1e-9, atol=1e-9 * np.max(np.abs(WW_ref)))
+
+
+@pytest.mark.parametrize("T", [1e-3, 0.05, 0.7])
+def test_the_moment_integral_equals_quadrature(T: float) -> None:
+    F, R = _test_system()
+    M = R + np.diag([0.5, 0.1, 0.2, 1.0])  # any symmetric matrix: a start moment with the input's variance
+    ref, _ = scipy.integrate.quad_vec(
+        lambda t: scipy.linalg.expm(F * t) @ M @ scipy.linalg.expm(F * t).T, 0.0, T, epsabs=1e-15, epsrel=1e-12
+    )
+    np.testing.assert_allclose(linear._moment_integral(F, M, T), ref, rtol=1e-9, atol=1e-9 * np.max(np.abs(ref)))
+
+
+@pytest.mark.parametrize("h", [1e-3, 0.01, 0.4])
+def test_the_sampled_double_integrator_is_its_closed_form(h: float) -> None:
+    q = 2.5  # acceleration noise density [m²/s³]
+    piece = sample_piece(double_integrator(accel_noise=q), h)
+    # ZOH: Φ = [[1, h], [0, 1]], Γ = [h²/2, h]; noise ∫ [s, 1]'[s, 1] q ds = q [[h³/3, h²/2], [h²/2, h]];
+    # its integral over [0, h]: q [[h⁴/12, h³/6], [h³/6, h²/2]]. Tolerance: round-off of expm (1e-12).
+    np.testing.assert_allclose(piece.Phi, [[1.0, h, h * h / 2], [0.0, 1.0, h], [0.0, 0.0, 1.0]], rtol=1e-12, atol=1e-15)
+    W = q * np.array([[h**3 / 3, h**2 / 2], [h**2 / 2, h]])
+    WW = q * np.array([[h**4 / 12, h**3 / 6], [h**3 / 6, h**2 / 2]])
+    np.testing.assert_allclose(piece.W[:2, :2], W, rtol=1e-10)
+    np.testing.assert_allclose(piece.WW[:2, :2], WW, rtol=1e-10)
+    assert not np.any(piece.W[2:]) and not np.any(piece.W[:, 2:])  # the held input carries no noise
+
+
+# --- stability limits from the Jury criterion ------------------------------------------------------
+
+
+def no_delay_limit(K0: float, K1: float) -> float:
+    """The largest stable Ts of ``ë = w`` (ZOH) under ``w_k = -K1 ė_k - K0 e_k``, no delay.
+
+    Closed loop ``Φ - Γ K`` with ``Φ = [[1, h], [0, 1]]``, ``Γ = [h²/2, h]``, ``K = [K0, K1]``:
+    ``P(z) = z² + a1 z + a0`` with ``a1 = K0 h²/2 + K1 h - 2`` (minus the trace) and
+    ``a0 = 1 - K1 h + K0 h²/2`` (the determinant).  Jury, for a monic quadratic:
+    ``P(1) = K0 h² > 0`` (always), ``P(-1) = 4 - 2 K1 h > 0`` (``h < 2/K1``), and ``|a0| < 1``:
+    ``a0 < 1`` iff ``h < 2 K1/K0``; ``a0 > -1`` fails only between the roots
+    ``(K1 ± √(K1² - 4K0))/K0`` when ``K1² > 4K0``, and the smaller root exceeds ``2/K1`` (squaring
+    ``K1² - 2K0 > K1 √(K1² - 4K0)`` leaves ``4K0² > 0``), so it never binds first.  Hence
+    ``Ts* = min(2/K1, 2K1/K0)``.
+    """
+    return min(2.0 / K1, 2.0 * K1 / K0)
+
+
+def _jury_delayed(K0: float, K1: float, h: float) -> bool:
+    """Jury's conditions for the loop with one sample of delay (see :func:`one_sample_delay_limit`)."""
+    alpha, beta = K0 * h * h / 2.0, K1 * h
+    a2, a1, a0 = -2.0, 1.0 + alpha + beta, alpha - beta
+    p1 = 1.0 + a2 + a1 + a0
+    pm1 = -1.0 + a2 - a1 + a0
+    return p1 > 0.0 and pm1 < 0.0 and abs(a0) < 1.0 and 1.0 - a0 * a0 > abs(a1 - a0 * a2)
+
+
+def one_sample_delay_limit(K0: float, K1: float) -> float:
+    """The largest stable Ts when ``w_k`` acts one sample late (over ``[t_{k+1}, t_{k+2})``).
+
+    State ``[e, ė, w_{k-1}]``: ``x_{k+1} = Φ x_k + Γ w_{k-1}``, ``w_k = -K x_k``.  Then
+    ``P(z) = z (z - 1)² + K adj(zI - Φ) Γ = z³ - 2z² + (1 + α + β) z + (α - β)`` with
+    ``α = K0 h²/2``, ``β = K1 h``.  Jury, for a monic cubic ``z³ + a2 z² + a1 z + a0``:
+    ``P(1) = 2α > 0`` and ``P(-1) = -4 - 2β < 0`` always hold; ``|a0| < 1`` and
+    ``1 - a0² > |a1 - a0 a2| = |1 + 3α - β|`` remain.  Their boundaries are polynomials in ``h``:
+    ``α - β = ±1``; ``(α - β)² + 3α - β = 0`` (a complex pair on the unit circle), i.e.
+    ``h (K0 h/2 - K1)² + 3K0 h/2 - K1 = 0``; and ``2 + 3α - β - (α - β)² = 0`` (a root at -1).
+    The limit is the smallest positive root of these where the conditions switch from holding to
+    failing.
+    """
+    polys = [
+        np.array([K0 / 2, -K1, -1.0]),  # α - β - 1
+        np.array([K0 / 2, -K1, 1.0]),  # α - β + 1
+        np.polyadd(np.polymul([1.0, 0.0], np.polymul([K0 / 2, -K1], [K0 / 2, -K1])), [3 * K0 / 2, -K1]),
+        np.polyadd(-np.polymul([K0 / 2, -K1, 0.0], [K0 / 2, -K1, 0.0]), [3 * K0 / 2, -K1, 2.0]),
+    ]
+    roots = sorted(
+        r.real for poly in polys for r in np.roots(poly) if abs(r.imag) < 1e-12 * max(1.0, abs(r)) and r.real > 0
+    )
+    assert _jury_delayed(K0, K1, roots[0] * 1e-3), "stable at small Ts"
+    for r in roots:
+        if _jury_delayed(K0, K1, r * (1 - 1e-7)) and not _jury_delayed(K0, K1, r * (1 + 1e-7)):
+            return float(r)
+    raise AssertionError("no stability limit found")
+
+
+def _bisect_radius(K0: float, K1: float, tau_samples: int, lo: float, hi: float) -> float:
+    """The Ts where the engine's spectral radius crosses 1, by bisection to 1e-12 s."""
+
+    def radius(h: float) -> float:
+        plant, controller, timing = double_integrator_loop(K0, K1, h, tau=tau_samples * h)
+        return predict(plant, controller, timing).spectral_radius
+
+    assert radius(lo) < 1.0 < radius(hi)
+    while hi - lo > 1e-12:
+        mid = (lo + hi) / 2.0
+        lo, hi = (mid, hi) if radius(mid) < 1.0 else (lo, mid)
+    return (lo + hi) / 2.0
+
+
+# near the limit the stationary covariance is ill-conditioned by nature (ρ → 1): scipy warns, the radius is exact
+@pytest.mark.filterwarnings("ignore::scipy.linalg.LinAlgWarning")
+@pytest.mark.parametrize(
+    ("K0", "K1"),
+    [
+        (10.0, 5.0),  # the paper's gains: P(-1) binds, Ts* = 2/K1 = 0.4 s
+        (10.0, 2.0),  # |a0| < 1 binds: Ts* = 2K1/K0 = 0.4 s
+        (1.0, 2.2),  # K1² > 4K0 (real poles): still 2/K1
+    ],
+)
+def test_the_stability_limit_without_delay_is_the_jury_closed_form(K0: float, K1: float) -> None:
+    limit = no_delay_limit(K0, K1)
+    found = _bisect_radius(K0, K1, 0, 0.5 * limit, 1.5 * limit)
+    assert found == pytest.approx(limit, abs=1e-9)  # the brief's 1e-9 s; bisection runs to 1e-12 s
+
+
+@pytest.mark.filterwarnings("ignore::scipy.linalg.LinAlgWarning")
+@pytest.mark.parametrize(("K0", "K1"), [(10.0, 5.0), (10.0, 2.0), (1.0, 2.2), (100.0, 20.0)])
+def test_the_stability_limit_with_one_sample_of_delay_is_the_jury_closed_form(K0: float, K1: float) -> None:
+    limit = one_sample_delay_limit(K0, K1)
+    assert limit < no_delay_limit(K0, K1)  # the delay shrinks the stable range
+    found = _bisect_radius(K0, K1, 1, 0.5 * limit, 1.5 * limit)
+    assert found == pytest.approx(limit, abs=1e-9)
+
+
+def test_the_spectral_radius_of_one_mode_is_the_square_of_the_closed_loops() -> None:
+    plant, controller, timing = double_integrator_loop(10.0, 5.0, 0.1)
+    h, K0, K1 = 0.1, 10.0, 5.0
+    closed = np.array([[1 - K0 * h * h / 2, h - K1 * h * h / 2], [-K0 * h, 1 - K1 * h]])
+    rho = max(abs(np.linalg.eigvals(closed)))
+    assert predict(plant, controller, timing).spectral_radius == pytest.approx(rho**2, rel=1e-12)
+
+
+def test_jitter_that_moves_the_loop_past_its_limit_is_reported_unstable() -> None:
+    # one sample of delay at Ts = 0.2 s is past its limit (about 0.15 s for the paper's gains), no delay is
+    # not: a delay of 0 or Ts with probability 1/2 each is unstable in the mean square (and in the mean:
+    # the second-moment operator's radius is at least the mean map's squared)
+    limit = one_sample_delay_limit(10.0, 5.0)
+    h = 0.2
+    assert limit < h < no_delay_limit(10.0, 5.0)
+    plant, controller, timing = double_integrator_loop(10.0, 5.0, h, tau=[0.0, h], probabilities=[0.5, 0.5])
+    result = predict(plant, controller, timing)
+    assert not result.stable and result.spectral_radius > 1.0
+    assert math.isnan(result.rms([1.0, 0.0]).total)
+
+
+# --- against a brute-force Monte-Carlo simulation -------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Case:
+    """A loop: gains, period, timing as substep indices, the noises and the forcing."""
+
+    name: str
+    h: float = 0.1
+    modes: tuple[tuple[float, int, int], ...] = ((1.0, 0, 0),)  # (probability, sample, actuation) in substeps
+    whole: int = 0  # whole samples of delay
+    accel_noise: float = 0.4  # [m²/s³]
+    position_noise: float = 1e-4  # [m²]
+    rate_noise: float = 4e-4  # [m²/s²]
+    w_noise: float = 0.01  # [m²/s⁴]
+    # (f0 [m/s²], f1 [m/s³]) per period, a cycle of 3: its e² about that of the noise, so that "both" tests
+    # that the two parts' moments add (no cross term)
+    forcing: tuple[tuple[float, float], ...] = ((10.0, 60.0), (-15.0, 0.0), (3.0, -30.0))
+
+
+K0, K1 = 10.0, 5.0
+M = 10  # substeps per period in the Monte-Carlo simulation (the timing's offsets are on this grid)
+
+CASES = [
+    Case("periodic"),
+    Case("delay 0.4 Ts", modes=((1.0, 0, 4),)),
+    Case("delay 1.3 Ts", modes=((1.0, 0, 3),), whole=1),
+    Case("jittered delay 0, 0.5, 1 Ts", modes=((0.3, 0, 0), (0.5, 0, 5), (0.2, 0, 10))),
+    Case("jittered sampling, 0.2 Ts of delay", modes=((0.6, 0, 2), (0.4, 3, 5))),
+]
+
+
+def _engine(case: Case) -> linear.Prediction:
+    """The engine's prediction of ``case``: the forcing ``ë = w + f0 + f1 (t - kh)``, ``r = [f0, f1]``."""
+    plant = double_integrator(
+        accel_noise=case.accel_noise,
+        weight_w=0.0,
+        forcing=[1.0, 0.0],
+        forcing_dynamics=[[0.0, 1.0], [0.0, 0.0]],  # ṙ0 = r1: r0 = f0 + f1 (t - kh)
+    )
+    controller = pd_controller(K0, K1, case.position_noise, case.rate_noise, case.w_noise)
+    modes = tuple(TimingMode(p, s * case.h / M, a * case.h / M) for p, s, a in case.modes)
+    timing = Timing(case.h, modes, case.whole)
+    return predict(plant, controller, timing, Forcing(np.array(case.forcing)))
+
+
+def _monte_carlo(case: Case, chains: int, periods: int, burn: int, seed: int) -> dict[str, np.ndarray]:
+    """Per chain, the time averages of e² and w² over ``periods`` after ``burn``: noise only, forcing only, both.
+
+    Each substep of ``dt = h/M`` is the double integrator's exact solution with the input ``w`` and
+    the forcing ``f0 + f1 (t - kh)``: ``Δė = (w + f) dt + f1 dt²/2``, ``Δe = ė dt + (w + f) dt²/2 +
+    f1 dt³/6`` (``f`` at the substep's start), plus the exact noise increment, a Gaussian of
+    covariance ``q [[dt³/3, dt²/2], [dt²/2, dt]]``.  At the sampling substep the controller reads
+    ``e + v1``, ``ė + v2`` and computes ``w = -K0 (e + v1) - K1 (ė + v2) + d``; that ``w`` acts from
+    its actuation substep (``whole`` periods later) on.  The time average of ``e²`` is the
+    trapezoidal rule on the substep grid; ``w`` is constant on each substep, so ``w²`` is exact.
+    """
+    rng = np.random.default_rng(seed)
+    h, dt = case.h, case.h / M
+    probs = np.array([p for p, _, _ in case.modes])
+    s_idx = np.array([s for _, s, _ in case.modes])
+    a_idx = np.array([a for _, _, a in case.modes])
+    q = case.accel_noise
+    chol = np.linalg.cholesky(q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]]))
+    forcing = np.array(case.forcing)
+    total = burn + periods
+    draws = rng.choice(len(probs), size=(chains, total), p=probs)
+    act_at = (np.arange(total) + case.whole) * M + a_idx[draws]  # substep at which w_k starts acting
+    keys = ("noise", "forcing", "both")
+    e = {key: np.zeros(chains) for key in keys}
+    ed = {key: np.zeros(chains) for key in keys}
+    w_hist = {key: np.zeros((chains, total)) for key in keys}
+    acting = {key: np.zeros(chains) for key in keys}
+    ptr = np.full(chains, -1)  # the latest w_k acting
+    sum_e2 = {key: np.zeros(chains) for key in keys}
+    sum_w2 = {key: np.zeros(chains) for key in keys}
+    rows = np.arange(chains)
+    for j in range(total * M):
+        k, o = divmod(j, M)
+        if o == 0:
+            v = rng.standard_normal((chains, 3)) * np.sqrt([case.position_noise, case.rate_noise, case.w_noise])
+        sampling = s_idx[draws[:, k]] == o
+        for key in keys:
+            noisy = key != "forcing"
+            meas_e = e[key] + (v[:, 0] if noisy else 0.0)
+            meas_ed = ed[key] + (v[:, 1] if noisy else 0.0)
+            w_new = -K0 * meas_e - K1 * meas_ed + (v[:, 2] if noisy else 0.0)
+            w_hist[key][sampling, k] = w_new[sampling]
+        for _ in range(2):  # at most two actuations fall on one instant (actuation offsets 0 and h)
+            nxt = np.minimum(ptr + 1, total - 1)
+            due = (ptr + 1 < total) & (act_at[rows, nxt] <= j)
+            ptr = np.where(due, ptr + 1, ptr)
+        if k >= burn:
+            for key in keys:
+                acting[key] = np.where(ptr >= 0, w_hist[key][rows, np.maximum(ptr, 0)], 0.0)
+                sum_w2[key] += acting[key] ** 2 * dt
+                sum_e2[key] += e[key] ** 2 * (dt / 2 if j == burn * M else dt)
+        else:
+            for key in keys:
+                acting[key] = np.where(ptr >= 0, w_hist[key][rows, np.maximum(ptr, 0)], 0.0)
+        noise = (chol @ rng.standard_normal((2, chains))).T
+        f0, f1 = forcing[k % len(forcing)]
+        f = f0 + f1 * o * dt
+        for key in keys:
+            fk = f if key != "noise" else 0.0
+            f1k = f1 if key != "noise" else 0.0
+            acc = acting[key] + fk
+            e_new = e[key] + ed[key] * dt + acc * dt**2 / 2 + f1k * dt**3 / 6
+            ed_new = ed[key] + acc * dt + f1k * dt**2 / 2
+            if key != "forcing":
+                e_new, ed_new = e_new + noise[:, 0], ed_new + noise[:, 1]
+            e[key], ed[key] = e_new, ed_new
+    for key in keys:  # the trapezoid's last half weight at the end of the window
+        sum_e2[key] += e[key] ** 2 * dt / 2
+    T = periods * h
+    return {f"e2 {key}": sum_e2[key] / T for key in keys} | {f"w2 {key}": sum_w2[key] / T for key in keys}
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
+def test_the_prediction_equals_a_monte_carlo_simulation_of_the_same_loop(case: Case) -> None:
+    prediction = _engine(case)
+    assert prediction.stable
+    mc = _monte_carlo(case, chains=400, periods=1500, burn=100, seed=11)
+    e2 = prediction.mean_square(np.diag([1.0, 0.0, 0.0]))
+    w2 = prediction.mean_square(np.diag([0.0, 0.0, 1.0]))
+    expected = {
+        "e2 noise": e2.stochastic,
+        "e2 forcing": e2.deterministic,
+        "e2 both": e2.total,
+        "w2 noise": w2.stochastic,
+        "w2 forcing": w2.deterministic,
+        "w2 both": w2.total,
+    }
+    for key, value in expected.items():
+        per_chain = mc[key]
+        mean = float(np.mean(per_chain))
+        # the chains are independent: the standard error of their mean is their spread / √chains; 4 of
+        # them (a false alarm about once in 16000 comparisons).  The burn-in (100 periods, the closed
+        # loop's radius √ρ ≤ 0.8 per period: 0.8^100 ≈ 2e-10) and the trapezoid on dt = h/10 (relative
+        # bias about dt² K0 / 6 ≈ 2e-5) add the 1e-4 relative; a loop without jitter has a
+        # deterministic forcing-driven part, its chains identical, and only that bias.
+        se = float(np.std(per_chain, ddof=1)) / math.sqrt(len(per_chain))
+        assert abs(mean - value) <= 4.0 * se + 1e-4 * abs(value), f"{key}: MC {mean:.6g} ± {se:.2g}, engine {value:.6g}"
