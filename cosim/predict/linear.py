@@ -578,31 +578,41 @@ class Prediction:
     Attributes
     ----------
     stable : bool
-        Mean-square stable (``spectral_radius < 1``).  If not, the moments are NaN.
+        Mean-square stable (the cycle's second-moment operator's spectral radius below 1).
+        If not, the moments are NaN.
     spectral_radius : float
-        Of the second-moment operator ``Σ ↦ Σ_i p_i Φ_i Σ Φ_i'`` (one mode: ``ρ(Φ)²``).
-    covariance : ndarray, (nz, nz)
-        Stationary second moment of the noise-driven part of ``z`` at the periods' starts.
+        Of the second-moment operator ``Σ ↦ Σ_i p_i Φ_i Σ Φ_i'`` of one period (one mode:
+        ``ρ(Φ)²``); for a cycle of ``N`` periods, that of the cycle to the power ``1/N``.
+    covariances : ndarray, (N, nz, nz)
+        Stationary second moment of the noise-driven part of ``z`` at the start of each period
+        of the cycle.
     moment_stochastic, moment_deterministic : ndarray, (n + m, n + m)
-        Time average over the period (the forcing's cycle) of ``E[ξ ξ']``, ``ξ = [x; u]``, of the
-        noise-driven and of the forcing-driven part (intersample included).
-    mean : ndarray, (N, nz)
-        The forcing-driven mean of ``z`` at the start of each period of the forcing's cycle.
+        Time average over the cycle of ``E[ξ ξ']``, ``ξ = [x; u]``, of the noise-driven and of
+        the forcing-driven part (intersample included).
+    means : ndarray, (N, nz)
+        The forcing-driven mean of ``z`` at the start of each period of the cycle.
     cost_weight : ndarray, (n + m, n + m)
-        The plant's cost weight on ``[x; u]``.
+        The cost weight on ``[x; u]`` (the cycle's average, for a time-varying plant).
     h : float
         The period [s].
+    n : int
+        The number of the plant's states.
     """
 
     stable: bool
     spectral_radius: float
-    covariance: Array
+    covariances: Array
     moment_stochastic: Array
     moment_deterministic: Array
-    mean: Array
+    means: Array
     cost_weight: Array
     h: float
     n: int
+
+    @property
+    def covariance(self) -> Array:
+        """The noise-driven second moment of ``z`` at the start of the cycle's first period."""
+        return self.covariances[0]
 
     def mean_square(self, W: Array) -> RmsParts:
         """Time-averaged ``E[ξ' W ξ]`` for a weight ``W`` on ``[x; u]`` (or on ``x`` alone), in parts."""
@@ -628,18 +638,6 @@ class Prediction:
         return self.mean_square(self.cost_weight)
 
 
-def _second_moment_operator(maps: Sequence[_ModeMap]) -> Array:
-    """``Σ p_i Φ_i ⊗ Φ_i``: ``vec Σ_{k+1} = L vec Σ_k`` + forcing terms."""
-    return sum(mm.probability * np.kron(mm.Phi, mm.Phi) for mm in maps)  # type: ignore[return-value]
-
-
-def _spectral_radius(maps: Sequence[_ModeMap], L: Array | None) -> float:
-    if len(maps) == 1:
-        return float(np.max(np.abs(np.linalg.eigvals(maps[0].Phi)))) ** 2 if maps[0].Phi.size else 0.0
-    assert L is not None
-    return float(np.max(np.abs(np.linalg.eigvals(L)))) if L.size else 0.0
-
-
 def _block_diag(a: Array, b: Array) -> Array:
     """``[[a, 0], [0, b]]``."""
     out = np.zeros((a.shape[0] + b.shape[0], a.shape[1] + b.shape[1]))
@@ -649,7 +647,7 @@ def _block_diag(a: Array, b: Array) -> Array:
 
 
 def _average(plant: Plant, maps: Sequence[_ModeMap], joint: Array, Re: Array, noise: bool) -> Array:
-    """``(1/h) ∫ E[ξ ξ'] dt`` over one period of ``ξ = [x; u; r]``, given the joint moment of ``[z; r]``."""
+    """``∫ E[ξ ξ'] dt`` over one period of ``ξ = [x; u; r]``, given the joint moment of ``[z; r]`` at its start."""
     F, _ = plant.held()
     k = F.shape[0]
     M = _block_diag(joint, Re if noise else np.zeros_like(Re))
@@ -661,116 +659,186 @@ def _average(plant: Plant, maps: Sequence[_ModeMap], joint: Array, Re: Array, no
     return out
 
 
-def predict(plant: Plant, controller: Controller, timing: Timing, forcing: Forcing | None = None) -> Prediction:
+def _lyapunov(Phi: Array, Q: Array) -> Array:
+    """``X = Φ X Φ' + Q`` (small: the stacked linear system; larger: scipy's bilinear transformation)."""
+    nz = Phi.shape[0]
+    if nz <= 12:
+        X = np.linalg.solve(np.eye(nz * nz) - np.kron(Phi, Phi), Q.ravel()).reshape(nz, nz)
+    else:
+        X = scipy.linalg.solve_discrete_lyapunov(Phi, Q)
+    return (X + X.T) / 2.0
+
+
+def _cycle(seq: Sequence[Sequence[_ModeMap]]) -> tuple[float, Array | None, list[Array] | None]:
+    """The per-period spectral radius of the cycle's second-moment operator; its matrix (the product over
+    the cycle) and each period's ``Σ p_i Φ_i ⊗ Φ_i`` if any period has more than one mode, else None."""
+    N = len(seq)
+    if all(len(maps) == 1 for maps in seq):
+        Psi = np.eye(seq[0][0].Phi.shape[0])
+        for maps in seq:
+            Psi = maps[0].Phi @ Psi
+        rho = float(np.max(np.abs(np.linalg.eigvals(Psi)))) if Psi.size else 0.0
+        return rho ** (2.0 / N), None, None
+    Ls = [sum(mm.probability * np.kron(mm.Phi, mm.Phi) for mm in maps) for maps in seq]
+    Lc = np.eye(Ls[0].shape[0])
+    for Lk in Ls:
+        Lc = Lk @ Lc  # type: ignore[assignment]
+    rho = float(np.max(np.abs(np.linalg.eigvals(Lc)))) if Lc.size else 0.0
+    return rho ** (1.0 / N), Lc, Ls  # type: ignore[return-value]
+
+
+def _periodic_moments(
+    seq: Sequence[Sequence[_ModeMap]], cs: Sequence[Array], Lc: Array | None, Ls: Sequence[Array] | None
+) -> list[Array]:
+    """The periodic solution of ``Σ_{k+1} = Σ_i p_i Φ_{k,i} Σ_k Φ_{k,i}' + C_k`` over the cycle.
+
+    One mode per period: the cycle's monodromy ``Ψ`` and one Lyapunov equation; else the stacked
+    second moments, ``(I - L_cycle) vec Σ_0 = Σ_k L_{N-1} ⋯ L_{k+1} vec C_k``.
+    """
+    nz = cs[0].shape[0]
+    if Ls is None:
+        Psi, acc = np.eye(nz), np.zeros((nz, nz))
+        for maps, c in zip(seq, cs, strict=True):
+            Phi = maps[0].Phi
+            Psi, acc = Phi @ Psi, Phi @ acc @ Phi.T + c
+        out = [_lyapunov(Psi, acc)]
+        for maps, c in zip(seq[:-1], cs[:-1], strict=True):
+            Phi = maps[0].Phi
+            out.append(Phi @ out[-1] @ Phi.T + c)
+    else:
+        assert Lc is not None
+        b = np.zeros(nz * nz)
+        for Lk, c in zip(Ls, cs, strict=True):
+            b = Lk @ b + c.ravel()
+        s = np.linalg.solve(np.eye(nz * nz) - Lc, b)
+        out = [s.reshape(nz, nz)]
+        for Lk, c in zip(Ls[:-1], cs[:-1], strict=True):
+            out.append((Lk @ out[-1].ravel() + c.ravel()).reshape(nz, nz))
+    return [(x + x.T) / 2.0 for x in out]
+
+
+def _periodic_means(seq: Sequence[Sequence[_ModeMap]], values: Array) -> Array:
+    """The periodic mean ``m_{k+1} = Φ̄_k m_k + Γ̄_k r_k`` (``Φ̄ = Σ p_i Φ_i``) of the forcing-driven part of ``z``."""
+    N, nz = len(seq), seq[0][0].Phi.shape[0]
+    bars = [
+        (sum(mm.probability * mm.Phi for mm in maps), sum(mm.probability * mm.Gam for mm in maps)) for maps in seq
+    ]
+    P, b = np.eye(nz), np.zeros(nz)
+    for (Phib, Gamb), rk in zip(bars, values, strict=True):
+        P, b = Phib @ P, Phib @ b + Gamb @ rk
+    means = np.zeros((N, nz))
+    means[0] = np.linalg.solve(np.eye(nz) - P, b)
+    for j in range(1, N):
+        Phib, Gamb = bars[j - 1]
+        means[j] = Phib @ means[j - 1] + Gamb @ values[j - 1]
+    return means
+
+
+def _cycle_of(name: str, value: object, kind: type) -> list:  # type: ignore[type-arg]
+    """``value`` as a list of ``kind`` (one, or a cycle), or a ConfigError."""
+    items = [value] if isinstance(value, kind) else list(value)  # type: ignore[call-overload]
+    if not items or not all(isinstance(item, kind) for item in items):
+        raise ConfigError(f"{name}: a {kind.__name__} or a non-empty sequence of them", parameter=name)
+    return items
+
+
+def predict(
+    plant: Plant | Sequence[Plant],
+    controller: Controller | Sequence[Controller],
+    timing: Timing,
+    forcing: Forcing | None = None,
+) -> Prediction:
     """Stationary statistics of the sampled loop ``plant`` – ``controller`` with ``timing``.
 
     Parameters
     ----------
-    plant : Plant
-        The continuous plant, its noise and cost.
-    controller : Controller
-        The discrete controller and its noises.
+    plant : Plant or sequence of Plant
+        The continuous plant, its noise and cost; a sequence: a plant for each period of a cycle
+        of ``N`` periods (a linear time-varying loop, periodic in samples), all of one shape.
+    controller : Controller or sequence of Controller
+        The discrete controller and its noises; a sequence: one for each period of the cycle.
     timing : Timing
         The period, the sampling and actuation offsets (their distribution) and whole-sample delay.
     forcing : Forcing, optional
         The deterministic forcing's values at the periods' starts (``p`` columns, as ``plant.E``).
+        The plants, the controllers and the forcing's rows are each 1 or the cycle's ``N``.
 
     Returns
     -------
     Prediction
         Stability, spectral radius, the stationary moments and from them the cost and any RMS.
     """
-    if controller.Cy.shape[1] != plant.n or controller.Dc.shape[0] != plant.m:
+    plants: list[Plant] = _cycle_of("plant", plant, Plant)
+    controllers: list[Controller] = _cycle_of("controller", controller, Controller)
+    first, ctrl = plants[0], controllers[0]
+    p = first.p
+    values = forcing.values if forcing is not None else np.zeros((1, p))
+    N = max(len(plants), len(controllers), len(values))
+    for name, count in (("plants", len(plants)), ("controllers", len(controllers)), ("forcing values", len(values))):
+        if count not in (1, N):
+            raise ConfigError(f"{count} {name} in a cycle of {N} periods: 1 or {N}", parameter=name)
+    for pl in plants:
+        if (pl.n, pl.m, pl.p) != (first.n, first.m, p):
+            raise ConfigError("plant: the cycle's plants differ in shape", parameter="plant")
+    for c in controllers:
+        if c.Cy.shape != ctrl.Cy.shape or c.Dc.shape != ctrl.Dc.shape or c.nc != ctrl.nc:
+            raise ConfigError("controller: the cycle's controllers differ in shape", parameter="controller")
+    if ctrl.Cy.shape[1] != first.n or ctrl.Dc.shape[0] != first.m:
         raise ConfigError(
-            f"controller: Cy is {controller.Cy.shape} and Dc {controller.Dc.shape} for a plant of "
-            f"{plant.n} states and {plant.m} inputs",
+            f"controller: Cy is {ctrl.Cy.shape} and Dc {ctrl.Dc.shape} for a plant of "
+            f"{first.n} states and {first.m} inputs",
             parameter="controller",
         )
-    p = plant.p
-    if forcing is not None and forcing.values.shape[1] != p:
-        raise ConfigError(
-            f"forcing: {forcing.values.shape[1]} columns for a plant with E of {p}", parameter="forcing"
-        )
-    cache: dict[float, SampledPiece] = {}
-    maps = [_compose(plant, controller, timing, mode, cache) for mode in timing.modes]
-    nz = maps[0].Phi.shape[0]
-    k = plant.n + plant.m
-    L = _second_moment_operator(maps) if len(maps) > 1 else None
-    rho = _spectral_radius(maps, L)
-    Re = _block_diag(controller.R2, controller.Ru)
-    values = forcing.values if forcing is not None else np.zeros((1, p))
-    nan_k = np.full((k, k), math.nan)
+    if values.shape[1] != p:
+        raise ConfigError(f"forcing: {values.shape[1]} columns for a plant with E of {p}", parameter="forcing")
+    caches: dict[int, dict[float, SampledPiece]] = {}
+    seq = []
+    for j in range(N):
+        pl, c = plants[j % len(plants)], controllers[j % len(controllers)]
+        cache = caches.setdefault(id(pl), {})
+        seq.append([_compose(pl, c, timing, mode, cache) for mode in timing.modes])
+    nz = seq[0][0].Phi.shape[0]
+    k = first.n + first.m
+    weight = sum(plants[j % len(plants)].cost_weight() for j in range(N)) / N
+    rho, Lc, Ls = _cycle(seq)
     if not rho < 1.0:
-        return Prediction(
-            False, rho, np.full((nz, nz), math.nan), nan_k, nan_k.copy(), np.full((len(values), nz), math.nan),
-            plant.cost_weight(), timing.h, plant.n,
-        )
-    # the noise-driven part: Σ = Σ_i p_i (Φ_i Σ Φ_i' + H_i Re H_i' + W_i)
-    Cn = sum(mm.probability * (mm.H @ Re @ mm.H.T + mm.W) for mm in maps)
-    if L is None:
-        Sigma = scipy.linalg.solve_discrete_lyapunov(maps[0].Phi, Cn)
-    else:
-        Sigma = np.linalg.solve(np.eye(nz * nz) - L, np.ravel(Cn)).reshape(nz, nz)
-    Sigma = (Sigma + Sigma.T) / 2.0
-    joint = _block_diag(Sigma, np.zeros((p, p)))
-    sto = _average(plant, maps, joint, Re, noise=True)[:k, :k] / timing.h
-    # the forcing-driven part, periodic over the N periods of the forcing's cycle
-    means, seconds = _periodic_forcing(maps, values, L)
-    det = np.zeros((plant.n + plant.m + p,) * 2)
-    for mk, Sk, rk in zip(means, seconds, values, strict=True) if np.any(values) else ():
-        cross = np.outer(mk, rk)
-        jk = np.block([[Sk, cross], [cross.T, np.outer(rk, rk)]])
-        det += _average(plant, maps, jk, Re, noise=False)
-    det = det[:k, :k] / (timing.h * len(values))
-    return Prediction(True, rho, Sigma, sto, det, means, plant.cost_weight(), timing.h, plant.n)
-
-
-def _periodic_forcing(maps: Sequence[_ModeMap], values: Array, L: Array | None) -> tuple[Array, list[Array]]:
-    """The periodic mean ``m_k`` and second moment ``S_k`` of the forcing-driven part of ``z``.
-
-    ``m_{k+1} = Φ̄ m_k + Γ̄ r_k`` (``Φ̄ = Σ p_i Φ_i``); ``S_{k+1} = Σ_i p_i (Φ_i S_k Φ_i' + Φ_i m_k r_k' Γ_i'
-    + Γ_i r_k m_k' Φ_i' + Γ_i r_k r_k' Γ_i')``; each solved for the periodic solution over the ``N``
-    periods directly (``(I - Φ̄^N) m_0 = …``, and the same on the stacked second moments).
-    """
-    N = len(values)
-    nz = maps[0].Phi.shape[0]
-    Phibar = sum(mm.probability * mm.Phi for mm in maps)
-    Gambar = sum(mm.probability * mm.Gam for mm in maps)
-    if values.shape[1] == 0 or not np.any(values):
-        zeros = np.zeros((N, nz))
-        return zeros, [np.zeros((nz, nz)) for _ in range(N)]
-    # the mean: m_0 = (I - Φ̄^N)^{-1} Σ_k Φ̄^{N-1-k} Γ̄ r_k
-    b = np.zeros(nz)
-    P = np.eye(nz)
-    for rk in values:
-        b = Phibar @ b + Gambar @ rk  # type: ignore[operator]
-        P = Phibar @ P  # type: ignore[operator]
+        nan_k = np.full((k, k), math.nan)
+        nans = np.full((N, nz, nz), math.nan)
+        return Prediction(False, rho, nans, nan_k, nan_k.copy(), np.full((N, nz), math.nan), weight, timing.h, first.n)
+    Res = [_block_diag(c.R2, c.Ru) for c in controllers]
+    # the noise-driven part: Σ_{k+1} = Σ_i p_i (Φ_i Σ_k Φ_i' + H_i Re H_i' + W_i), periodic
+    cs = []
+    for j, maps in enumerate(seq):
+        Re = Res[j % len(Res)]
+        cs.append(sum(mm.probability * (mm.H @ Re @ mm.H.T + mm.W) for mm in maps))
+    sigmas = _periodic_moments(seq, cs, Lc, Ls)
+    sto = np.zeros((k + p, k + p))
+    for j, (maps, sig) in enumerate(zip(seq, sigmas, strict=True)):
+        sto += _average(plants[j % len(plants)], maps, _block_diag(sig, np.zeros((p, p))), Res[j % len(Res)], True)
+    sto = sto[:k, :k] / (timing.h * N)
+    # the forcing-driven part: random only through the timing
+    rows = np.array([values[j % len(values)] for j in range(N)])
+    det = np.zeros((k + p, k + p))
     means = np.zeros((N, nz))
-    means[0] = np.linalg.solve(np.eye(nz) - P, b)
-    for j in range(1, N):
-        means[j] = Phibar @ means[j - 1] + Gambar @ values[j - 1]  # type: ignore[operator]
-    if L is None:  # one mode: the forcing-driven part is deterministic, S_k = m_k m_k'
-        return means, [np.outer(mk, mk) for mk in means]
-
-    def c(mk: Array, rk: Array) -> Array:
-        out = np.zeros((nz, nz))
-        for mm in maps:
-            g = mm.Gam @ rk
-            f = mm.Phi @ mk
-            out += mm.probability * (np.outer(f, g) + np.outer(g, f) + np.outer(g, g))
-        return out
-
-    cs = [np.ravel(c(mk, rk)) for mk, rk in zip(means, values, strict=True)]
-    bb = np.zeros(nz * nz)
-    PP = np.eye(nz * nz)
-    for ck in cs:
-        bb = L @ bb + ck
-        PP = L @ PP
-    s0 = np.linalg.solve(np.eye(nz * nz) - PP, bb)
-    seconds = [s0.reshape(nz, nz)]
-    for j in range(1, N):
-        seconds.append((L @ np.ravel(seconds[-1]) + cs[j - 1]).reshape(nz, nz))
-    return means, [(s + s.T) / 2.0 for s in seconds]
+    if p and np.any(rows):
+        means = _periodic_means(seq, rows)
+        if Ls is None:  # one mode: deterministic, its second moment m m'
+            seconds = [np.outer(m_k, m_k) for m_k in means]
+        else:
+            dcs = []
+            for maps, m_k, r_k in zip(seq, means, rows, strict=True):
+                c = np.zeros((nz, nz))
+                for mm in maps:
+                    g, f = mm.Gam @ r_k, mm.Phi @ m_k
+                    c += mm.probability * (np.outer(f, g) + np.outer(g, f) + np.outer(g, g))
+                dcs.append(c)
+            seconds = _periodic_moments(seq, dcs, Lc, Ls)
+        for j, (maps, m_k, S_k, r_k) in enumerate(zip(seq, means, seconds, rows, strict=True)):
+            cross = np.outer(m_k, r_k)
+            joint = np.block([[S_k, cross], [cross.T, np.outer(r_k, r_k)]])
+            det += _average(plants[j % len(plants)], maps, joint, Res[j % len(Res)], False)
+    det = det[:k, :k] / (timing.h * N)
+    return Prediction(True, rho, np.array(sigmas), sto, det, means, weight, timing.h, first.n)
 
 
 # --- the first model: a double integrator per axis under the sampled PD law -------------------------
