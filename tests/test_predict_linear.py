@@ -20,21 +20,18 @@ import pytest
 import scipy.integrate
 import scipy.linalg
 
-from cosim.errors import ConfigError
 from cosim.predict import (
-    Controller,
     Forcing,
-    Plant,
     Timing,
     TimingMode,
     double_integrator,
     double_integrator_loop,
+    linear,
     pd_controller,
     predict,
     sample_piece,
     van_loan,
 )
-from cosim.predict import linear
 
 # --- Van Loan and exact sampling -------------------------------------------------------------------
 
@@ -87,7 +84,8 @@ def test_the_sampled_double_integrator_is_its_closed_form(h: float) -> None:
     WW = q * np.array([[h**4 / 12, h**3 / 6], [h**3 / 6, h**2 / 2]])
     np.testing.assert_allclose(piece.W[:2, :2], W, rtol=1e-10)
     np.testing.assert_allclose(piece.WW[:2, :2], WW, rtol=1e-10)
-    assert not np.any(piece.W[2:]) and not np.any(piece.W[:, 2:])  # the held input carries no noise
+    assert not np.any(piece.W[2:])
+    assert not np.any(piece.W[:, 2:])
 
 
 # --- stability limits from the Jury criterion ------------------------------------------------------
@@ -202,7 +200,8 @@ def test_jitter_that_moves_the_loop_past_its_limit_is_reported_unstable() -> Non
     assert limit < h < no_delay_limit(10.0, 5.0)
     plant, controller, timing = double_integrator_loop(10.0, 5.0, h, tau=[0.0, h], probabilities=[0.5, 0.5])
     result = predict(plant, controller, timing)
-    assert not result.stable and result.spectral_radius > 1.0
+    assert not result.stable
+    assert result.spectral_radius > 1.0
     assert math.isnan(result.rms([1.0, 0.0]).total)
 
 
@@ -224,9 +223,11 @@ class Case:
     # (f0 [m/s²], f1 [m/s³]) per period, a cycle of 3: its e² about that of the noise, so that "both" tests
     # that the two parts' moments add (no cross term)
     forcing: tuple[tuple[float, float], ...] = ((10.0, 60.0), (-15.0, 0.0), (3.0, -30.0))
+    # a loop periodic in samples: the gains (K0 [1/s²], K1 [1/s]) and the acceleration noise per period
+    gains: tuple[tuple[float, float], ...] = ((10.0, 5.0),)
+    accel_cycle: tuple[float, ...] = ()
 
 
-K0, K1 = 10.0, 5.0
 M = 10  # substeps per period in the Monte-Carlo simulation (the timing's offsets are on this grid)
 
 CASES = [
@@ -235,28 +236,38 @@ CASES = [
     Case("delay 1.3 Ts", modes=((1.0, 0, 3),), whole=1),
     Case("jittered delay 0, 0.5, 1 Ts", modes=((0.3, 0, 0), (0.5, 0, 5), (0.2, 0, 10))),
     Case("jittered sampling, 0.2 Ts of delay", modes=((0.6, 0, 2), (0.4, 3, 5))),
+    Case(
+        "time-varying gains and noise, jittered delay",
+        modes=((0.5, 0, 2), (0.5, 0, 6)),
+        gains=((10.0, 5.0), (25.0, 3.0), (4.0, 8.0)),
+        accel_cycle=(0.4, 0.0, 1.2),
+    ),
 ]
 
 
 def _engine(case: Case) -> linear.Prediction:
     """The engine's prediction of ``case``: the forcing ``ë = w + f0 + f1 (t - kh)``, ``r = [f0, f1]``."""
-    plant = double_integrator(
-        accel_noise=case.accel_noise,
-        weight_w=0.0,
-        forcing=[1.0, 0.0],
-        forcing_dynamics=[[0.0, 1.0], [0.0, 0.0]],  # ṙ0 = r1: r0 = f0 + f1 (t - kh)
-    )
-    controller = pd_controller(K0, K1, case.position_noise, case.rate_noise, case.w_noise)
+    plants = [
+        double_integrator(
+            accel_noise=q,
+            weight_w=0.0,
+            forcing=[1.0, 0.0],
+            forcing_dynamics=[[0.0, 1.0], [0.0, 0.0]],  # ṙ0 = r1: r0 = f0 + f1 (t - kh)
+        )
+        for q in (case.accel_cycle or (case.accel_noise,))
+    ]
+    controllers = [pd_controller(K0, K1, case.position_noise, case.rate_noise, case.w_noise) for K0, K1 in case.gains]
     modes = tuple(TimingMode(p, s * case.h / M, a * case.h / M) for p, s, a in case.modes)
     timing = Timing(case.h, modes, case.whole)
-    return predict(plant, controller, timing, Forcing(np.array(case.forcing)))
+    return predict(plants, controllers, timing, Forcing(np.array(case.forcing)))
 
 
 def _monte_carlo(case: Case, chains: int, periods: int, burn: int, seed: int) -> dict[str, np.ndarray]:
     """Per chain, the time averages of e² and w² over ``periods`` after ``burn``: noise only, forcing only, both.
 
     Each substep of ``dt = h/M`` is the double integrator's exact solution with the input ``w`` and
-    the forcing ``f0 + f1 (t - kh)``: ``Δė = (w + f) dt + f1 dt²/2``, ``Δe = ė dt + (w + f) dt²/2 +
+    the forcing ``f0 + f1 (t - kh)`` (its values, the gains and the noise of period ``k``: entry ``k`` mod
+    their cycle's length): ``Δė = (w + f) dt + f1 dt²/2``, ``Δe = ė dt + (w + f) dt²/2 +
     f1 dt³/6`` (``f`` at the substep's start), plus the exact noise increment, a Gaussian of
     covariance ``q [[dt³/3, dt²/2], [dt²/2, dt]]``.  At the sampling substep the controller reads
     ``e + v1``, ``ė + v2`` and computes ``w = -K0 (e + v1) - K1 (ė + v2) + d``; that ``w`` acts from
@@ -268,8 +279,8 @@ def _monte_carlo(case: Case, chains: int, periods: int, burn: int, seed: int) ->
     probs = np.array([p for p, _, _ in case.modes])
     s_idx = np.array([s for _, s, _ in case.modes])
     a_idx = np.array([a for _, _, a in case.modes])
-    q = case.accel_noise
-    chol = np.linalg.cholesky(q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]]))
+    unit = np.linalg.cholesky(np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]]))
+    noise_cycle = case.accel_cycle or (case.accel_noise,)
     forcing = np.array(case.forcing)
     total = burn + periods
     draws = rng.choice(len(probs), size=(chains, total), p=probs)
@@ -292,6 +303,7 @@ def _monte_carlo(case: Case, chains: int, periods: int, burn: int, seed: int) ->
             noisy = key != "forcing"
             meas_e = e[key] + (v[:, 0] if noisy else 0.0)
             meas_ed = ed[key] + (v[:, 1] if noisy else 0.0)
+            K0, K1 = case.gains[k % len(case.gains)]
             w_new = -K0 * meas_e - K1 * meas_ed + (v[:, 2] if noisy else 0.0)
             w_hist[key][sampling, k] = w_new[sampling]
         for _ in range(2):  # at most two actuations fall on one instant (actuation offsets 0 and h)
@@ -306,7 +318,7 @@ def _monte_carlo(case: Case, chains: int, periods: int, burn: int, seed: int) ->
         else:
             for key in keys:
                 acting[key] = np.where(ptr >= 0, w_hist[key][rows, np.maximum(ptr, 0)], 0.0)
-        noise = (chol @ rng.standard_normal((2, chains))).T
+        noise = math.sqrt(noise_cycle[k % len(noise_cycle)]) * (unit @ rng.standard_normal((2, chains))).T
         f0, f1 = forcing[k % len(forcing)]
         f = f0 + f1 * o * dt
         for key in keys:

@@ -51,8 +51,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
-from typing import NamedTuple
+from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 import scipy.linalg
@@ -77,6 +77,9 @@ __all__ = [
 ]
 
 Array = np.ndarray
+#: What the records take for a matrix: anything ``np.array(value, dtype=float)`` reads; each is stored as
+#: a read-only float array of the documented shape.
+ArrayLike = Any
 
 _TIME_TOL = 1e-12  # relative to the period: event offsets this close count as one instant
 
@@ -92,18 +95,27 @@ def _matrix(name: str, value: object, shape: tuple[int, int]) -> Array:
         a = a.reshape(shape)
     if a.shape != shape:
         raise ConfigError(f"{name}: shape {a.shape}, it must be {shape}", parameter=name, value=value)
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise ConfigError(f"{name}: it must be finite", parameter=name, value=value)
     return a
 
 
 def _covariance(name: str, value: object, size: int) -> Array:
     """``value`` as a symmetric positive semidefinite matrix of ``size``, or a ConfigError."""
-    a = _matrix(name, np.zeros((size, size)) if value is None else value, (size, size))
-    scale = max(1.0, float(np.max(np.abs(a))) if a.size else 1.0)
-    if not np.allclose(a, a.T, rtol=0.0, atol=1e-12 * scale):
+    if value is None:
+        return np.zeros((size, size))
+    a = _matrix(name, value, (size, size))
+    if not a.any():
+        return a
+    scale = float(np.abs(a).max())
+    if float(np.abs(a - a.T).max()) > 1e-12 * scale:
         raise ConfigError(f"{name}: it must be symmetric", parameter=name, value=value)
-    if a.size and float(np.min(np.linalg.eigvalsh(a))) < -1e-12 * scale:
+    diagonal = np.diag(a)
+    if not np.count_nonzero(a - np.diag(diagonal)):
+        smallest = float(diagonal.min())
+    else:
+        smallest = float(np.linalg.eigvalsh(a).min())
+    if smallest < -1e-12 * scale:
         raise ConfigError(f"{name}: it must be positive semidefinite", parameter=name, value=value)
     return (a + a.T) / 2.0
 
@@ -133,14 +145,14 @@ class Plant:
         The forcing's own dynamics inside a period, ``dr = S_r r dt`` [1/s]. Default 0 (held).
     """
 
-    A: Array
-    B: Array
-    R1c: Array | None = None
-    Q1: Array | None = None
-    Q12: Array | None = None
-    Q2: Array | None = None
-    E: Array | None = None
-    S_r: Array | None = None
+    A: ArrayLike
+    B: ArrayLike
+    R1c: ArrayLike = None
+    Q1: ArrayLike = None
+    Q12: ArrayLike = None
+    Q2: ArrayLike = None
+    E: ArrayLike = None
+    S_r: ArrayLike = None
 
     def __post_init__(self) -> None:
         a = np.atleast_2d(np.array(self.A, dtype=float))
@@ -191,7 +203,6 @@ class Plant:
 
     def cost_weight(self) -> Array:
         """The cost's weight on ``[x; u]``: ``[[Q1, Q12], [Q12', Q2]]``."""
-        assert self.Q1 is not None and self.Q12 is not None and self.Q2 is not None
         return np.block([[self.Q1, self.Q12], [self.Q12.T, self.Q2]])
 
 
@@ -217,13 +228,13 @@ class Controller:
         quantisation, LSB²/12) [input unit²]. Default 0.
     """
 
-    Cy: Array
-    Dc: Array
-    Ac: Array | None = None
-    Bc: Array | None = None
-    Cc: Array | None = None
-    R2: Array | None = None
-    Ru: Array | None = None
+    Cy: ArrayLike
+    Dc: ArrayLike
+    Ac: ArrayLike = None
+    Bc: ArrayLike = None
+    Cc: ArrayLike = None
+    R2: ArrayLike = None
+    Ru: ArrayLike = None
 
     def __post_init__(self) -> None:
         cy = np.atleast_2d(np.array(self.Cy, dtype=float))
@@ -310,10 +321,10 @@ class Timing:
                 )
         total = math.fsum(mode.probability for mode in modes)
         if abs(total - 1.0) > 1e-9:
-            raise ConfigError(f"probabilities sum to {total!r}: they must sum to 1", parameter="modes", value=self.modes)
-        clipped = tuple(
-            TimingMode(p / total, min(max(s, 0.0), h), min(max(a, 0.0), h)) for p, s, a in modes
-        )
+            raise ConfigError(
+                f"probabilities sum to {total!r}: they must sum to 1", parameter="modes", value=self.modes
+            )
+        clipped = tuple(TimingMode(p / total, min(max(s, 0.0), h), min(max(a, 0.0), h)) for p, s, a in modes)
         object.__setattr__(self, "h", h)
         object.__setattr__(self, "modes", clipped)
 
@@ -342,7 +353,7 @@ class Timing:
         for tau in taus:
             if not (math.isfinite(tau) and tau >= 0.0):
                 raise ConfigError(f"delay {tau!r} s: it must be a finite number >= 0", parameter="taus", value=taus)
-        d = int(math.floor(min(taus) / h * (1 + _TIME_TOL)))
+        d = math.floor(min(taus) / h * (1 + _TIME_TOL))
         if max(taus) > (d + 1) * h * (1 + _TIME_TOL):
             raise ConfigError(
                 f"delays {min(taus)!r} … {max(taus)!r} s span more than one period h = {h!r} s: "
@@ -365,7 +376,7 @@ class Forcing:
         (one row: constant from period to period).
     """
 
-    values: Array
+    values: ArrayLike
 
     def __post_init__(self) -> None:
         v = np.array(self.values, dtype=float)
@@ -375,6 +386,25 @@ class Forcing:
             raise ConfigError("values: a finite (N, p) array with N >= 1", parameter="values", value=self.values)
         v.setflags(write=False)
         object.__setattr__(self, "values", v)
+
+
+def _van_loan_many(F: Array, R: Array, Ts: Sequence[float]) -> list[tuple[Array, Array, Array]]:
+    """:func:`van_loan` for several interval lengths, in one (batched) matrix exponential."""
+    k = F.shape[0]
+    C = np.zeros((3 * k, 3 * k))
+    C[:k, :k] = -F
+    C[:k, k : 2 * k] = np.eye(k)
+    C[k : 2 * k, k : 2 * k] = -F
+    C[k : 2 * k, 2 * k :] = R
+    C[2 * k :, 2 * k :] = F.T
+    X = scipy.linalg.expm(np.asarray(Ts, dtype=float)[:, None, None] * C)
+    out = []
+    for x in X:
+        Phi = x[2 * k :, 2 * k :].T
+        W = Phi @ x[k : 2 * k, 2 * k :]
+        WW = Phi @ x[:k, 2 * k :]
+        out.append((Phi, (W + W.T) / 2.0, (WW + WW.T) / 2.0))
+    return out
 
 
 def van_loan(F: Array, R: Array, T: float) -> tuple[Array, Array, Array]:
@@ -402,30 +432,30 @@ def van_loan(F: Array, R: Array, T: float) -> tuple[Array, Array, Array]:
     WW : ndarray, (k, k)
         Its integral over the interval, ``∫_0^T W(t) dt`` [unit² s].
     """
-    k = F.shape[0]
-    C = np.zeros((3 * k, 3 * k))
-    C[:k, :k] = -F
-    C[:k, k : 2 * k] = np.eye(k)
-    C[k : 2 * k, k : 2 * k] = -F
-    C[k : 2 * k, 2 * k :] = R
-    C[2 * k :, 2 * k :] = F.T
-    X = scipy.linalg.expm(C * T)
-    Phi = X[2 * k :, 2 * k :].T
-    W = Phi @ X[k : 2 * k, 2 * k :]
-    WW = Phi @ X[:k, 2 * k :]
-    return Phi, (W + W.T) / 2.0, (WW + WW.T) / 2.0
+    return _van_loan_many(np.asarray(F, dtype=float), np.asarray(R, dtype=float), [T])[0]
+
+
+def _moment_integrals(items: Sequence[tuple[Array, Array, float]]) -> list[Array]:
+    """``∫_0^T e^{Ft} M e^{F't} dt`` for each ``(F, M, T)``, all of one size, in one batched exponential.
+
+    Van Loan: ``e^{FT}`` times the upper right block of ``expm([[-F, M], [0, F']] T)``.
+    """
+    if not items:
+        return []
+    k = items[0][0].shape[0]
+    C = np.zeros((len(items), 2 * k, 2 * k))
+    for C_i, (F, M, T) in zip(C, items, strict=True):
+        C_i[:k, :k] = -F * T
+        C_i[:k, k:] = M * T
+        C_i[k:, k:] = F.T * T
+    X = scipy.linalg.expm(C)
+    out = np.swapaxes(X[:, k:, k:], 1, 2) @ X[:, :k, k:]
+    return list((out + np.swapaxes(out, 1, 2)) / 2.0)
 
 
 def _moment_integral(F: Array, M: Array, T: float) -> Array:
-    """``∫_0^T e^{Ft} M e^{F't} dt`` (Van Loan: ``e^{FT}`` times the corner of ``expm([[-F, M], [0, F']] T)``)."""
-    k = F.shape[0]
-    C = np.zeros((2 * k, 2 * k))
-    C[:k, :k] = -F
-    C[:k, k:] = M
-    C[k:, k:] = F.T
-    X = scipy.linalg.expm(C * T)
-    out = X[k:, k:].T @ X[:k, k:]
-    return (out + out.T) / 2.0
+    """``∫_0^T e^{Ft} M e^{F't} dt`` (see :func:`_moment_integrals`)."""
+    return _moment_integrals([(F, M, T)])[0]
 
 
 class SampledPiece(NamedTuple):
@@ -454,112 +484,111 @@ class _ModeMap(NamedTuple):
     pieces: tuple[tuple[SampledPiece, Array, Array], ...]  # (piece, T_ξ at its start, noise cov of ξ at its start)
 
 
-@dataclass
-class _Layout:
-    """Index ranges of the working vector ``ω = [x; u acting; r; pending inputs (d+1 slots); xc]``."""
+class _Events(NamedTuple):
+    """The working vector ``ω = [x; u acting; r; pending inputs (d + 1 slots); xc]`` and its event maps."""
 
-    n: int
-    m: int
+    k: int  # size of ξ = [x; u; r]
+    nz: int  # size of the period state z = [x; u; pending d slots; xc]
     p: int
-    d: int
-    nc: int
-    ny: int
-    k: int = field(init=False)  # size of ξ = [x; u; r]
-    size: int = field(init=False)
-    nz: int = field(init=False)  # the period state z = [x; u; pending d slots; xc]
-
-    def __post_init__(self) -> None:
-        self.k = self.n + self.m + self.p
-        self.size = self.k + self.m * (self.d + 1) + self.nc
-        self.nz = self.n + self.m + self.m * self.d + self.nc
-
-    def pending(self, j: int) -> slice:
-        """Slot ``j`` of the pending inputs (0: the newest)."""
-        start = self.k + self.m * j
-        return slice(start, start + self.m)
-
-    @property
-    def xc(self) -> slice:
-        return slice(self.size - self.nc, self.size)
-
-    def z_rows(self) -> Array:
-        """Indices of ``z`` in ``ω``."""
-        n, m = self.n, self.m
-        return np.r_[0 : n + m, self.k : self.k + m * self.d, self.size - self.nc : self.size].astype(int)
+    z_rows: Array  # indices of z in ω
+    start: Array  # ω from [z; r; e] at the period's start
+    sample: Array  # ω after the sampling instant, from ω before
+    sample_noise: Array  # and from e = [v; d]
+    release: Array  # ω after the actuation (u ← the oldest pending input), from ω before
 
 
-def _compose(
-    plant: Plant, controller: Controller, timing: Timing, mode: TimingMode, cache: dict[float, SampledPiece]
-) -> _ModeMap:
-    """One period of one timing mode as a linear map on ``[z_k; r_k; e_k]``, composed event by event."""
-    L = _Layout(plant.n, plant.m, plant.p, timing.whole_samples, controller.nc, controller.Cy.shape[0])
-    n, m, p, k, d = L.n, L.m, L.p, L.k, L.d
-    ne = L.ny + m
-    cols = L.nz + p + ne
-    # ω = T [z; r; e] + w, w of covariance N: start of the period
-    Tm = np.zeros((L.size, cols))
-    zr = L.z_rows()
-    Tm[zr, np.arange(L.nz)] = 1.0
-    Tm[n + m : k, L.nz : L.nz + p] = np.eye(p)
-    N = np.zeros((L.size, L.size))
-    h = timing.h
-    events = sorted([(mode.sample, 0), (mode.actuation, 1)])  # at one instant: sample before release
-    t = 0.0
-    pieces = []
+def _events(plant: Plant, controller: Controller, d: int) -> _Events:
+    """The event maps of ``controller`` on ``plant`` with ``d`` whole samples of delay."""
+    n, m, p, nc = plant.n, plant.m, plant.p, controller.nc
+    ny = controller.Cy.shape[0]
+    k = n + m + p
+    size = k + m * (d + 1) + nc
+    nz = n + m + m * d + nc
+    xc = slice(size - nc, size)
 
-    def flow(T: float) -> None:
-        nonlocal Tm, N
-        if T <= _TIME_TOL * h:
-            return
-        key = round(T / h, 12)
-        piece = cache.get(key)
-        if piece is None:
-            piece = cache[key] = sample_piece(plant, T)
-        pieces.append((piece, Tm[:k].copy(), N[:k, :k].copy()))
-        Tm = Tm.copy()
-        Tm[:k] = piece.Phi @ Tm[:k]
-        N = N.copy()
-        N[:k] = piece.Phi @ N[:k]
-        N[:, :k] = N[:, :k] @ piece.Phi.T
-        N[:k, :k] += piece.W
+    def pending(j: int) -> slice:
+        return slice(k + m * j, k + m * (j + 1))
 
-    for at, kind in events:
-        flow(at - t)
-        t = max(t, at)
-        G = np.eye(L.size)
-        if kind == 0:  # sample: y = Cy x + v; u = Cc xc + Dc y + d; xc ← Ac xc + Bc y; push u
-            E = np.zeros((L.size, ne))
-            new = np.zeros((m, L.size))
-            new[:, :n] = controller.Dc @ controller.Cy
-            new[:, L.xc] = controller.Cc
-            G[L.k : L.k + m * (d + 1)] = 0.0
-            G[L.pending(0)] = new
-            for j in range(d):
-                G[L.pending(j + 1), L.pending(j)] = np.eye(m)
-            E[L.pending(0), : L.ny] = controller.Dc
-            E[L.pending(0), L.ny :] = np.eye(m)
-            if L.nc:
-                G[L.xc] = 0.0
-                G[L.xc, L.xc] = controller.Ac
-                G[L.xc, :n] = controller.Bc @ controller.Cy
-                E[L.xc, : L.ny] = controller.Bc
-            Tm = G @ Tm
-            Tm[:, L.nz + p :] += E
-        else:  # release the oldest pending input: u ← pending[d], slot cleared
-            G[n : n + m] = 0.0
-            G[n : n + m, L.pending(d)] = np.eye(m)
-            G[L.pending(d)] = 0.0
-            Tm = G @ Tm
-        N = G @ N @ G.T
-    flow(h - t)
-    Tz = Tm[zr]
+    z_rows = np.concatenate([np.arange(n + m), np.arange(k, k + m * d), np.arange(size - nc, size)])
+    start = np.zeros((size, nz + p + ny + m))
+    start[z_rows, np.arange(nz)] = 1.0
+    start[n + m : k, nz : nz + p] = np.eye(p)
+    # sample: y = Cy x + v; u = Cc xc + Dc y + d; xc ← Ac xc + Bc y; the pending inputs shift by one
+    G = np.eye(size)
+    E = np.zeros((size, ny + m))
+    G[k : k + m * (d + 1)] = 0.0
+    G[pending(0), :n] = controller.Dc @ controller.Cy
+    G[pending(0), xc] = controller.Cc
+    for j in range(d):
+        G[pending(j + 1), pending(j)] = np.eye(m)
+    E[pending(0), :ny] = controller.Dc
+    E[pending(0), ny:] = np.eye(m)
+    if nc:
+        G[xc] = 0.0
+        G[xc, xc] = controller.Ac
+        G[xc, :n] = controller.Bc @ controller.Cy
+        E[xc, :ny] = controller.Bc
+    # release: u ← pending[d], that slot cleared
+    Rl = np.eye(size)
+    Rl[n : n + m] = 0.0
+    Rl[n : n + m, pending(d)] = np.eye(m)
+    Rl[pending(d)] = 0.0
+    return _Events(k, nz, p, z_rows, start, G, E, Rl)
+
+
+def _segments(mode: TimingMode, h: float) -> list[tuple[float, int]]:
+    """The period as ``(length of the flow before, event)``: 0 sample, 1 release, 2 the period's end."""
+    (t1, e1), (t2, e2) = sorted([(mode.sample, 0), (mode.actuation, 1)])  # at one instant: sample first
+    return [(t1, e1), (t2 - t1, e2), (h - t2, 2)]
+
+
+def _piece_key(T: float, h: float) -> float:
+    return round(T / h, 12)
+
+
+def _pieces(plant: Plant, timing: Timing) -> dict[float, SampledPiece]:
+    """The plant sampled over every flow length the timing's modes need, in one batched exponential."""
+    lengths = sorted({T for mode in timing.modes for T, _ in _segments(mode, timing.h) if T > _TIME_TOL * timing.h})
+    F, R = plant.held()
+    return {
+        _piece_key(T, timing.h): SampledPiece(T, *out)
+        for T, out in zip(lengths, _van_loan_many(F, R, lengths), strict=True)
+    }
+
+
+def _compose(ev: _Events, pieces: dict[float, SampledPiece], mode: TimingMode, h: float) -> _ModeMap:
+    """One period of one timing mode as a linear map on ``[z_k; r_k; e_k]``, composed event by event.
+
+    ``ω = Tm [z; r; e] + w``, ``w`` the continuous noise so far, of covariance ``Nw``.
+    """
+    k, nz, p = ev.k, ev.nz, ev.p
+    Tm = ev.start
+    Nw = np.zeros((Tm.shape[0], Tm.shape[0]))
+    found = []
+    for T, event in _segments(mode, h):
+        if T > _TIME_TOL * h:
+            piece = pieces[_piece_key(T, h)]
+            found.append((piece, Tm[:k], Nw[:k, :k]))
+            Tm = np.concatenate([piece.Phi @ Tm[:k], Tm[k:]])
+            Nw = Nw.copy()
+            Nw[:k] = piece.Phi @ Nw[:k]
+            Nw[:, :k] = Nw[:, :k] @ piece.Phi.T
+            Nw[:k, :k] += piece.W
+        if event == 0:
+            Tm = ev.sample @ Tm
+            Tm[:, nz + p :] += ev.sample_noise
+            Nw = ev.sample @ Nw @ ev.sample.T
+        elif event == 1:
+            Tm = ev.release @ Tm
+            Nw = ev.release @ Nw @ ev.release.T
+    Tz = Tm[ev.z_rows]
     return _ModeMap(
         mode.probability,
-        Tz[:, : L.nz],
-        Tz[:, L.nz : L.nz + p],
-        Tz[:, L.nz + p :],
-        N[np.ix_(zr, zr)],
-        tuple(pieces),
+        Tz[:, :nz],
+        Tz[:, nz : nz + p],
+        Tz[:, nz + p :],
+        Nw[np.ix_(ev.z_rows, ev.z_rows)],
+        tuple(found),
     )
 
 
@@ -646,24 +675,44 @@ def _block_diag(a: Array, b: Array) -> Array:
     return out
 
 
-def _average(plant: Plant, maps: Sequence[_ModeMap], joint: Array, Re: Array, noise: bool) -> Array:
-    """``∫ E[ξ ξ'] dt`` over one period of ``ξ = [x; u; r]``, given the joint moment of ``[z; r]`` at its start."""
+def _average_items(
+    plant: Plant, maps: Sequence[_ModeMap], joint: Array, Re: Array, noise: bool
+) -> tuple[list[tuple[Array, Array, float]], list[float], Array]:
+    """What ``∫ E[ξ ξ'] dt`` over one period of ``ξ = [x; u; r]`` needs, given the joint moment of
+    ``[z; r]`` at its start: the moment integrals (``F``, start moment, length), their weights (the
+    modes' probabilities) and the noise's own part (``Σ_i p_i Σ_pieces WW``)."""
     F, _ = plant.held()
     k = F.shape[0]
     M = _block_diag(joint, Re if noise else np.zeros_like(Re))
-    out = np.zeros((k, k))
+    items, weights, own = [], [], np.zeros((k, k))
     for mm in maps:
         for piece, T, N in mm.pieces:
-            start = T @ M @ T.T + (N if noise else 0.0)
-            out += mm.probability * (_moment_integral(F, start, piece.T) + (piece.WW if noise else 0.0))
+            items.append((F, T @ M @ T.T + (N if noise else 0.0), piece.T))
+            weights.append(mm.probability)
+            if noise:
+                own += mm.probability * piece.WW
+    return items, weights, own
+
+
+def _weighted(terms: Sequence[tuple[float, Array]]) -> Array:
+    """``Σ w_i a_i`` of arrays of one shape."""
+    out = np.zeros_like(terms[0][1], dtype=float)
+    for w, a in terms:
+        out += w * a
     return out
+
+
+def _kron(a: Array) -> Array:
+    """``a ⊗ a`` (numpy's kron, without its generality)."""
+    n = a.shape[0]
+    return (a[:, None, :, None] * a[None, :, None, :]).reshape(n * n, n * n)
 
 
 def _lyapunov(Phi: Array, Q: Array) -> Array:
     """``X = Φ X Φ' + Q`` (small: the stacked linear system; larger: scipy's bilinear transformation)."""
     nz = Phi.shape[0]
     if nz <= 12:
-        X = np.linalg.solve(np.eye(nz * nz) - np.kron(Phi, Phi), Q.ravel()).reshape(nz, nz)
+        X = np.linalg.solve(np.eye(nz * nz) - _kron(Phi), Q.ravel()).reshape(nz, nz)
     else:
         X = scipy.linalg.solve_discrete_lyapunov(Phi, Q)
     return (X + X.T) / 2.0
@@ -679,7 +728,7 @@ def _cycle(seq: Sequence[Sequence[_ModeMap]]) -> tuple[float, Array | None, list
             Psi = maps[0].Phi @ Psi
         rho = float(np.max(np.abs(np.linalg.eigvals(Psi)))) if Psi.size else 0.0
         return rho ** (2.0 / N), None, None
-    Ls = [sum(mm.probability * np.kron(mm.Phi, mm.Phi) for mm in maps) for maps in seq]
+    Ls = [_weighted([(mm.probability, _kron(mm.Phi)) for mm in maps]) for maps in seq]
     Lc = np.eye(Ls[0].shape[0])
     for Lk in Ls:
         Lc = Lk @ Lc  # type: ignore[assignment]
@@ -721,7 +770,8 @@ def _periodic_means(seq: Sequence[Sequence[_ModeMap]], values: Array) -> Array:
     """The periodic mean ``m_{k+1} = Φ̄_k m_k + Γ̄_k r_k`` (``Φ̄ = Σ p_i Φ_i``) of the forcing-driven part of ``z``."""
     N, nz = len(seq), seq[0][0].Phi.shape[0]
     bars = [
-        (sum(mm.probability * mm.Phi for mm in maps), sum(mm.probability * mm.Gam for mm in maps)) for maps in seq
+        (_weighted([(mm.probability, mm.Phi) for mm in maps]), _weighted([(mm.probability, mm.Gam) for mm in maps]))
+        for maps in seq
     ]
     P, b = np.eye(nz), np.zeros(nz)
     for (Phib, Gamb), rk in zip(bars, values, strict=True):
@@ -780,8 +830,8 @@ def predict(
     for pl in plants:
         if (pl.n, pl.m, pl.p) != (first.n, first.m, p):
             raise ConfigError("plant: the cycle's plants differ in shape", parameter="plant")
-    for c in controllers:
-        if c.Cy.shape != ctrl.Cy.shape or c.Dc.shape != ctrl.Dc.shape or c.nc != ctrl.nc:
+    for other in controllers:
+        if other.Cy.shape != ctrl.Cy.shape or other.Dc.shape != ctrl.Dc.shape or other.nc != ctrl.nc:
             raise ConfigError("controller: the cycle's controllers differ in shape", parameter="controller")
     if ctrl.Cy.shape[1] != first.n or ctrl.Dc.shape[0] != first.m:
         raise ConfigError(
@@ -791,34 +841,41 @@ def predict(
         )
     if values.shape[1] != p:
         raise ConfigError(f"forcing: {values.shape[1]} columns for a plant with E of {p}", parameter="forcing")
-    caches: dict[int, dict[float, SampledPiece]] = {}
+    pieces = [_pieces(pl, timing) for pl in plants]
+    events = [_events(first, other, timing.whole_samples) for other in controllers]
     seq = []
     for j in range(N):
-        pl, c = plants[j % len(plants)], controllers[j % len(controllers)]
-        cache = caches.setdefault(id(pl), {})
-        seq.append([_compose(pl, c, timing, mode, cache) for mode in timing.modes])
+        pj, ev = pieces[j % len(pieces)], events[j % len(events)]
+        seq.append([_compose(ev, pj, mode, timing.h) for mode in timing.modes])
     nz = seq[0][0].Phi.shape[0]
     k = first.n + first.m
-    weight = sum(plants[j % len(plants)].cost_weight() for j in range(N)) / N
+    weight = _weighted([(1.0 / N, plants[j % len(plants)].cost_weight()) for j in range(N)])
     rho, Lc, Ls = _cycle(seq)
     if not rho < 1.0:
         nan_k = np.full((k, k), math.nan)
         nans = np.full((N, nz, nz), math.nan)
         return Prediction(False, rho, nans, nan_k, nan_k.copy(), np.full((N, nz), math.nan), weight, timing.h, first.n)
-    Res = [_block_diag(c.R2, c.Ru) for c in controllers]
+    Res = [_block_diag(other.R2, other.Ru) for other in controllers]
     # the noise-driven part: Σ_{k+1} = Σ_i p_i (Φ_i Σ_k Φ_i' + H_i Re H_i' + W_i), periodic
     cs = []
     for j, maps in enumerate(seq):
         Re = Res[j % len(Res)]
-        cs.append(sum(mm.probability * (mm.H @ Re @ mm.H.T + mm.W) for mm in maps))
+        cs.append(_weighted([(mm.probability, mm.H @ Re @ mm.H.T + mm.W) for mm in maps]))
     sigmas = _periodic_moments(seq, cs, Lc, Ls)
+    # the time averages over the cycle, all moment integrals in one batched exponential
+    items: list[tuple[Array, Array, float]] = []
+    weights: list[float] = []
+    parts: list[int] = []  # 0: noise-driven, 1: forcing-driven
     sto = np.zeros((k + p, k + p))
     for j, (maps, sig) in enumerate(zip(seq, sigmas, strict=True)):
-        sto += _average(plants[j % len(plants)], maps, _block_diag(sig, np.zeros((p, p))), Res[j % len(Res)], True)
-    sto = sto[:k, :k] / (timing.h * N)
+        joint = _block_diag(sig, np.zeros((p, p)))
+        it, wt, own = _average_items(plants[j % len(plants)], maps, joint, Res[j % len(Res)], True)
+        items += it
+        weights += wt
+        parts += [0] * len(it)
+        sto += own
     # the forcing-driven part: random only through the timing
     rows = np.array([values[j % len(values)] for j in range(N)])
-    det = np.zeros((k + p, k + p))
     means = np.zeros((N, nz))
     if p and np.any(rows):
         means = _periodic_means(seq, rows)
@@ -836,7 +893,17 @@ def predict(
         for j, (maps, m_k, S_k, r_k) in enumerate(zip(seq, means, seconds, rows, strict=True)):
             cross = np.outer(m_k, r_k)
             joint = np.block([[S_k, cross], [cross.T, np.outer(r_k, r_k)]])
-            det += _average(plants[j % len(plants)], maps, joint, Res[j % len(Res)], False)
+            it, wt, _ = _average_items(plants[j % len(plants)], maps, joint, Res[j % len(Res)], False)
+            items += it
+            weights += wt
+            parts += [1] * len(it)
+    det = np.zeros((k + p, k + p))
+    for integral, w, part in zip(_moment_integrals(items), weights, parts, strict=True):
+        if part:
+            det += w * integral
+        else:
+            sto += w * integral
+    sto = sto[:k, :k] / (timing.h * N)
     det = det[:k, :k] / (timing.h * N)
     return Prediction(True, rho, np.array(sigmas), sto, det, means, weight, timing.h, first.n)
 
@@ -884,8 +951,10 @@ def double_integrator(
     )
 
 
-def pd_controller(K0: float, K1: float, position_noise: float = 0.0, rate_noise: float = 0.0, w_noise: float = 0.0) -> Controller:
-    """The sampled PD law of eq. (10) on one axis, ``w_k = -K1 ė_k - K0 e_k`` (the reference's ``ζ̈_d`` cancels in ``ë``).
+def pd_controller(
+    K0: float, K1: float, position_noise: float = 0.0, rate_noise: float = 0.0, w_noise: float = 0.0
+) -> Controller:
+    """The sampled PD law of eq. (10) on one axis, ``w_k = -K1 ė_k - K0 e_k`` (``ζ̈_d`` cancels in ``ë``).
 
     Parameters
     ----------
@@ -931,9 +1000,9 @@ def double_integrator_loop(
         ``accel_noise`` (for :func:`double_integrator`), ``position_noise``, ``rate_noise``,
         ``w_noise`` (for :func:`pd_controller`).
     """
-    plant_keys = {"accel_noise"}
-    plant = double_integrator(**{k: v for k, v in noise.items() if k in plant_keys})
-    controller = pd_controller(K0, K1, **{k: v for k, v in noise.items() if k not in plant_keys})
+    rest = dict(noise)
+    plant = double_integrator(accel_noise=rest.pop("accel_noise", 0.0))
+    controller = pd_controller(K0, K1, **rest)
     if isinstance(tau, (int, float)):
         timing = Timing.delay(Ts, float(tau))
     else:
