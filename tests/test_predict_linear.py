@@ -20,8 +20,11 @@ import pytest
 import scipy.integrate
 import scipy.linalg
 
+from cosim.errors import ConfigError
 from cosim.predict import (
+    Controller,
     Forcing,
+    Plant,
     Timing,
     TimingMode,
     double_integrator,
@@ -361,3 +364,113 @@ def test_the_prediction_equals_a_monte_carlo_simulation_of_the_same_loop(case: C
         # deterministic forcing-driven part, its chains identical, and only that bias.
         se = float(np.std(per_chain, ddof=1)) / math.sqrt(len(per_chain))
         assert abs(mean - value) <= 4.0 * se + 1e-4 * abs(value), f"{key}: MC {mean:.6g} ± {se:.2g}, engine {value:.6g}"
+
+
+# --- closed forms of the loop itself ----------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "timing",
+    [
+        Timing.delay(0.05),
+        Timing.delay(0.05, 0.02),
+        Timing.delay(0.05, 0.08),
+        Timing.delays(0.05, [0.0, 0.01, 0.05], [0.2, 0.5, 0.3]),
+        Timing(0.05, (TimingMode(0.5, 0.0, 0.01), TimingMode(0.5, 0.02, 0.04))),
+    ],
+    ids=["periodic", "delay", "delay beyond Ts", "jittered delay", "jittered sampling"],
+)
+def test_a_constant_disturbance_leaves_the_error_at_its_static_offset(timing: Timing) -> None:
+    # ë = w + f with f constant: e = f/K0, ė = 0, w = -f is a fixed point of the sampled loop at every
+    # instant (ë = 0 throughout, whatever the delay or jitter), so the deterministic RMS of e is |f|/K0
+    # exactly and that of ė is 0; round-off only (1e-12 relative)
+    K0, K1, f = 10.0, 5.0, 0.7
+    plant = double_integrator(forcing=[1.0])
+    result = predict(plant, pd_controller(K0, K1), timing, Forcing([[f]]))
+    assert result.rms([1.0, 0.0]).deterministic == pytest.approx(f / K0, rel=1e-12)
+    # ė's mean square is round-off of (f/K0)²-sized terms (a few ulps: 1e-13 of it), its root much larger
+    assert result.mean_square(np.diag([0.0, 1.0])).deterministic == pytest.approx(0.0, abs=1e-13 * (f / K0) ** 2)
+    assert result.rms([0.0, 0.0, 1.0]).deterministic == pytest.approx(f, rel=1e-12)  # w = -f
+    assert result.rms([1.0, 0.0]).stochastic == 0.0
+
+
+@pytest.mark.parametrize("h", [1e-3, 1e-4])
+def test_fast_sampling_tends_to_the_continuous_loops_variance(h: float) -> None:
+    # ë + K1 ė + K0 e = white noise of density q: Var e = q / (2 K0 K1), Var ė = q / (2 K1) (the
+    # classical result for a second-order system, e.g. Åström, Introduction to Stochastic Control
+    # Theory, ch. 4).  The ZOH's deviation from the continuous law is of first order in h: measured
+    # relative errors 0.20 K1 h (e²) and 0.70 K1 h (ė²) at h = 1e-2 … 1e-4; bound K1 h
+    K0, K1, q = 10.0, 5.0, 0.3
+    result = predict(*double_integrator_loop(K0, K1, h, accel_noise=q))
+    assert result.rms([1.0, 0.0]).total ** 2 == pytest.approx(q / (2 * K0 * K1), rel=K1 * h)
+    assert result.rms([0.0, 1.0]).total ** 2 == pytest.approx(q / (2 * K1), rel=K1 * h)
+
+
+def test_a_cycle_of_one_loop_repeated_is_that_loop() -> None:
+    # the periodic solver (monodromy, Lyapunov over the cycle; stacked second moments over the cycle)
+    # on N copies of one loop gives the loop's own stationary moments: a consistency check of the
+    # cycle's code path against the single-period one (the Monte-Carlo case above is the independent
+    # check of a truly time-varying cycle); round-off of N products (1e-10)
+    plant = double_integrator(accel_noise=0.2, forcing=[1.0, 0.0], forcing_dynamics=[[0.0, 1.0], [0.0, 0.0]])
+    controller = pd_controller(10.0, 5.0, 1e-4, 1e-3, 1e-2)
+    for timing in (Timing.delay(0.1, 0.03), Timing.delays(0.1, [0.0, 0.06], [0.4, 0.6])):
+        single = predict(plant, controller, timing, Forcing([[0.5, 2.0]]))
+        cycle = predict([plant] * 4, [controller] * 4, timing, Forcing([[0.5, 2.0]] * 4))
+        for got, want in (
+            (cycle.moment_stochastic, single.moment_stochastic),
+            (cycle.moment_deterministic, single.moment_deterministic),
+        ):
+            # E[e ė] averages to 0 (d/dt E[e²] = 2 E[e ė]): absolute round-off, relative to the matrix
+            np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12 * np.max(np.abs(want)))
+        assert cycle.spectral_radius == pytest.approx(single.spectral_radius, rel=1e-10)
+
+
+# --- bad input: one line naming the value ---------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("make", "message"),
+    [
+        (lambda: Timing.delay(0.0), r"^h = 0\.0: it must be a finite number > 0 \[s\]$"),
+        (lambda: Timing.delay(0.01, -0.001), r"^delay -0\.001 s: it must be a finite number >= 0$"),
+        (lambda: Timing.delay(0.01, math.nan), r"^delay nan s: it must be a finite number >= 0$"),
+        (
+            lambda: Timing.delays(0.01, [0.0, 0.015], [0.5, 0.5]),
+            r"^delays 0\.0 … 0\.015 s span more than one period h = 0\.01 s: .*one whole d$",
+        ),
+        (lambda: Timing.delays(0.01, [0.0, 0.005], [0.5]), r"^2 delays and 1 probabilities: one probability per"),
+        (lambda: Timing.delays(0.01, [0.0, 0.005], [0.5, 0.6]), r"^probabilities sum to 1\.1: they must sum to 1$"),
+        (lambda: Timing(0.01, (TimingMode(1.0, 0.0, 0.02),)), r"^actuation offset 0\.02 s: it must be in \[0, h\]"),
+        (lambda: Timing(0.01, (TimingMode(1.0, 0.005, 0.002),)), r"^actuation offset 0\.002 s before the sample"),
+        (lambda: Timing(0.01, (TimingMode(0.0, 0.0, 0.0),)), r"^probability 0\.0: it must be in \(0, 1\]$"),
+        (lambda: Timing(0.01, (), 0), r"^modes: at least one timing mode$"),
+        (lambda: Timing(0.01, ((1.0, 0.0, 0.0),), -1), r"^whole_samples = -1: it must be an integer >= 0$"),
+        (
+            lambda: Plant([[0.0, 1.0], [0.0, 0.0]], [[0.0, 1.0]]),
+            r"^B: shape \(1, 2\), it must be \(2, m\): a row per state$",
+        ),
+        (lambda: Plant([[0.0]], [[1.0]], R1c=[[-1.0]]), r"^R1c: it must be positive semidefinite$"),
+        (
+            lambda: Plant([[0.0, 1.0], [0.0, 0.0]], [0.0, 1.0], Q1=[[1.0, 1.0], [0.0, 1.0]]),
+            r"^Q1: it must be symmetric$",
+        ),
+        (lambda: Plant([[math.inf]], [[1.0]]), r"^A: it must be finite$"),
+        (lambda: Controller(np.eye(2), [[1.0, 2.0]], Ru=[[-1.0]]), r"^Ru: it must be positive semidefinite$"),
+        (
+            lambda: predict(double_integrator(), Controller(np.eye(3), np.ones((1, 3))), Timing.delay(0.01)),
+            r"^controller: Cy is \(3, 3\) and Dc \(1, 3\) for a plant of 2 states and 1 inputs$",
+        ),
+        (
+            lambda: predict([double_integrator()] * 2, [pd_controller(1.0, 1.0)] * 3, Timing.delay(0.01)),
+            r"^2 plants in a cycle of 3 periods: 1 or 3$",
+        ),
+        (
+            lambda: predict(double_integrator(), pd_controller(1.0, 1.0), Timing.delay(0.01), Forcing([[1.0]])),
+            r"^forcing: 1 columns for a plant with E of 0$",
+        ),
+    ],
+)
+def test_bad_input_is_one_line_naming_the_value(make: object, message: str) -> None:
+    with pytest.raises(ConfigError, match=message) as raised:
+        make()  # type: ignore[operator]
+    assert "\n" not in str(raised.value)

@@ -160,6 +160,8 @@ class Plant:
         A = _matrix("A", self.A, (n, n))
         b = np.array(self.B, dtype=float)
         m = 1 if b.ndim < 2 else b.shape[1]
+        if b.ndim == 2 and b.shape[0] != n:
+            raise ConfigError(f"B: shape {b.shape}, it must be ({n}, m): a row per state", parameter="B", value=self.B)
         B = _matrix("B", self.B, (n, m))
         p = 0 if self.E is None else (1 if np.ndim(self.E) < 2 else np.shape(self.E)[1])
         values = {
