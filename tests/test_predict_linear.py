@@ -266,7 +266,8 @@ def _engine(case: Case) -> linear.Prediction:
 
 
 def _monte_carlo(case: Case, chains: int, periods: int, burn: int, seed: int) -> dict[str, np.ndarray]:
-    """Per chain, the time averages of e² and w² over ``periods`` after ``burn``: noise only, forcing only, both.
+    """Per chain, the time averages of e² and w² over ``periods`` after ``burn``: noise only, forcing only, both;
+    and the average of e² at the periods' starts (both).
 
     Each substep of ``dt = h/M`` is the double integrator's exact solution with the input ``w`` and
     the forcing ``f0 + f1 (t - kh)`` (its values, the gains and the noise of period ``k``: entry ``k`` mod
@@ -297,6 +298,7 @@ def _monte_carlo(case: Case, chains: int, periods: int, burn: int, seed: int) ->
     sum_e2 = {key: np.zeros(chains) for key in keys}
     sum_w2 = {key: np.zeros(chains) for key in keys}
     rows = np.arange(chains)
+    starts = np.zeros(chains)  # e² at the periods' starts, noise and forcing
     for j in range(total * M):
         k, o = divmod(j, M)
         if o == 0:
@@ -313,6 +315,8 @@ def _monte_carlo(case: Case, chains: int, periods: int, burn: int, seed: int) ->
             nxt = np.minimum(ptr + 1, total - 1)
             due = (ptr + 1 < total) & (act_at[rows, nxt] <= j)
             ptr = np.where(due, ptr + 1, ptr)
+        if k >= burn and o == 0:
+            starts += e["both"] ** 2
         if k >= burn:
             for key in keys:
                 acting[key] = np.where(ptr >= 0, w_hist[key][rows, np.maximum(ptr, 0)], 0.0)
@@ -336,7 +340,8 @@ def _monte_carlo(case: Case, chains: int, periods: int, burn: int, seed: int) ->
     for key in keys:  # the trapezoid's last half weight at the end of the window
         sum_e2[key] += e[key] ** 2 * dt / 2
     T = periods * h
-    return {f"e2 {key}": sum_e2[key] / T for key in keys} | {f"w2 {key}": sum_w2[key] / T for key in keys}
+    means = {f"e2 {key}": sum_e2[key] / T for key in keys} | {f"w2 {key}": sum_w2[key] / T for key in keys}
+    return means | {"e2 starts": starts / periods}
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
@@ -353,6 +358,9 @@ def test_the_prediction_equals_a_monte_carlo_simulation_of_the_same_loop(case: C
         "w2 noise": w2.stochastic,
         "w2 forcing": w2.deterministic,
         "w2 both": w2.total,
+        "e2 starts": prediction.mean_square_at_starts(
+            np.diag([1.0] + [0.0] * (prediction.covariance.shape[0] - 1))
+        ).total,
     }
     for key, value in expected.items():
         per_chain = mc[key]
@@ -396,10 +404,10 @@ def test_a_constant_disturbance_leaves_the_error_at_its_static_offset(timing: Ti
 
 @pytest.mark.parametrize("h", [1e-3, 1e-4])
 def test_fast_sampling_tends_to_the_continuous_loops_variance(h: float) -> None:
-    # ë + K1 ė + K0 e = white noise of density q: Var e = q / (2 K0 K1), Var ė = q / (2 K1) (the
-    # classical result for a second-order system, e.g. Åström, Introduction to Stochastic Control
-    # Theory, ch. 4).  The ZOH's deviation from the continuous law is of first order in h: measured
-    # relative errors 0.20 K1 h (e²) and 0.70 K1 h (ė²) at h = 1e-2 … 1e-4; bound K1 h
+    # ë + K1 ė + K0 e = white noise of density q: Var e = q / (2 K0 K1), Var ė = q / (2 K1), E[e ė] = 0 (the
+    # continuous Lyapunov equation A P + P A' + diag(0, q) = 0 of A = [[0, 1], [-K0, -K1]], entry by entry:
+    # P12 = 0, P22 = K0 P11, 2 K1 P22 = q).  The ZOH's deviation from the continuous law is of first order
+    # in h: measured relative errors 0.20 K1 h (e²) and 0.70 K1 h (ė²) at h = 1e-2 … 1e-4; bound K1 h
     K0, K1, q = 10.0, 5.0, 0.3
     result = predict(*double_integrator_loop(K0, K1, h, accel_noise=q))
     assert result.rms([1.0, 0.0]).total ** 2 == pytest.approx(q / (2 * K0 * K1), rel=K1 * h)

@@ -622,6 +622,8 @@ class Prediction:
         the forcing-driven part (intersample included).
     means : ndarray, (N, nz)
         The forcing-driven mean of ``z`` at the start of each period of the cycle.
+    seconds : ndarray, (N, nz, nz)
+        The forcing-driven second moment of ``z`` there (one mode: ``m m'``; with jitter, larger).
     cost_weight : ndarray, (n + m, n + m)
         The cost weight on ``[x; u]`` (the cycle's average, for a time-varying plant).
     h : float
@@ -636,6 +638,7 @@ class Prediction:
     moment_stochastic: Array
     moment_deterministic: Array
     means: Array
+    seconds: Array
     cost_weight: Array
     h: float
     n: int
@@ -662,6 +665,20 @@ class Prediction:
         C = np.atleast_2d(np.array(C, dtype=float))
         total, det, sto = self.mean_square(C.T @ C)
         return RmsParts(*(math.sqrt(max(v, 0.0)) if math.isfinite(v) else math.nan for v in (total, det, sto)))
+
+    def mean_square_at_starts(self, W: Array) -> RmsParts:
+        """``E[z' W z]`` at the periods' starts, averaged over the cycle, in parts.
+
+        ``z = [x; u acting; inputs computed, not yet acting; xc]`` (the controller's own states
+        last): what is held between samples, as a wheel-rate estimate, is read here.
+        """
+        W = np.array(W, dtype=float)
+        nz = self.covariances.shape[1]
+        if W.shape != (nz, nz):
+            raise ConfigError(f"W: shape {W.shape}, it must be ({nz}, {nz})", parameter="W")
+        det = float(np.mean(np.sum(W * self.seconds, axis=(1, 2))))
+        sto = float(np.mean(np.sum(W * self.covariances, axis=(1, 2))))
+        return RmsParts(det + sto, det, sto)
 
     @property
     def cost(self) -> RmsParts:
@@ -856,7 +873,8 @@ def predict(
     if not rho < 1.0:
         nan_k = np.full((k, k), math.nan)
         nans = np.full((N, nz, nz), math.nan)
-        return Prediction(False, rho, nans, nan_k, nan_k.copy(), np.full((N, nz), math.nan), weight, timing.h, first.n)
+        means = np.full((N, nz), math.nan)
+        return Prediction(False, rho, nans, nan_k, nan_k.copy(), means, nans.copy(), weight, timing.h, first.n)
     Res = [_block_diag(other.R2, other.Ru) for other in controllers]
     # the noise-driven part: Σ_{k+1} = Σ_i p_i (Φ_i Σ_k Φ_i' + H_i Re H_i' + W_i), periodic
     cs = []
@@ -879,6 +897,7 @@ def predict(
     # the forcing-driven part: random only through the timing
     rows = np.array([values[j % len(values)] for j in range(N)])
     means = np.zeros((N, nz))
+    seconds = [np.zeros((nz, nz)) for _ in range(N)]
     if p and np.any(rows):
         means = _periodic_means(seq, rows)
         if Ls is None:  # one mode: deterministic, its second moment m m'
@@ -907,7 +926,7 @@ def predict(
             sto += w * integral
     sto = sto[:k, :k] / (timing.h * N)
     det = det[:k, :k] / (timing.h * N)
-    return Prediction(True, rho, np.array(sigmas), sto, det, means, weight, timing.h, first.n)
+    return Prediction(True, rho, np.array(sigmas), sto, det, means, np.array(seconds), weight, timing.h, first.n)
 
 
 # --- the first model: a double integrator per axis under the sampled PD law -------------------------
