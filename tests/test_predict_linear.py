@@ -239,6 +239,7 @@ CASES = [
     Case("delay 1.3 Ts", modes=((1.0, 0, 3),), whole=1),
     Case("jittered delay 0, 0.5, 1 Ts", modes=((0.3, 0, 0), (0.5, 0, 5), (0.2, 0, 10))),
     Case("jittered sampling, 0.2 Ts of delay", modes=((0.6, 0, 2), (0.4, 3, 5))),
+    Case("sampling at 0.2 Ts, jittered delay 0.9 or 1.5 Ts", modes=((0.5, 2, 1), (0.5, 2, 7)), whole=1),
     Case(
         "time-varying gains and noise, jittered delay",
         modes=((0.5, 0, 2), (0.5, 0, 6)),
@@ -453,6 +454,10 @@ def test_a_cycle_of_one_loop_repeated_is_that_loop() -> None:
         (lambda: Timing(0.01, (TimingMode(0.0, 0.0, 0.0),)), r"^probability 0\.0: it must be in \(0, 1\]$"),
         (lambda: Timing(0.01, (), 0), r"^modes: at least one timing mode$"),
         (lambda: Timing(0.01, ((1.0, 0.0, 0.0),), -1), r"^whole_samples = -1: it must be an integer >= 0$"),
+        (
+            lambda: Timing(0.01, ((0.5, 0.0, 0.001), (0.5, 0.002, 0.003)), 1),
+            r"^sampling offsets \[0\.0, 0\.002\] s vary with a delay of 1 whole samples: jittered sampling needs",
+        ),
         (
             lambda: Plant([[0.0, 1.0], [0.0, 0.0]], [[0.0, 1.0]]),
             r"^B: shape \(1, 2\), it must be \(2, m\): a row per state$",

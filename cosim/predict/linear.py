@@ -284,8 +284,10 @@ class Timing:
         with ``0 <= sample, actuation <= h`` [s] offsets from the period's start ``kh``.  The
         probabilities sum to 1.  One mode: a periodic loop.
     whole_samples : int, optional
-        ``d >= 0``: the input computed in period ``k`` takes effect at ``(k + d) h + actuation``;
-        with ``d = 0``, ``actuation >= sample``.  Default 0.
+        ``d >= 0``: the input computed in period ``k`` takes effect in period ``k + d``, at the
+        actuation offset drawn for that period; with ``d = 0``, ``actuation >= sample``; with
+        ``d > 0``, one sampling offset for all modes (the delay of each input is then
+        ``d h + actuation - sample``, i.i.d.).  Default 0.
 
     Use :meth:`delay` and :meth:`delays` for the common cases.
     """
@@ -321,6 +323,15 @@ class Timing:
                     parameter="modes",
                     value=self.modes,
                 )
+        if self.whole_samples > 0 and len({mode.sample for mode in modes}) > 1:
+            # the input released in period k was sampled in period k - d: its delay would depend on that
+            # period's mode too (a Markov chain over d + 1 periods' modes), which this model does not hold
+            raise ConfigError(
+                f"sampling offsets {sorted({mode.sample for mode in modes})!r} s vary with a delay of "
+                f"{self.whole_samples} whole samples: jittered sampling needs a delay within one period",
+                parameter="modes",
+                value=self.modes,
+            )
         total = math.fsum(mode.probability for mode in modes)
         if abs(total - 1.0) > 1e-9:
             raise ConfigError(
@@ -496,7 +507,8 @@ class _Events(NamedTuple):
     start: Array  # ω from [z; r; e] at the period's start
     sample: Array  # ω after the sampling instant, from ω before
     sample_noise: Array  # and from e = [v; d]
-    release: Array  # ω after the actuation (u ← the oldest pending input), from ω before
+    release: Array  # ω after the actuation (u ← the oldest pending input, slot d), from ω before
+    release_early: Array  # the same before this period's sample (the oldest in slot d - 1; d >= 1)
 
 
 def _events(plant: Plant, controller: Controller, d: int) -> _Events:
@@ -530,12 +542,16 @@ def _events(plant: Plant, controller: Controller, d: int) -> _Events:
         G[xc, xc] = controller.Ac
         G[xc, :n] = controller.Bc @ controller.Cy
         E[xc, :ny] = controller.Bc
-    # release: u ← pending[d], that slot cleared
-    Rl = np.eye(size)
-    Rl[n : n + m] = 0.0
-    Rl[n : n + m, pending(d)] = np.eye(m)
-    Rl[pending(d)] = 0.0
-    return _Events(k, nz, p, z_rows, start, G, E, Rl)
+    # release: u ← the oldest pending input, that slot cleared: slot d after this period's sample has
+    # shifted the inputs by one, slot d - 1 before it (only with d >= 1: else the sample comes first)
+    releases = []
+    for oldest in (d, max(d - 1, 0)):
+        Rl = np.eye(size)
+        Rl[n : n + m] = 0.0
+        Rl[n : n + m, pending(oldest)] = np.eye(m)
+        Rl[pending(oldest)] = 0.0
+        releases.append(Rl)
+    return _Events(k, nz, p, z_rows, start, G, E, releases[0], releases[1])
 
 
 def _segments(mode: TimingMode, h: float) -> list[tuple[float, int]]:
@@ -567,6 +583,7 @@ def _compose(ev: _Events, pieces: dict[float, SampledPiece], mode: TimingMode, h
     Tm = ev.start
     Nw = np.zeros((Tm.shape[0], Tm.shape[0]))
     found = []
+    sampled = False
     for T, event in _segments(mode, h):
         if T > _TIME_TOL * h:
             piece = pieces[_piece_key(T, h)]
@@ -580,9 +597,11 @@ def _compose(ev: _Events, pieces: dict[float, SampledPiece], mode: TimingMode, h
             Tm = ev.sample @ Tm
             Tm[:, nz + p :] += ev.sample_noise
             Nw = ev.sample @ Nw @ ev.sample.T
+            sampled = True
         elif event == 1:
-            Tm = ev.release @ Tm
-            Nw = ev.release @ Nw @ ev.release.T
+            release = ev.release if sampled else ev.release_early
+            Tm = release @ Tm
+            Nw = release @ Nw @ release.T
     Tz = Tm[ev.z_rows]
     return _ModeMap(
         mode.probability,
