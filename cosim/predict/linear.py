@@ -881,10 +881,13 @@ def predict(
         raise ConfigError(f"forcing: {values.shape[1]} columns for a plant with E of {p}", parameter="forcing")
     pieces = [_pieces(pl, timing) for pl in plants]
     events = [_events(first, other, timing.whole_samples) for other in controllers]
+    composed: dict[tuple[int, int], list[_ModeMap]] = {}  # one per distinct (plant, controller) of the cycle
     seq = []
     for j in range(N):
-        pj, ev = pieces[j % len(pieces)], events[j % len(events)]
-        seq.append([_compose(ev, pj, mode, timing.h) for mode in timing.modes])
+        key = (j % len(plants), j % len(controllers))
+        if key not in composed:
+            composed[key] = [_compose(events[key[1]], pieces[key[0]], mode, timing.h) for mode in timing.modes]
+        seq.append(composed[key])
     nz = seq[0][0].Phi.shape[0]
     k = first.n + first.m
     weight = _weighted([(1.0 / N, plants[j % len(plants)].cost_weight()) for j in range(N)])
@@ -901,23 +904,12 @@ def predict(
         Re = Res[j % len(Res)]
         cs.append(_weighted([(mm.probability, mm.H @ Re @ mm.H.T + mm.W) for mm in maps]))
     sigmas = _periodic_moments(seq, cs, Lc, Ls)
-    # the time averages over the cycle, all moment integrals in one batched exponential
-    items: list[tuple[Array, Array, float]] = []
-    weights: list[float] = []
-    parts: list[int] = []  # 0: noise-driven, 1: forcing-driven
-    sto = np.zeros((k + p, k + p))
-    for j, (maps, sig) in enumerate(zip(seq, sigmas, strict=True)):
-        joint = _block_diag(sig, np.zeros((p, p)))
-        it, wt, own = _average_items(plants[j % len(plants)], maps, joint, Res[j % len(Res)], True)
-        items += it
-        weights += wt
-        parts += [0] * len(it)
-        sto += own
     # the forcing-driven part: random only through the timing
     rows = np.array([values[j % len(values)] for j in range(N)])
     means = np.zeros((N, nz))
     seconds = [np.zeros((nz, nz)) for _ in range(N)]
-    if p and np.any(rows):
+    forced = bool(p and np.any(rows))
+    if forced:
         means = _periodic_means(seq, rows)
         if Ls is None:  # one mode: deterministic, its second moment m m'
             seconds = [np.outer(m_k, m_k) for m_k in means]
@@ -930,10 +922,35 @@ def predict(
                     c += mm.probability * (np.outer(f, g) + np.outer(g, f) + np.outer(g, g))
                 dcs.append(c)
             seconds = _periodic_moments(seq, dcs, Lc, Ls)
-        for j, (maps, m_k, S_k, r_k) in enumerate(zip(seq, means, seconds, rows, strict=True)):
-            cross = np.outer(m_k, r_k)
-            joint = np.block([[S_k, cross], [cross.T, np.outer(r_k, r_k)]])
-            it, wt, _ = _average_items(plants[j % len(plants)], maps, joint, Res[j % len(Res)], False)
+    # the time averages over the cycle: the integrals are linear in the start moments, so the periods
+    # that share one loop (all, for a time-invariant one) add their moments first; then all the moment
+    # integrals in one batched exponential
+    groups: dict[tuple[int, int], list] = {}  # type: ignore[type-arg]
+    for j in range(N):
+        key = (j % len(plants), j % len(controllers))
+        joint_sto = _block_diag(sigmas[j], np.zeros((p, p)))
+        cross = np.outer(means[j], rows[j])
+        joint_det = np.block([[seconds[j], cross], [cross.T, np.outer(rows[j], rows[j])]])
+        if key in groups:
+            group = groups[key]
+            group[1] += joint_sto
+            group[2] += joint_det
+            group[3] += 1
+        else:
+            groups[key] = [seq[j], joint_sto, joint_det, 1]
+    items: list[tuple[Array, Array, float]] = []
+    weights: list[float] = []
+    parts: list[int] = []  # 0: noise-driven, 1: forcing-driven
+    sto = np.zeros((k + p, k + p))
+    for (jp, jc), (maps, joint_sto, joint_det, count) in groups.items():
+        # noise-driven: affine in the joint moment (the noise adds its own part each period)
+        it, wt, own = _average_items(plants[jp], maps, joint_sto / count, Res[jc], True)
+        items += it
+        weights += [count * w for w in wt]
+        parts += [0] * len(it)
+        sto += count * own
+        if forced:  # forcing-driven: linear in it
+            it, wt, _ = _average_items(plants[jp], maps, joint_det, Res[jc], False)
             items += it
             weights += wt
             parts += [1] * len(it)
