@@ -441,6 +441,15 @@ def test_a_cycle_of_one_loop_repeated_is_that_loop() -> None:
     ("make", "message"),
     [
         (lambda: Timing.delay(0.0), r"^h = 0\.0: it must be a finite number > 0 \[s\]$"),
+        (lambda: Timing.sampling_jitter(0.01, 0.01), r"^jitter = 0\.01 s: it must be in \[0, h\) = \[0, 0\.01\)$"),
+        (
+            lambda: Timing.sampling_jitter(0.01, 0.006, 0.005),
+            r"^delay 0\.005 s with a jitter of 0\.006 s: jitter \+ delay must be in \[0, h\] = \[0, 0\.01\] \(a torque",
+        ),
+        (
+            lambda: Timing.sampling_jitter(0.01, 0.001, 0.0, "gauss"),
+            r"^distribution = .gauss.: it must be .uniform. or .normal.$",
+        ),
         (lambda: Timing.delay(0.01, -0.001), r"^delay -0\.001 s: it must be a finite number >= 0$"),
         (lambda: Timing.delay(0.01, math.nan), r"^delay nan s: it must be a finite number >= 0$"),
         (
@@ -487,3 +496,43 @@ def test_bad_input_is_one_line_naming_the_value(make: object, message: str) -> N
     with pytest.raises(ConfigError, match=message) as raised:
         make()  # type: ignore[operator]
     assert "\n" not in str(raised.value)
+
+
+# --- the controller FMU's jitter as a discrete distribution ----------------------------------------
+
+
+@pytest.mark.parametrize("distribution", ["uniform", "normal"])
+def test_the_discretised_jitter_has_the_controllers_own_bin_probabilities(distribution: str) -> None:
+    # the controller's clock (fmu_src/mk_onboard.py) draws the jitter itself: 100 000 of its draws fall
+    # into the bins with the probabilities the Timing gives them, within 4 binomial standard errors
+    from fmu_src.mk_onboard import SampleClock
+    from fmu_src.mk_variables import JITTER_DISTRIBUTIONS
+
+    Ts, J, tau, points, n = 0.01, 0.006, 0.003, 12, 100_000
+    timing = Timing.sampling_jitter(Ts, J, tau, distribution, points)
+    clock = SampleClock(Ts, tau, J, JITTER_DISTRIBUTIONS[distribution], seed=7)
+    draws = np.array([clock.sample_time(k) - k * Ts for k in range(n)])
+    # t_k - k Ts loses the bits of j_k below the ulp of t_k (1e-13 s at k = 1e5): the outer edges widened by 1e-9 s
+    edges = np.linspace(0.0, J, points + 1)
+    edges[0], edges[-1] = -1e-9, J + 1e-9
+    counts = np.histogram(draws, bins=edges)[0]
+    assert counts.sum() == n  # every draw in [0, J)
+    for count, mode, i in zip(counts, timing.modes, range(points), strict=True):
+        assert mode.sample == pytest.approx((i + 0.5) * J / points, rel=1e-12)  # the bin's midpoint
+        assert mode.actuation == pytest.approx(mode.sample + tau, rel=1e-12)
+        se = math.sqrt(mode.probability * (1 - mode.probability) / n)
+        assert abs(count / n - mode.probability) <= 4 * se
+
+
+def test_the_jitters_discretisation_converges_at_second_order() -> None:
+    # midpoints of equal bins: the error of a smooth statistic falls as 1/points²; doubling the points
+    # divides the change by about 4 (between 3 and 5 allowed: the rule's leading term dominates)
+    loop = double_integrator(accel_noise=0.3), pd_controller(10.0, 5.0, 1e-6, 1e-5, 1e-3)
+
+    def rms(points: int) -> float:
+        return predict(*loop, Timing.sampling_jitter(0.05, 0.03, 0.01, "uniform", points)).rms([1.0, 0.0]).total
+
+    values = [rms(points) for points in (4, 8, 16, 32)]
+    changes = np.abs(np.diff(values))
+    ratios = changes[:-1] / changes[1:]
+    assert np.all((ratios > 3.0) & (ratios < 5.0)), ratios

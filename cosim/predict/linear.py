@@ -377,6 +377,68 @@ class Timing:
         modes = tuple(TimingMode(float(p), 0.0, tau - d * h) for p, tau in zip(probabilities, taus, strict=True))
         return cls(h, modes, d)
 
+    @classmethod
+    def sampling_jitter(
+        cls, h: float, jitter: float, tau: float = 0.0, distribution: str = "uniform", points: int = 16
+    ) -> Timing:
+        """The controller FMU's clock: samples at ``kh + j_k``, its torque acting from ``kh + j_k + tau``.
+
+        ``j_k`` in ``[0, J)`` is i.i.d., as the controller's ``jitter`` and ``jitter_distribution``
+        draw it (``fmu_src/mk_onboard.py``): ``uniform``, or ``normal``, ``|N(0, J/3)|`` with the
+        part beyond ``J`` clipped to just below ``J``.  It is discretised into ``points`` equal
+        bins of ``[0, J)``, each at its midpoint with its probability (the clipped tail joins the
+        last bin): a midpoint rule, its error in the statistics of second order in ``J/points``.
+
+        Parameters
+        ----------
+        h : float
+            The period Ts [s].
+        jitter : float
+            The bound J [s], ``0 <= J < h``.
+        tau : float, optional
+            The computation delay [s]; ``J + tau <= h`` (the torque acts within its period).
+        distribution : {"uniform", "normal"}, optional
+            The jitter's distribution.
+        points : int, optional
+            Number of bins, >= 1.
+        """
+        h, jitter, tau = float(h), float(jitter), float(tau)
+        if not (math.isfinite(h) and h > 0.0):
+            raise ConfigError(f"h = {h!r}: it must be a finite number > 0 [s]", parameter="h", value=h)
+        if not (math.isfinite(jitter) and 0.0 <= jitter < h):
+            raise ConfigError(
+                f"jitter = {jitter!r} s: it must be in [0, h) = [0, {h!r})", parameter="jitter", value=jitter
+            )
+        if not (math.isfinite(tau) and tau >= 0.0 and jitter + tau <= h * (1 + _TIME_TOL)):
+            raise ConfigError(
+                f"delay {tau!r} s with a jitter of {jitter!r} s: jitter + delay must be in [0, h] = [0, {h!r}] "
+                "(a torque acting after the next period's start is not modelled with jitter)",
+                parameter="tau",
+                value=tau,
+            )
+        if distribution not in ("uniform", "normal"):
+            raise ConfigError(
+                f"distribution = {distribution!r}: it must be 'uniform' or 'normal'",
+                parameter="distribution",
+                value=distribution,
+            )
+        if isinstance(points, bool) or not isinstance(points, int) or points < 1:
+            raise ConfigError(f"points = {points!r}: it must be an integer >= 1", parameter="points", value=points)
+        if jitter == 0.0:
+            return cls(h, (TimingMode(1.0, 0.0, min(tau, h)),))
+        edges = [jitter * i / points for i in range(points + 1)]
+        if distribution == "uniform":
+            probabilities = [1.0 / points] * points
+        else:  # the half-normal CDF erf(x / (σ √2)), σ = J/3; the tail beyond J clipped into the last bin
+            cdf = [math.erf(x / (jitter / 3.0 * math.sqrt(2.0))) for x in edges]
+            probabilities = [cdf[i + 1] - cdf[i] for i in range(points)]
+            probabilities[-1] += 1.0 - cdf[-1]
+        modes = []
+        for i, p in enumerate(probabilities):
+            s = (edges[i] + edges[i + 1]) / 2.0
+            modes.append(TimingMode(p, s, min(s + tau, h)))
+        return cls(h, tuple(modes))
+
 
 @dataclass(frozen=True)
 class Forcing:
