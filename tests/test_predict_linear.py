@@ -29,6 +29,7 @@ from cosim.predict import (
     TimingMode,
     double_integrator,
     double_integrator_loop,
+    double_integrator_tracking,
     linear,
     pd_controller,
     predict,
@@ -536,3 +537,60 @@ def test_the_jitters_discretisation_converges_at_second_order() -> None:
     changes = np.abs(np.diff(values))
     ratios = changes[:-1] / changes[1:]
     assert np.all((ratios > 3.0) & (ratios < 5.0)), ratios
+
+
+# --- a reference whose acceleration changes inside a period ----------------------------------------
+
+
+@pytest.mark.parametrize("tau", [0.0, 0.02])
+def test_the_tracking_error_of_a_harmonic_reference_equals_an_ode_integration(tau: float) -> None:
+    # ζ_d = A1 cos(ω t) + A2 cos(2 ω t + φ), the law w_k = ζ̈_d(t_k) - K1 ė_k - K0 e_k held from t_k + τ:
+    # the error ë = w - ζ̈_d(t) integrated by DOP853 (rtol 1e-12) period by period, with ∫ e² dt and
+    # ∫ w² dt as two more states, over one cycle after 10 cycles of transient (the loop's radius is
+    # about 0.88 per period: 0.88^400 ≈ 1e-22). Tolerance 1e-9 relative: the integrator's (measured: 2e-13).
+    K0, K1, h, N = 10.0, 5.0, 0.05, 40
+    omega = 2 * math.pi / (N * h)
+    harmonics = [(0.5, omega, 0.0), (0.2, 2 * omega, 0.7)]
+
+    def acc(t: float) -> float:
+        return sum(-A * w * w * math.cos(w * t + phi) for A, w, phi in harmonics)
+
+    def flow(t0: float, t1: float, state: np.ndarray, w: float) -> np.ndarray:
+        sol = scipy.integrate.solve_ivp(
+            lambda t, s: [s[1], w - acc(t), s[0] ** 2, w * w],
+            (t0, t1),
+            state,
+            method="DOP853",
+            rtol=1e-12,
+            atol=1e-16,
+        )
+        return sol.y[:, -1]
+
+    state = np.zeros(4)
+    w_old = 0.0
+    burn = 10 * N
+    for k in range(burn + N):
+        if k == burn:
+            state[2:] = 0.0
+        t = k * h
+        w_new = acc(t) - K1 * state[1] - K0 * state[0]
+        if tau > 0:
+            state = flow(t, t + tau, state, w_old)
+        state = flow(t + tau, t + h, state, w_new)
+        w_old = w_new
+    e2, w2 = state[2] / (N * h), state[3] / (N * h)
+    plant, controller, timing, forcing = double_integrator_tracking(K0, K1, h, harmonics, N, tau=tau)
+    result = predict(plant, controller, timing, forcing)
+    assert result.mean_square(np.diag([1.0, 0.0, 0.0])).deterministic == pytest.approx(e2, rel=1e-9)
+    assert result.mean_square(np.diag([0.0, 0.0, 1.0])).deterministic == pytest.approx(w2, rel=1e-9)
+
+
+def test_the_circle_under_the_double_integrator_is_the_issues_figure() -> None:
+    # issue 11 measured the double integrator's prediction on the circle (12) at Ts = 10 ms: about
+    # 2.4e-4 m (RMS of |e| over both axes); computed here from the engine: 2.36e-4 m (to 2 digits)
+    Ts, N, w = 0.01, 800, math.pi / 4
+    parts = [
+        predict(*double_integrator_tracking(10.0, 5.0, Ts, [(1.0, w, phase)], N)).rms([1.0, 0.0]).total
+        for phase in (0.0, -math.pi / 2)
+    ]
+    assert math.hypot(*parts) == pytest.approx(2.4e-4, abs=0.05e-4)

@@ -10,7 +10,7 @@ known value ``r_k`` at the period's start (``S_r = 0``: held constant; a nilpote
 ``S_r``: a polynomial in time; a rotation: a sinusoid), and a discrete linear controller
 
     y_k = Cy x(kh + s_k) + v_k,                      E[v v'] = R2,
-    u_k = Cc xc_k + Dc y_k + d_k,                    E[d d'] = Ru,
+    u_k = Cc xc_k + Dc y_k + Dr r(kh + s_k) + d_k,   E[d d'] = Ru,
     xc_{k+1} = Ac xc_k + Bc y_k,
 
 that samples at ``kh + s_k`` and whose output takes effect at ``kh + a_k`` (``d`` whole
@@ -70,6 +70,7 @@ __all__ = [
     "TimingMode",
     "double_integrator",
     "double_integrator_loop",
+    "double_integrator_tracking",
     "pd_controller",
     "predict",
     "sample_piece",
@@ -98,6 +99,11 @@ def _matrix(name: str, value: object, shape: tuple[int, int]) -> Array:
     if not np.isfinite(a).all():
         raise ConfigError(f"{name}: it must be finite", parameter=name, value=value)
     return a
+
+
+def _columns(value: object) -> int:
+    """The number of columns of ``value`` read as a matrix (a vector: a row)."""
+    return int(np.atleast_2d(np.array(value, dtype=float)).shape[1])
 
 
 def _covariance(name: str, value: object, size: int) -> Array:
@@ -228,6 +234,9 @@ class Controller:
     Ru : array_like, (m, m), optional
         Covariance of the noise ``d_k`` added to each computed input (e.g. a DAC's
         quantisation, LSB²/12) [input unit²]. Default 0.
+    Dr : array_like, (m, p), optional
+        Feedforward of the plant's forcing state at the sampling instant, ``u_k += Dr r(t_s)``
+        (e.g. the reference's acceleration in the law (10)). Default none.
     """
 
     Cy: ArrayLike
@@ -237,6 +246,7 @@ class Controller:
     Cc: ArrayLike = None
     R2: ArrayLike = None
     Ru: ArrayLike = None
+    Dr: ArrayLike = None
 
     def __post_init__(self) -> None:
         cy = np.atleast_2d(np.array(self.Cy, dtype=float))
@@ -252,6 +262,7 @@ class Controller:
             "Cc": _matrix("Cc", np.zeros((m, nc)) if self.Cc is None else self.Cc, (m, nc)),
             "R2": _covariance("R2", self.R2, ny),
             "Ru": _covariance("Ru", self.Ru, m),
+            "Dr": np.zeros((m, 0)) if self.Dr is None else _matrix("Dr", self.Dr, (m, _columns(self.Dr))),
         }
         for name, value in values.items():
             value.setflags(write=False)
@@ -595,6 +606,8 @@ def _events(plant: Plant, controller: Controller, d: int) -> _Events:
     G[k : k + m * (d + 1)] = 0.0
     G[pending(0), :n] = controller.Dc @ controller.Cy
     G[pending(0), xc] = controller.Cc
+    if controller.Dr.shape[1]:
+        G[pending(0), n + m : k] = controller.Dr
     for j in range(d):
         G[pending(j + 1), pending(j)] = np.eye(m)
     E[pending(0), :ny] = controller.Dc
@@ -695,14 +708,15 @@ class Prediction:
     spectral_radius : float
         Of the second-moment operator ``Σ ↦ Σ_i p_i Φ_i Σ Φ_i'`` of one period (one mode:
         ``ρ(Φ)²``); for a cycle of ``N`` periods, that of the cycle to the power ``1/N``.
-    covariances : ndarray, (N, nz, nz)
+    covariances : ndarray, (N_loop, nz, nz)
         Stationary second moment of the noise-driven part of ``z`` at the start of each period
-        of the cycle.
+        of the loop's cycle (the plants' and controllers': 1 for a time-invariant loop).
     moment_stochastic, moment_deterministic : ndarray, (n + m, n + m)
         Time average over the cycle of ``E[ξ ξ']``, ``ξ = [x; u]``, of the noise-driven and of
         the forcing-driven part (intersample included).
     means : ndarray, (N, nz)
-        The forcing-driven mean of ``z`` at the start of each period of the cycle.
+        The forcing-driven mean of ``z`` at the start of each period of the cycle (the forcing's
+        and the loop's).
     seconds : ndarray, (N, nz, nz)
         The forcing-driven second moment of ``z`` there (one mode: ``m m'``; with jitter, larger).
     cost_weight : ndarray, (n + m, n + m)
@@ -836,6 +850,14 @@ def _cycle(seq: Sequence[Sequence[_ModeMap]]) -> tuple[float, Array | None, list
     return rho ** (1.0 / N), Lc, Ls  # type: ignore[return-value]
 
 
+def _power_cycle(Ls: Sequence[Array]) -> Array:
+    """``L_{N-1} ⋯ L_0``."""
+    out = np.eye(Ls[0].shape[0])
+    for Lk in Ls:
+        out = Lk @ out
+    return out
+
+
 def _periodic_moments(
     seq: Sequence[Sequence[_ModeMap]], cs: Sequence[Array], Lc: Array | None, Ls: Sequence[Array] | None
 ) -> list[Array]:
@@ -933,6 +955,11 @@ def predict(
     for other in controllers:
         if other.Cy.shape != ctrl.Cy.shape or other.Dc.shape != ctrl.Dc.shape or other.nc != ctrl.nc:
             raise ConfigError("controller: the cycle's controllers differ in shape", parameter="controller")
+    for other in controllers:
+        if other.Dr.shape[1] not in (0, p):
+            raise ConfigError(
+                f"controller: Dr has {other.Dr.shape[1]} columns for a plant with E of {p}", parameter="Dr"
+            )
     if ctrl.Cy.shape[1] != first.n or ctrl.Dc.shape[0] != first.m:
         raise ConfigError(
             f"controller: Cy is {ctrl.Cy.shape} and Dc {ctrl.Dc.shape} for a plant of "
@@ -943,39 +970,56 @@ def predict(
         raise ConfigError(f"forcing: {values.shape[1]} columns for a plant with E of {p}", parameter="forcing")
     pieces = [_pieces(pl, timing) for pl in plants]
     events = [_events(first, other, timing.whole_samples) for other in controllers]
-    composed: dict[tuple[int, int], list[_ModeMap]] = {}  # one per distinct (plant, controller) of the cycle
-    seq = []
-    for j in range(N):
-        key = (j % len(plants), j % len(controllers))
-        if key not in composed:
-            composed[key] = [_compose(events[key[1]], pieces[key[0]], mode, timing.h) for mode in timing.modes]
-        seq.append(composed[key])
-    nz = seq[0][0].Phi.shape[0]
+    # the loop's own cycle (the plants and controllers: 1 or N periods); the forcing's may be longer
+    n_loop = max(len(plants), len(controllers))
+    loops = [
+        [_compose(events[j % len(controllers)], pieces[j % len(plants)], mode, timing.h) for mode in timing.modes]
+        for j in range(n_loop)
+    ]
+    nz = loops[0][0].Phi.shape[0]
     k = first.n + first.m
-    weight = _weighted([(1.0 / N, plants[j % len(plants)].cost_weight()) for j in range(N)])
-    rho, Lc, Ls = _cycle(seq)
+    weight = _weighted([(1.0 / n_loop, plants[j % len(plants)].cost_weight()) for j in range(n_loop)])
+    rho, Lc, Ls = _cycle(loops)
     if not rho < 1.0:
         nan_k = np.full((k, k), math.nan)
-        nans = np.full((N, nz, nz), math.nan)
+        nans = np.full((n_loop, nz, nz), math.nan)
         means = np.full((N, nz), math.nan)
-        return Prediction(False, rho, nans, nan_k, nan_k.copy(), means, nans.copy(), weight, timing.h, first.n)
+        seconds_nan = np.full((N, nz, nz), math.nan)
+        return Prediction(False, rho, nans, nan_k, nan_k.copy(), means, seconds_nan, weight, timing.h, first.n)
     Res = [_block_diag(other.R2, other.Ru) for other in controllers]
-    # the noise-driven part: Σ_{k+1} = Σ_i p_i (Φ_i Σ_k Φ_i' + H_i Re H_i' + W_i), periodic
-    cs = []
-    for j, maps in enumerate(seq):
-        Re = Res[j % len(Res)]
-        cs.append(_weighted([(mm.probability, mm.H @ Re @ mm.H.T + mm.W) for mm in maps]))
-    sigmas = _periodic_moments(seq, cs, Lc, Ls)
-    # the forcing-driven part: random only through the timing
+    # the noise-driven part: Σ_{k+1} = Σ_i p_i (Φ_i Σ_k Φ_i' + H_i Re H_i' + W_i), periodic over the loop's cycle
+    cs = [
+        _weighted([(mm.probability, mm.H @ Res[j % len(Res)] @ mm.H.T + mm.W) for mm in maps])
+        for j, maps in enumerate(loops)
+    ]
+    sigmas = _periodic_moments(loops, cs, Lc, Ls)
+    # the time averages: the integrals are linear in the start moments, so all the periods of one loop
+    # add their moments first; then all the moment integrals in one batched exponential
+    items: list[tuple[Array, Array, float]] = []
+    weights: list[float] = []
+    parts: list[int] = []  # 0: noise-driven, 1: forcing-driven
+    sto = np.zeros((k + p, k + p))
+    for j, (maps, sig) in enumerate(zip(loops, sigmas, strict=True)):
+        it, wt, own = _average_items(
+            plants[j % len(plants)], maps, _block_diag(sig, np.zeros((p, p))), Res[j % len(Res)], True
+        )
+        items += it
+        weights += wt
+        parts += [0] * len(it)
+        sto += own
+    sto_scale = timing.h * n_loop
+    # the forcing-driven part, random only through the timing, periodic over the whole cycle
     rows = np.array([values[j % len(values)] for j in range(N)])
     means = np.zeros((N, nz))
-    seconds = [np.zeros((nz, nz)) for _ in range(N)]
-    forced = bool(p and np.any(rows))
-    if forced:
+    seconds = np.zeros((N, nz, nz))
+    if p and np.any(rows):
+        seq = [loops[j % n_loop] for j in range(N)]
         means = _periodic_means(seq, rows)
         if Ls is None:  # one mode: deterministic, its second moment m m'
-            seconds = [np.outer(m_k, m_k) for m_k in means]
+            seconds = means[:, :, None] * means[:, None, :]
         else:
+            Ls_full = [Ls[j % n_loop] for j in range(N)]
+            Lc_full = Lc if N == n_loop else _power_cycle(Ls_full)
             dcs = []
             for maps, m_k, r_k in zip(seq, means, rows, strict=True):
                 c = np.zeros((nz, nz))
@@ -983,36 +1027,13 @@ def predict(
                     g, f = mm.Gam @ r_k, mm.Phi @ m_k
                     c += mm.probability * (np.outer(f, g) + np.outer(g, f) + np.outer(g, g))
                 dcs.append(c)
-            seconds = _periodic_moments(seq, dcs, Lc, Ls)
-    # the time averages over the cycle: the integrals are linear in the start moments, so the periods
-    # that share one loop (all, for a time-invariant one) add their moments first; then all the moment
-    # integrals in one batched exponential
-    groups: dict[tuple[int, int], list] = {}  # type: ignore[type-arg]
-    for j in range(N):
-        key = (j % len(plants), j % len(controllers))
-        joint_sto = _block_diag(sigmas[j], np.zeros((p, p)))
-        cross = np.outer(means[j], rows[j])
-        joint_det = np.block([[seconds[j], cross], [cross.T, np.outer(rows[j], rows[j])]])
-        if key in groups:
-            group = groups[key]
-            group[1] += joint_sto
-            group[2] += joint_det
-            group[3] += 1
-        else:
-            groups[key] = [seq[j], joint_sto, joint_det, 1]
-    items: list[tuple[Array, Array, float]] = []
-    weights: list[float] = []
-    parts: list[int] = []  # 0: noise-driven, 1: forcing-driven
-    sto = np.zeros((k + p, k + p))
-    for (jp, jc), (maps, joint_sto, joint_det, count) in groups.items():
-        # noise-driven: affine in the joint moment (the noise adds its own part each period)
-        it, wt, own = _average_items(plants[jp], maps, joint_sto / count, Res[jc], True)
-        items += it
-        weights += [count * w for w in wt]
-        parts += [0] * len(it)
-        sto += count * own
-        if forced:  # forcing-driven: linear in it
-            it, wt, _ = _average_items(plants[jp], maps, joint_det, Res[jc], False)
+            seconds = np.array(_periodic_moments(seq, dcs, Lc_full, Ls_full))
+        for j, maps in enumerate(loops):
+            idx = np.arange(j, N, n_loop)
+            m_j, r_j = means[idx], rows[idx]
+            cross = m_j.T @ r_j
+            joint = np.block([[seconds[idx].sum(axis=0), cross], [cross.T, r_j.T @ r_j]])
+            it, wt, _ = _average_items(plants[j % len(plants)], maps, joint, Res[j % len(Res)], False)
             items += it
             weights += wt
             parts += [1] * len(it)
@@ -1022,9 +1043,9 @@ def predict(
             det += w * integral
         else:
             sto += w * integral
-    sto = sto[:k, :k] / (timing.h * N)
+    sto = sto[:k, :k] / sto_scale
     det = det[:k, :k] / (timing.h * N)
-    return Prediction(True, rho, np.array(sigmas), sto, det, means, np.array(seconds), weight, timing.h, first.n)
+    return Prediction(True, rho, np.array(sigmas), sto, det, means, seconds, weight, timing.h, first.n)
 
 
 # --- the first model: a double integrator per axis under the sampled PD law -------------------------
@@ -1127,3 +1148,68 @@ def double_integrator_loop(
     else:
         timing = Timing.delays(Ts, list(tau), list(probabilities) if probabilities is not None else [])
     return plant, controller, timing
+
+
+def double_integrator_tracking(
+    K0: float,
+    K1: float,
+    Ts: float,
+    harmonics: Sequence[tuple[float, float, float]],
+    cycle: int,
+    tau: float | Sequence[float] = 0.0,
+    probabilities: Sequence[float] | None = None,
+    **noise: float,
+) -> tuple[Plant, Controller, Timing, Forcing]:
+    """One axis following ``ζ_d(t) = c + Σ_i A_i cos(ω_i t + φ_i)`` under the law (10), ready for :func:`predict`.
+
+    The law feeds the reference's acceleration forward as sampled, ``w_k = ζ̈_d(t_k) - K1 ė_k - K0 e_k``,
+    and holds it: the error obeys ``ë = w_k - ζ̈_d(t)`` between samples, driven by how much the
+    reference's acceleration changes inside a period (the deterministic part of the prediction).  Each
+    harmonic's acceleration is a forcing state ``[a_i, ȧ_i]`` with ``ä_i = -ω_i² a_i``.
+
+    Parameters
+    ----------
+    K0, K1 : float
+        The gains [1/s², 1/s].
+    Ts : float
+        The controller's period [s].
+    harmonics : sequence of (float, float, float)
+        ``(A_i [m], ω_i [rad/s], φ_i [rad])`` (the constant ``c`` does not enter).
+    cycle : int
+        The number of periods after which the reference repeats: every ``ω_i · cycle · Ts`` a whole
+        multiple of 2π (to 1e-9 relative).
+    tau, probabilities, **noise
+        As for :func:`double_integrator_loop`.
+    """
+    if isinstance(cycle, bool) or not isinstance(cycle, int) or cycle < 1:
+        raise ConfigError(f"cycle = {cycle!r}: it must be an integer >= 1", parameter="cycle", value=cycle)
+    if not harmonics:
+        raise ConfigError("harmonics: at least one (amplitude, omega, phase)", parameter="harmonics", value=harmonics)
+    plant0, controller0, timing = double_integrator_loop(K0, K1, Ts, tau, probabilities, **noise)
+    p = 2 * len(harmonics)
+    S_r = np.zeros((p, p))
+    values = np.zeros((cycle, p))
+    t = np.arange(cycle) * timing.h
+    for i, (A, omega, phase) in enumerate(harmonics):
+        A, omega, phase = float(A), float(omega), float(phase)
+        turns = omega * cycle * timing.h / (2 * math.pi)
+        if not (math.isfinite(A) and math.isfinite(omega) and math.isfinite(phase)):
+            raise ConfigError(f"harmonic {i}: {harmonics[i]!r}: it must be finite", parameter="harmonics")
+        if abs(turns - round(turns)) > 1e-9 * max(1.0, abs(turns)):
+            raise ConfigError(
+                f"harmonic {i}: ω = {omega!r} rad/s does not repeat after {cycle} periods of {timing.h!r} s "
+                f"({turns!r} turns)",
+                parameter="cycle",
+                value=cycle,
+            )
+        S_r[2 * i, 2 * i + 1], S_r[2 * i + 1, 2 * i] = 1.0, -(omega**2)
+        values[:, 2 * i] = -A * omega**2 * np.cos(omega * t + phase)  # ζ̈_d,i
+        values[:, 2 * i + 1] = A * omega**3 * np.sin(omega * t + phase)  # its derivative
+    E = np.zeros((2, p))
+    E[1, 0::2] = -1.0  # ë = w - Σ a_i
+    plant = Plant(plant0.A, plant0.B, plant0.R1c, plant0.Q1, plant0.Q12, plant0.Q2, E, S_r)
+    Dr = np.zeros((1, p))
+    Dr[0, 0::2] = 1.0  # w_k += ζ̈_d(t_k)
+    c0 = controller0
+    controller = Controller(c0.Cy, c0.Dc, R2=c0.R2, Ru=c0.Ru, Dr=Dr)
+    return plant, controller, timing, Forcing(values)
