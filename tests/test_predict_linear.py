@@ -478,6 +478,9 @@ def test_a_cycle_of_one_loop_repeated_is_that_loop() -> None:
             r"^Q1: it must be symmetric$",
         ),
         (lambda: Plant([[math.inf]], [[1.0]]), r"^A: it must be finite$"),
+        (lambda: Plant([[0.0, 1.0], [0.0]], [[1.0]]), r"^A: \[\[0\.0, 1\.0\], \[0\.0\]\] is not a matrix of numbers$"),
+        (lambda: pd_controller(10.0, "five"), r"^K1 = 'five': it must be a finite number$"),
+        (lambda: Controller(np.eye(2), [[1.0, "x"]]), r"^Dc: \[\[1\.0, 'x'\]\] is not a matrix of numbers$"),
         (lambda: Controller(np.eye(2), [[1.0, 2.0]], Ru=[[-1.0]]), r"^Ru: it must be positive semidefinite$"),
         (
             lambda: predict(double_integrator(), Controller(np.eye(3), np.ones((1, 3))), Timing.delay(0.01)),

@@ -33,18 +33,21 @@ How it is computed:
    ``z = [x; u acting; inputs computed, not yet acting; xc]`` (delay by state augmentation).
 3. The stationary second moment solves the coupled Lyapunov equation
    ``Σ = Σ_i p_i (Φ_i Σ Φ_i' + H_i Re H_i' + W_i)`` as one linear system for the stacked
-   moments (one mode: :func:`scipy.linalg.solve_discrete_lyapunov`).  The loop is mean-square
-   stable iff the spectral radius of ``Σ ↦ Σ_i p_i Φ_i Σ Φ_i'`` is below 1 (for one mode it is
-   ``ρ(Φ)²``).
+   moments (one mode: a discrete Lyapunov equation, for more than 12 states by
+   :func:`scipy.linalg.solve_discrete_lyapunov`).  The loop is mean-square stable iff the
+   spectral radius of ``Σ ↦ Σ_i p_i Φ_i Σ Φ_i'`` is below 1 (for one mode it is ``ρ(Φ)²``).
+   A loop periodic in samples (a cycle of ``N`` plants and controllers, as a loop linearised
+   along a periodic reference) has a periodic solution: the same over the cycle's product.
 4. The time average over the period of ``E[ξ ξ']`` (intersample included) follows by one more
    Van Loan integral per piece; any quadratic output of ``[x; u]`` (the cost
    ``E[x'Q1x + 2x'Q12u + u'Q2u]``, the RMS of ``y = C x``) is a trace against it.
 
 The deterministic forcing (a periodic sequence ``r_0 … r_{N-1}``) and the noise are solved
 separately: the state is the sum of a part driven by the forcing (random only through the
-jitter) and a zero-mean part driven by the noise, independent of it, so their second moments
-add and an RMS splits into a deterministic and a stochastic part with
-``rms² = deterministic² + stochastic²``.
+jitter) and a part driven by the noise, whose mean is zero whatever the timing, so the two are
+uncorrelated, their second moments add and an RMS splits into a deterministic and a stochastic
+part with ``rms² = deterministic² + stochastic²`` (tested: the Monte-Carlo cases run both
+together).
 """
 
 from __future__ import annotations
@@ -85,9 +88,17 @@ ArrayLike = Any
 _TIME_TOL = 1e-12  # relative to the period: event offsets this close count as one instant
 
 
+def _array(name: str, value: object) -> Array:
+    """``value`` as a float array, or a ConfigError naming ``name`` (not numbers, or ragged)."""
+    try:
+        return np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name}: {value!r} is not a matrix of numbers", parameter=name, value=value) from None
+
+
 def _matrix(name: str, value: object, shape: tuple[int, int]) -> Array:
     """``value`` as a finite float matrix of ``shape``, or a ConfigError naming ``name``."""
-    a = np.array(value, dtype=float)
+    a = _array(name, value)
     if a.ndim == 1 and shape[1] == 1 and a.shape == (shape[0],):
         a = a.reshape(shape)
     if a.ndim == 1 and shape[0] == 1 and a.shape == (shape[1],):
@@ -103,7 +114,7 @@ def _matrix(name: str, value: object, shape: tuple[int, int]) -> Array:
 
 def _columns(value: object) -> int:
     """The number of columns of ``value`` read as a matrix (a vector: a row)."""
-    return int(np.atleast_2d(np.array(value, dtype=float)).shape[1])
+    return int(np.atleast_2d(_array("Dr", value)).shape[1])
 
 
 def _covariance(name: str, value: object, size: int) -> Array:
@@ -161,10 +172,10 @@ class Plant:
     S_r: ArrayLike = None
 
     def __post_init__(self) -> None:
-        a = np.atleast_2d(np.array(self.A, dtype=float))
+        a = np.atleast_2d(_array("A", self.A))
         n = a.shape[0]
         A = _matrix("A", self.A, (n, n))
-        b = np.array(self.B, dtype=float)
+        b = _array("B", self.B)
         m = 1 if b.ndim < 2 else b.shape[1]
         if b.ndim == 2 and b.shape[0] != n:
             raise ConfigError(f"B: shape {b.shape}, it must be ({n}, m): a row per state", parameter="B", value=self.B)
@@ -249,11 +260,11 @@ class Controller:
     Dr: ArrayLike = None
 
     def __post_init__(self) -> None:
-        cy = np.atleast_2d(np.array(self.Cy, dtype=float))
+        cy = np.atleast_2d(_array("Cy", self.Cy))
         ny, n = cy.shape
-        dc = np.atleast_2d(np.array(self.Dc, dtype=float))
+        dc = np.atleast_2d(_array("Dc", self.Dc))
         m = dc.shape[0]
-        nc = 0 if self.Ac is None else np.atleast_2d(np.array(self.Ac, dtype=float)).shape[0]
+        nc = 0 if self.Ac is None else np.atleast_2d(_array("Ac", self.Ac)).shape[0]
         values = {
             "Cy": _matrix("Cy", cy, (ny, n)),
             "Dc": _matrix("Dc", dc, (m, ny)),
@@ -465,7 +476,7 @@ class Forcing:
     values: ArrayLike
 
     def __post_init__(self) -> None:
-        v = np.array(self.values, dtype=float)
+        v = _array("values", self.values)
         if v.ndim == 1:
             v = v.reshape(-1, 1) if v.size != 0 else v.reshape(0, 0)
         if v.ndim != 2 or v.shape[0] < 1 or not np.all(np.isfinite(v)):
@@ -757,7 +768,7 @@ class Prediction:
 
     def rms(self, C: Array) -> RmsParts:
         """The RMS over time of ``y = C ξ`` (``C`` on ``x`` or on ``[x; u]``; a vector output: of ``|y|``)."""
-        C = np.atleast_2d(np.array(C, dtype=float))
+        C = np.atleast_2d(_array("C", C))
         total, det, sto = self.mean_square(C.T @ C)
         return RmsParts(*(math.sqrt(max(v, 0.0)) if math.isfinite(v) else math.nan for v in (total, det, sto)))
 
@@ -1107,6 +1118,9 @@ def pd_controller(
     w_noise : float, optional
         Variance of white noise added to each computed ``w`` [m²/s⁴]. Default 0.
     """
+    for name, value in (("K0", K0), ("K1", K1)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ConfigError(f"{name} = {value!r}: it must be a finite number", parameter=name, value=value)
     return Controller(
         Cy=np.eye(2),
         Dc=np.array([[-K0, -K1]]),
