@@ -1,0 +1,1 @@
+"""Linear sampled-data predictions of the loop, beside the co-simulation."""

@@ -1,0 +1,670 @@
+"""The robot's sampled loop linearised along the reference: a periodic linear time-varying system.
+
+The double integrator with a zero-order hold is not the robot's loop: the controller holds a
+*torque*, and the feedback linearisation that makes ζ̈ = w exact at t_k drifts with the robot's
+state until t_k+1.  Here the loop is linearised along the motion that tracks the reference
+exactly, with the torques held, as it runs in the co-simulation (true-state feedback,
+Gauss–Seidel, optional computation delay τ):
+
+1. **The nominal motion** ``s*(t)``, ``u*(t)``: the continuous-time closed loop (plant (3)–(4)
+   of ``fmu_src.mk_model``, the float64 law (8)–(10) the controller FMU runs) integrated by
+   DOP853 at rtol = atol = 1e-12 from a state on the reference at t = 0 — ζ = ζ_d, ζ̇ = ξ_d,
+   heading along ξ_d (or ``theta_rest`` where the reference stands still), the wheel speeds
+   solved from ζ̇ = v·(cos θ, sin θ) + e·θ̇·(−sin(θ+δ), cos(θ+δ)).  With the controller's model
+   equal to the plant, ζ*(t) = ζ_d(t) exactly (the error obeys ë + K1·ė + K0·e = 0 from 0); the
+   heading is the loop's zero dynamics, θ̇ = |ξ_d|/e·sin(ψ − θ) for δ = 0, which settles on the
+   reference's periodic orbit within the first period (rate |ξ_d|/e ≥ 0.69 /s on the Lissajous
+   figure, 7.9 /s on the circle): the linearisation uses the second period, ``[P, 2P]``.
+2. **The sampled loop about it**, per interval [t_k, t_k+1] (the state ``z = (x, y, θ, η1, η2)``:
+   the wheel angles enter the plant only through θ = R/(2d)(φ2 − φ1), and their sum is a mode that
+   neither the law nor ζ sees): the variational equations ``ż = A(t) z + B·δu`` along s*(t) with
+   the torque held, integrated by classical RK4 for all intervals at once (the plant is affine in
+   the torque with a constant B = (0, 0, 0, M⁻¹·2d²/R), so A(t) alone varies), give
+   ``Φ_k`` and the input matrices ``Γ_k^a`` (of the previous torque, acting over [t_k, t_k + τ))
+   and ``Γ_k^b`` (of this sample's, over [t_k + τ, t_k+1)); the law's Jacobian ``K_k`` at
+   ``(s*(t_k), t_k)`` is exact (forward-mode derivatives through ``mk_law.control_law``, the one
+   place the law is written); the deterministic forcing of holding is
+   ``d_k = ∫ Φ(t_k+1, s)·B·(u_held − u*(s)) ds`` with ``u_held = u*(t_k−1)`` before t_k + τ and
+   ``u*(t_k)`` after.  The closed loop ``w_k = (δz_k, δu_k−1)``,
+   ``δz_k+1 = (Φ_k + Γ_k^b K_k) δz_k + Γ_k^a δu_k−1 + d_k``, ``δu_k = K_k δz_k``, is periodic with
+   the reference: P = 8 s for the circle (12), 64 s for the Lissajous figure (13) (cos(πt/32) has
+   period 64 s); Ts must divide P.
+3. **The prediction**: the periodic steady state ``w_0 = (I − Ψ)⁻¹ w_N`` (Ψ the monodromy
+   matrix, the product of the F_k over one period; w_N the response from w_0 = 0), the output
+   ``δζ = C(t)·δz`` at every point of the output grid (the co-simulation's rows, intersample
+   included), and its RMS over a window as ``cosim.mk_metrics.window_rms`` takes it.
+
+Neglected: terms of second order in the deviation (a few 1e-4 m, 1e-3 rad), i.e. a relative
+error of order 1e-3 of the prediction; the plant's own RK4 error in the co-simulation (below
+1e-10 m at 1 ms).  Not modelled yet: odometry feedback, encoder and DAC quantisation, jitter,
+saturation (the prediction says when its torques exceed ``u_max``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from fmu_src import mk_model
+from fmu_src.mk_law import LawConstants, control_law, law_constants
+
+__all__ = [
+    "REFERENCES",
+    "Linearisation",
+    "Loop",
+    "Nominal",
+    "Prediction",
+    "ReferenceSpec",
+    "input_matrix",
+    "law_jacobian",
+    "law_torques",
+    "linearise",
+    "nominal",
+    "plant_jacobian",
+    "plant_rhs",
+    "predict",
+]
+
+Pair = tuple[float, float]
+Array = np.ndarray[Any, Any]
+
+# -- the references -----------------------------------------------------------------------------------
+
+
+def _circle_arrays(t: Array) -> tuple[Array, ...]:
+    """Circle (12) at times ``t`` < 24 s: zeta_d, xi_d, dxi_d per axis (six arrays)."""
+    w = math.pi / 4.0
+    c, s = np.cos(w * t), np.sin(w * t)
+    return c, s, -w * s, w * c, -w * w * c, -w * w * s
+
+
+def _lissajous_arrays(t: Array) -> tuple[Array, ...]:
+    """Lissajous figure (13) at times ``t`` < 192 s (six arrays)."""
+    w1, w2 = math.pi / 32.0, math.pi / 16.0
+    c1, s1 = np.cos(w1 * t), np.sin(w1 * t)
+    c2, s2 = np.cos(w2 * t), np.sin(w2 * t)
+    return c1 - 0.9, s2, -w1 * s1, w2 * c2, -w1 * w1 * c1, -w2 * w2 * s2
+
+
+@dataclass(frozen=True)
+class ReferenceSpec:
+    """A reference ζ_d(t) periodic with ``period`` [s] on ``[0, end)``.
+
+    ``function(t) -> (zeta_d, xi_d, dxi_d)`` (as ``mk_model.circle``); ``arrays(t)`` the same on an
+    array of times as six arrays (``zeta_d1, zeta_d2, xi_d1, xi_d2, dxi_d1, dxi_d2``), or None (then
+    ``function`` is called at every time).  ``theta_rest``: the heading the nominal motion starts
+    from where the reference stands still at t = 0 [rad].
+    """
+
+    name: str
+    function: Callable[[float], tuple[Pair, Pair, Pair]]
+    period: float
+    end: float = math.inf
+    arrays: Callable[[Array], tuple[Array, ...]] | None = None
+    theta_rest: float = 0.0
+
+    def at(self, t: Array) -> tuple[Array, ...]:
+        """The reference at the times ``t`` (all in ``[0, end)``): six arrays of the shape of ``t``."""
+        t = np.asarray(t, dtype=float)
+        if self.arrays is not None:
+            return tuple(np.broadcast_to(a, t.shape).astype(float) for a in self.arrays(t))
+        values = [self.function(float(x)) for x in t.ravel()]
+        flat = np.array([(z[0], z[1], v[0], v[1], a[0], a[1]) for z, v, a in values]).reshape(-1, 6)
+        return tuple(flat[:, i].reshape(t.shape) for i in range(6))
+
+
+#: The project's references: circle (12), period 8 s, held from 24 s; Lissajous (13), 64 s, held from 192 s.
+REFERENCES = {
+    "circle": ReferenceSpec("circle", mk_model.circle, 8.0, 24.0, _circle_arrays),
+    "lissajous": ReferenceSpec("lissajous", mk_model.lissajous, 64.0, 192.0, _lissajous_arrays),
+}
+
+# -- the plant and the law on arrays ------------------------------------------------------------------
+
+
+def plant_rhs(z: Array, u: Array, c: mk_model.Coefficients) -> Array:
+    """ż of (3)–(4) in the reduced state ``z = (x, y, θ, η1, η2)`` (first axis), torques ``u`` (2, ...)."""
+    _x, _y, theta, eta1, eta2 = z
+    v, deta = eta1 + eta2, eta2 - eta1
+    r1 = c.g_b * u[0] - (-c.c_n * eta2 * deta + c.f_n * eta1)
+    r2 = c.g_b * u[1] - (c.c_n * eta1 * deta + c.f_n * eta2)
+    return np.array(
+        [v * np.cos(theta), v * np.sin(theta), deta / c.d, (c.a * r1 - c.b * r2) / c.det, (c.a * r2 - c.b * r1) / c.det]
+    )
+
+
+def plant_jacobian(z: Array, c: mk_model.Coefficients) -> Array:
+    """∂ż/∂z of :func:`plant_rhs` at states ``z`` (5, ...): shape (..., 5, 5)."""
+    _x, _y, theta, eta1, eta2 = z
+    v = eta1 + eta2
+    ct, st = np.cos(theta), np.sin(theta)
+    A = np.zeros((*np.shape(theta), 5, 5))
+    A[..., 0, 2], A[..., 0, 3], A[..., 0, 4] = -v * st, ct, ct
+    A[..., 1, 2], A[..., 1, 3], A[..., 1, 4] = v * ct, st, st
+    A[..., 2, 3], A[..., 2, 4] = -1.0 / c.d, 1.0 / c.d
+    # r1 = g_b u1 + c_n η2 (η2 − η1) − f_n η1, r2 = g_b u2 − c_n η1 (η2 − η1) − f_n η2
+    r1_1, r1_2 = -(c.c_n * eta2 + c.f_n), c.c_n * (2.0 * eta2 - eta1)
+    r2_1, r2_2 = -c.c_n * (eta2 - 2.0 * eta1), -(c.c_n * eta1 + c.f_n)
+    A[..., 3, 3], A[..., 3, 4] = (c.a * r1_1 - c.b * r2_1) / c.det, (c.a * r1_2 - c.b * r2_2) / c.det
+    A[..., 4, 3], A[..., 4, 4] = (c.a * r2_1 - c.b * r1_1) / c.det, (c.a * r2_2 - c.b * r1_2) / c.det
+    return A
+
+
+def input_matrix(c: mk_model.Coefficients) -> Array:
+    """∂ż/∂u of :func:`plant_rhs`, constant: B = (0, 0, 0, M⁻¹·g_b), shape (5, 2)."""
+    B = np.zeros((5, 2))
+    B[3] = c.a * c.g_b / c.det, -c.b * c.g_b / c.det
+    B[4] = -c.b * c.g_b / c.det, c.a * c.g_b / c.det
+    return B
+
+
+class _Jet:
+    """Numbers of ``control_law`` as numpy arrays with forward-mode derivatives (``_Dual``) where they vary."""
+
+    def const(self, v: Any) -> Any:
+        return v
+
+    def value(self, a: Any) -> Any:
+        return a
+
+    def add(self, a: Any, b: Any) -> Any:
+        av, ag = _parts(a)
+        bv, bg = _parts(b)
+        return _dual(av + bv, ag if bg is None else (bg if ag is None else ag + bg))
+
+    def sub(self, a: Any, b: Any) -> Any:
+        av, ag = _parts(a)
+        bv, bg = _parts(b)
+        return _dual(av - bv, ag if bg is None else (-bg if ag is None else ag - bg))
+
+    def neg(self, a: Any) -> Any:
+        av, ag = _parts(a)
+        return _dual(-av, None if ag is None else -ag)
+
+    def mul(self, a: Any, b: Any) -> Any:
+        av, ag = _parts(a)
+        bv, bg = _parts(b)
+        g = None
+        if ag is not None:
+            g = ag * np.asarray(bv)[..., None]
+        if bg is not None:
+            gb = bg * np.asarray(av)[..., None]
+            g = gb if g is None else g + gb
+        return _dual(av * bv, g)
+
+    def sin_cos(self, a: Any) -> tuple[Any, Any]:
+        av, ag = _parts(a)
+        s, c = np.sin(av), np.cos(av)
+        if ag is None:
+            return s, c
+        return _Dual(s, ag * c[..., None]), _Dual(c, -ag * s[..., None])
+
+    def divisor(self, exact: Callable[[], Any], reciprocal: float) -> Any:
+        return exact()  # the float64 law divides by the divisor computed at the sample
+
+    def div(self, a: Any, by: Any) -> Any:
+        av, ag = _parts(a)
+        bv, bg = _parts(by)
+        v = av / bv
+        g = None if ag is None else ag / np.asarray(bv)[..., None]
+        if bg is not None:
+            gb = -bg * np.asarray(v / bv)[..., None]
+            g = gb if g is None else g + gb
+        return _dual(v, g)
+
+
+class _Dual:
+    __slots__ = ("g", "v")
+
+    def __init__(self, v: Any, g: Array) -> None:
+        self.v, self.g = v, g
+
+
+def _parts(a: Any) -> tuple[Any, Array | None]:
+    return (a.v, a.g) if isinstance(a, _Dual) else (a, None)
+
+
+def _dual(v: Any, g: Array | None) -> Any:
+    return v if g is None else _Dual(v, g)
+
+
+def _law_ref(ref: Sequence[Array]) -> tuple[Pair, Pair, Pair]:
+    zd1, zd2, xd1, xd2, ad1, ad2 = ref
+    return (zd1, zd2), (xd1, xd2), (ad1, ad2)  # type: ignore[return-value]
+
+
+def law_torques(k: LawConstants, z: Array, ref: Sequence[Array]) -> tuple[Array, Array]:
+    """The float64 law (8)–(10) on arrays: torques ``u`` (2, n) and control points ζ (2, n) at states ``z`` (5, n)."""
+    (u1, u2), (z1, z2) = control_law(_Jet(), k, *z, _law_ref(ref))  # type: ignore[arg-type]
+    return np.array([u1, u2]), np.array([z1, z2])
+
+
+def law_jacobian(k: LawConstants, z: Array, ref: Sequence[Array]) -> tuple[Array, Array]:
+    """Torques (2, n) of the law at states ``z`` (5, n) and their Jacobian ∂u/∂z, shape (n, 2, 5).
+
+    Exact to round-off: forward-mode derivatives through ``mk_law.control_law``.
+    """
+    n = np.shape(z[0])[0]
+    inputs = []
+    for i in range(5):
+        g = np.zeros((n, 5))
+        g[:, i] = 1.0
+        inputs.append(_Dual(np.asarray(z[i], dtype=float), g))
+    (u1, u2), _ = control_law(_Jet(), k, *inputs, _law_ref(ref))  # type: ignore[arg-type]
+    values = np.array([_parts(u1)[0], _parts(u2)[0]])
+    jac = np.zeros((n, 2, 5))
+    for row, u in enumerate((u1, u2)):
+        g = _parts(u)[1]
+        if g is not None:
+            jac[:, row, :] = g
+    return values, jac
+
+
+def _control_point_jacobian(theta: Array, e: float, delta: float) -> Array:
+    """C(t) = ∂ζ/∂z of (5) at headings ``theta``: shape (..., 2, 5)."""
+    C = np.zeros((*np.shape(theta), 2, 5))
+    C[..., 0, 0] = 1.0
+    C[..., 1, 1] = 1.0
+    C[..., 0, 2] = -e * np.sin(theta + delta)
+    C[..., 1, 2] = e * np.cos(theta + delta)
+    return C
+
+
+# -- the configuration --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Loop:
+    """One configuration of the sampled loop with true-state feedback.
+
+    ``Ts`` the controller's period, ``delay`` τ (0 ≤ τ ≤ Ts) [s]; ``trajectory`` a name of
+    :data:`REFERENCES` or a :class:`ReferenceSpec`; ``plant`` the robot, ``model`` the controller's
+    copy of it (None: the plant's); ``gains`` the control point (e, δ) and K0, K1; ``u_max`` the
+    torque limit [N·m]; ``dt`` the output grid [s] (the co-simulation's base step; None: the
+    largest step ≤ 1 ms that divides Ts); ``window`` ``(start, stop)`` [s] of the RMS (None: one
+    period); ``h_int`` the longest RK4 step of the variational equations [s].
+    """
+
+    Ts: float
+    delay: float = 0.0
+    trajectory: str | ReferenceSpec = "lissajous"
+    plant: mk_model.Robot = mk_model.PAPER_ROBOT
+    model: mk_model.Robot | None = None
+    gains: mk_model.Controller = mk_model.PAPER_CONTROLLER
+    u_max: float = 1.5
+    dt: float | None = None
+    window: tuple[float, float] | None = None
+    h_int: float = 0.002
+
+    @property
+    def reference(self) -> ReferenceSpec:
+        if isinstance(self.trajectory, ReferenceSpec):
+            return self.trajectory
+        try:
+            return REFERENCES[self.trajectory]
+        except KeyError:
+            raise ValueError(
+                f"trajectory = {self.trajectory!r} is not allowed; choose one of: {', '.join(REFERENCES)}"
+            ) from None
+
+    @property
+    def grid_step(self) -> float:
+        if self.dt is not None:
+            return self.dt
+        return self.Ts / math.ceil(self.Ts / 0.001 - 1e-9)
+
+
+def _count(what: str, whole: float, part: float) -> int:
+    """``whole / part`` as an integer, or a ValueError saying that ``part`` must divide ``whole``."""
+    n = round(whole / part)
+    if n < 1 or abs(n * part - whole) > 1e-9 * whole:
+        raise ValueError(f"{what}: {part!r} s must divide {whole!r} s")
+    return n
+
+
+# -- 1. the nominal motion ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Nominal:
+    """The continuous closed loop along the reference: ``state(t)`` (5, n) on ``[0, t0 + period]``.
+
+    ``t0 = period``: the linearisation's first sample (the heading has settled by then);
+    ``periodicity`` the largest difference of the state (θ modulo 2π) one period apart,
+    ``tracking`` the largest |ζ − ζ_d| over [t0, t0 + period] on a 1 ms grid [m].
+    """
+
+    reference: ReferenceSpec
+    plant: mk_model.Coefficients
+    law: LawConstants
+    solution: Any = field(repr=False)
+    t0: float
+    period: float
+    periodicity: float
+    tracking: float
+    evaluations: int
+
+    def state(self, t: Array) -> Array:
+        """s*(t) at times ``t`` (any shape): shape (5, *t.shape)."""
+        t = np.asarray(t, dtype=float)
+        return np.asarray(self.solution(t.ravel())).reshape(5, *t.shape)
+
+    def torque(self, t: Array) -> Array:
+        """u*(t) = the law at (s*(t), t): shape (2, *t.shape)."""
+        t = np.asarray(t, dtype=float)
+        z = self.state(t.ravel())
+        u, _ = law_torques(self.law, z, self.reference.at(t.ravel()))
+        return u.reshape(2, *t.shape)
+
+
+def _on_reference(ref: ReferenceSpec, c: mk_model.Coefficients, e: float, delta: float) -> list[float]:
+    """A state at t = 0 with ζ = ζ_d(0), ζ̇ = ξ_d(0), heading along ξ_d(0) (module docstring)."""
+    (z1, z2), (xi1, xi2), _ = ref.function(0.0)
+    theta = math.atan2(xi2, xi1) if math.hypot(xi1, xi2) > 0.0 else ref.theta_rest
+    ct, st = math.cos(theta), math.sin(theta)
+    sp, cp = math.sin(theta + delta), math.cos(theta + delta)
+    # [[ct, -e sp], [st, e cp]] (v, ω) = ξ_d, determinant e·cos δ
+    det = e * math.cos(delta)
+    v = (e * cp * xi1 + e * sp * xi2) / det
+    omega = (-st * xi1 + ct * xi2) / det
+    return [z1 - e * cp, z2 - e * sp, theta, 0.5 * (v - c.d * omega), 0.5 * (v + c.d * omega)]
+
+
+@lru_cache(maxsize=16)
+def nominal(
+    reference: ReferenceSpec, plant: mk_model.Robot, model: mk_model.Robot, gains: mk_model.Controller
+) -> Nominal:
+    """The nominal motion (module docstring, 1), on ``[0, 2·period]``; cached (it does not depend on Ts or τ)."""
+    pc = mk_model.coefficients(plant)
+    law = mk_model.ControlLaw(m=mk_model.coefficients(model), **gains._asdict())
+    k = law_constants(law)
+    half = pc.d / pc.R
+    count = [0]
+
+    def rhs(t: float, z: Array) -> list[float]:
+        count[0] += 1
+        x, y, theta, eta1, eta2 = (float(v) for v in z)
+        (u1, u2), _ = mk_model.control(law, x, y, theta, eta1, eta2, reference.function(t))
+        s6 = (x, y, -theta * half, theta * half, eta1, eta2)  # the wheel angles of the heading θ
+        dx, dy, dphi1, dphi2, deta1, deta2 = mk_model.derivatives(s6, u1, u2, pc)
+        return [dx, dy, (dphi2 - dphi1) / (2.0 * half), deta1, deta2]
+
+    period = reference.period
+    t0, t1 = period, 2.0 * period
+    if not t1 < reference.end:
+        raise ValueError(f"the reference {reference.name} is periodic only until {reference.end} s, not 2 periods")
+    z0 = _on_reference(reference, pc, gains.e, gains.delta)
+    sol = solve_ivp(rhs, (0.0, t1), z0, method="DOP853", rtol=1e-12, atol=1e-12, dense_output=True)
+    if not sol.success:
+        raise RuntimeError(f"the nominal motion along {reference.name} could not be integrated: {sol.message}")
+    a, b = sol.sol(t0), sol.sol(t1)
+    diff = b - a
+    diff[2] = (diff[2] + math.pi) % (2.0 * math.pi) - math.pi
+    t = np.linspace(t0, t1, round(period / 0.001) + 1)
+    z = sol.sol(t)
+    ref = reference.at(t)
+    tracking = float(np.max(np.hypot(*(law_torques(k, z, ref)[1] - np.array(ref[:2])))))
+    return Nominal(reference, pc, k, sol.sol, t0, period, float(np.max(np.abs(diff))), tracking, count[0])
+
+
+# -- 2. the sampled loop about it ---------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Linearisation:
+    """The sampled loop linearised along the nominal motion over one period (module docstring, 2).
+
+    Per sample k (``t[k] = t0 + k·Ts``): ``Phi`` (N, 5, 5), ``Gamma_a`` / ``Gamma_b`` (N, 5, 2) of the
+    previous / this sample's torque, ``d`` (N, 5) the forcing of holding, ``K`` (N, 2, 5) the law's
+    Jacobian, ``u`` (N, 2) the nominal torque u*(t_k).  At the output points ``t_k + j·dt``
+    (``j < n_out``) the same quantities from t_k: ``out_Phi`` (N, n_out, 5, 5), ``out_Gamma_a``,
+    ``out_Gamma_b``, ``out_d``, and ``C`` (N, n_out, 2, 5), ``offset`` (N, n_out, 2) = ζ* − ζ_d.
+    """
+
+    t: Array
+    Ts: float
+    delay: float
+    dt: float
+    Phi: Array
+    Gamma_a: Array
+    Gamma_b: Array
+    d: Array
+    K: Array
+    u: Array
+    out_Phi: Array
+    out_Gamma_a: Array
+    out_Gamma_b: Array
+    out_d: Array
+    C: Array
+    offset: Array
+    nominal: Nominal
+
+    def closed_loop(self) -> tuple[Array, Array]:
+        """``F`` (N, 7, 7) and ``g`` (N, 7) of ``w_k+1 = F_k w_k + g_k``, ``w = (δz, δu_prev)``."""
+        N = self.t.size
+        F = np.zeros((N, 7, 7))
+        F[:, :5, :5] = self.Phi + self.Gamma_b @ self.K
+        F[:, :5, 5:] = self.Gamma_a
+        F[:, 5:, :5] = self.K
+        g = np.zeros((N, 7))
+        g[:, :5] = self.d
+        return F, g
+
+
+def _substeps(Ts: float, delay: float, dt: float, h_int: float) -> tuple[list[tuple[float, float, bool]], list[int]]:
+    """RK4 substeps ``(start, length, before the delay)`` over [0, Ts], and after which one each output point ends."""
+    n_out = _count("the output grid step dt", Ts, dt)
+    tol = 1e-9 * Ts
+    outs = [j * dt for j in range(n_out)]
+    nodes = sorted({*outs, Ts})
+    if delay > tol and all(abs(delay - x) > tol for x in nodes):
+        nodes = sorted({*nodes, delay})
+    steps: list[tuple[float, float, bool]] = []
+    ends: dict[float, int] = {0.0: -1}
+    for a, b in zip(nodes[:-1], nodes[1:], strict=True):
+        m = max(1, math.ceil((b - a) / h_int - 1e-9))
+        h = (b - a) / m
+        for i in range(m):
+            steps.append((a + i * h, h, a + i * h < delay - tol))
+        ends[b] = len(steps) - 1
+    return steps, [ends[min(ends, key=lambda x: abs(x - o))] for o in outs]
+
+
+def linearise(loop: Loop) -> Linearisation:
+    """The matrices of the sampled loop about the nominal motion for ``loop`` (module docstring, 2)."""
+    ref = loop.reference
+    Ts, tau, dt = loop.Ts, loop.delay, loop.grid_step
+    if not (Ts > 0.0 and 0.0 <= tau <= Ts * (1.0 + 1e-12)):
+        raise ValueError(f"delay = {tau!r} s is not allowed: 0 <= delay <= Ts = {Ts!r} s")
+    N = _count("the sample period Ts", ref.period, Ts)
+    model = loop.model if loop.model is not None else loop.plant
+    nom = nominal(ref, loop.plant, model, loop.gains)
+    B = input_matrix(nom.plant)
+    steps, out_at = _substeps(Ts, tau, dt, loop.h_int)
+    n_out = len(out_at)
+    t = nom.t0 + Ts * np.arange(N)
+    # the nominal at every stage time of every interval: t_k + start, + h/2, + h
+    rel = np.array([[s, s + 0.5 * h, s + h] for s, h, _ in steps])  # (n_steps, 3)
+    times = t[:, None, None] + rel[None, :, :]
+    z = nom.state(times)  # (5, N, n_steps, 3)
+    A = plant_jacobian(z, nom.plant)  # (N, n_steps, 3, 5, 5)
+    ustar, _ = law_torques(nom.law, z.reshape(5, -1), ref.at(times.ravel()))
+    ustar = ustar.reshape(2, *times.shape)
+    u_now = nom.torque(t)  # (2, N)
+    u_prev = nom.torque(t - Ts)
+    Bu_now, Bu_prev = B @ u_now, B @ u_prev  # (5, N)
+    BuStar = np.einsum("ij,j...->...i", B, ustar)  # (N, n_steps, 3, 5)
+    X = np.zeros((N, 5, 10))
+    X[:, :, :5] = np.eye(5)
+    outs = np.zeros((N, n_out, 5, 10))
+    outs[:, 0] = X
+    j_out = {s: j for j, s in enumerate(out_at) if s >= 0}
+
+    def deriv(Xc: Array, i: int, c: int, before: bool) -> Array:
+        D = A[:, i, c] @ Xc
+        if before:
+            D[:, :, 5:7] += B
+            D[:, :, 9] += Bu_prev.T - BuStar[:, i, c]
+        else:
+            D[:, :, 7:9] += B
+            D[:, :, 9] += Bu_now.T - BuStar[:, i, c]
+        return D
+
+    for i, (_s, h, before) in enumerate(steps):
+        k1 = deriv(X, i, 0, before)
+        k2 = deriv(X + 0.5 * h * k1, i, 1, before)
+        k3 = deriv(X + 0.5 * h * k2, i, 1, before)
+        k4 = deriv(X + h * k3, i, 2, before)
+        X = X + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        if i in j_out and j_out[i] < n_out:
+            outs[:, j_out[i]] = X
+    zk = nom.state(t)
+    u_k, K = law_jacobian(nom.law, zk, ref.at(t))
+    out_t = t[:, None] + dt * np.arange(n_out)[None, :]
+    zo = nom.state(out_t)
+    C = _control_point_jacobian(zo[2], loop.gains.e, loop.gains.delta)
+    refo = ref.at(out_t)
+    _, zeta = law_torques(nom.law, zo.reshape(5, -1), ref.at(out_t.ravel()))
+    offset = np.stack([zeta[0].reshape(out_t.shape) - refo[0], zeta[1].reshape(out_t.shape) - refo[1]], axis=-1)
+    return Linearisation(
+        t=t,
+        Ts=Ts,
+        delay=tau,
+        dt=dt,
+        Phi=X[:, :, :5],
+        Gamma_a=X[:, :, 5:7],
+        Gamma_b=X[:, :, 7:9],
+        d=X[:, :, 9],
+        K=K,
+        u=u_k.T,
+        out_Phi=outs[..., :5],
+        out_Gamma_a=outs[..., 5:7],
+        out_Gamma_b=outs[..., 7:9],
+        out_d=outs[..., 9],
+        C=C,
+        offset=offset,
+        nominal=nom,
+    )
+
+
+# -- 3. the prediction --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """What linear theory predicts for one :class:`Loop`.
+
+    ``error_rms`` [m]: the RMS of |ζ − ζ_d| over the window on the output grid, the deterministic
+    part (``error_rms_deterministic``, the steady periodic response to holding the torques) and the
+    stochastic part (``error_rms_stochastic``: 0, no noise is modelled here yet) combined as
+    ``sqrt(det² + sto²)``.  ``spectral_radius``: of the monodromy matrix (the closed loop over one
+    period of N samples; < 1: stable), ``spectral_radius_per_sample`` its N-th root (comparable
+    with an LTI loop's).  ``torque_max``: the largest |u| the linear loop commands at a sample
+    [N·m]; ``saturates``: it exceeds ``u_max``, and the prediction does not hold.  ``times``,
+    ``error``: the output grid over one period and δζ there (n, 2) [s, m].
+    """
+
+    error_rms: float
+    error_rms_deterministic: float
+    error_rms_stochastic: float
+    spectral_radius: float
+    spectral_radius_per_sample: float
+    stable: bool
+    torque_max: float
+    u_max: float
+    saturates: bool
+    period: float
+    samples_per_period: int
+    times: Array = field(repr=False)
+    error: Array = field(repr=False)
+    torques: Array = field(repr=False)
+
+
+def _monodromy(F: Array) -> tuple[Array, float]:
+    """The product F[N-1]···F[0] as (scaled matrix, log of its scale): kept at norm 1 as it is formed."""
+    P = np.eye(F.shape[1])
+    log_scale = 0.0
+    for Fk in F:
+        P = Fk @ P
+        s = float(np.max(np.abs(P)))
+        if s == 0.0:
+            return P, -math.inf
+        P /= s
+        log_scale += math.log(s)
+    return P, log_scale
+
+
+def predict(loop: Loop) -> Prediction:
+    """The predicted tracking error, stability and largest torque of ``loop`` (module docstring, 3)."""
+    lin = linearise(loop)
+    ref = loop.reference
+    F, g = lin.closed_loop()
+    N = F.shape[0]
+    P, log_scale = _monodromy(F)
+    eig = np.abs(np.linalg.eigvals(P))
+    log_rho = log_scale + math.log(float(np.max(eig))) if np.max(eig) > 0.0 else -math.inf
+    rho = math.exp(log_rho) if log_rho < 700.0 else math.inf
+    per_sample = math.exp(log_rho / N) if log_rho > -math.inf else 0.0
+    stable = log_rho < 0.0
+    window = loop.window if loop.window is not None else (lin.nominal.t0, lin.nominal.t0 + ref.period)
+    start, stop = window
+    if not (0.0 <= start < stop <= ref.end):
+        raise ValueError(
+            f"window = {start!r}:{stop!r} is not allowed: the reference {ref.name} is periodic on [0, {ref.end}) s"
+        )
+    times = (lin.t[:, None] + lin.dt * np.arange(lin.out_Phi.shape[1])[None, :]).ravel()
+    if not stable:
+        nan = math.nan
+        return Prediction(nan, nan, 0.0, rho, per_sample, False, nan, loop.u_max, False, ref.period, N, times,
+                          np.full((times.size, 2), nan), np.full((N, 2), nan))  # fmt: skip
+    # the response from w_0 = 0 over one period, then the periodic steady state w_0 = (I - Ψ)^-1 w_N
+    w = np.zeros(7)
+    for k in range(N):
+        w = F[k] @ w + g[k]
+    psi = P * math.exp(log_scale) if log_scale > -700.0 else np.zeros_like(P)
+    w0 = np.linalg.solve(np.eye(7) - psi, w)
+    W = np.zeros((N, 7))
+    w = w0
+    for k in range(N):
+        W[k] = w
+        w = F[k] @ w + g[k]
+    dz, du_prev = W[:, :5], W[:, 5:]
+    du = np.einsum("kij,kj->ki", lin.K, dz)
+    dz_out = (
+        np.einsum("kjab,kb->kja", lin.out_Phi, dz)
+        + np.einsum("kjab,kb->kja", lin.out_Gamma_a, du_prev)
+        + np.einsum("kjab,kb->kja", lin.out_Gamma_b, du)
+        + lin.out_d
+    )
+    dzeta = np.einsum("kjab,kjb->kja", lin.C, dz_out) + lin.offset
+    err2 = np.sum(dzeta**2, axis=-1).ravel()
+    torques = lin.u + du
+    # the rows of the window, as the co-simulation records them (t = i·dt), at their phase in the period
+    dt = lin.dt
+    rows = np.arange(math.floor(start / dt) - 1, math.ceil(stop / dt) + 2)
+    rows = rows[(rows * dt >= start) & (rows * dt < stop)]
+    phase = np.mod(rows - round(lin.nominal.t0 / dt), err2.size)
+    deterministic = math.sqrt(float(np.mean(err2[phase])))
+    torque_max = float(np.max(np.abs(torques)))
+    return Prediction(
+        error_rms=deterministic,
+        error_rms_deterministic=deterministic,
+        error_rms_stochastic=0.0,
+        spectral_radius=rho,
+        spectral_radius_per_sample=per_sample,
+        stable=True,
+        torque_max=torque_max,
+        u_max=loop.u_max,
+        saturates=torque_max > loop.u_max,
+        period=ref.period,
+        samples_per_period=N,
+        times=times,
+        error=dzeta.reshape(-1, 2),
+        torques=torques,
+    )
