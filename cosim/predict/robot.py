@@ -567,7 +567,8 @@ class Prediction:
     period of N samples; < 1: stable), ``spectral_radius_per_sample`` its N-th root (comparable
     with an LTI loop's).  ``torque_max``: the largest |u| the linear loop commands at a sample
     [N·m]; ``saturates``: it exceeds ``u_max``, and the prediction does not hold.  ``times``,
-    ``error``: the output grid over one period and δζ there (n, 2) [s, m].
+    ``error``: the output grid over one period and δζ there (n, 2) [s, m]; ``torques`` (N, 2) the
+    torques at the samples, ``deviation`` (N, 5) δz at the samples.
     """
 
     error_rms: float
@@ -584,6 +585,7 @@ class Prediction:
     times: Array = field(repr=False)
     error: Array = field(repr=False)
     torques: Array = field(repr=False)
+    deviation: Array = field(repr=False)
 
 
 def _monodromy(F: Array) -> tuple[Array, float]:
@@ -622,7 +624,7 @@ def predict(loop: Loop) -> Prediction:
     if not stable:
         nan = math.nan
         return Prediction(nan, nan, 0.0, rho, per_sample, False, nan, loop.u_max, False, ref.period, N, times,
-                          np.full((times.size, 2), nan), np.full((N, 2), nan))  # fmt: skip
+                          np.full((times.size, 2), nan), np.full((N, 2), nan), np.full((N, 5), nan))  # fmt: skip
     # the response from w_0 = 0 over one period, then the periodic steady state w_0 = (I - Ψ)^-1 w_N
     w = np.zeros(7)
     for k in range(N):
@@ -667,4 +669,5 @@ def predict(loop: Loop) -> Prediction:
         times=times,
         error=dzeta.reshape(-1, 2),
         torques=torques,
+        deviation=dz,
     )

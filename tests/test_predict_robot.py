@@ -1,0 +1,327 @@
+"""The robot's sampled loop linearised along the reference (``cosim.predict.robot``), checked independently.
+
+* its parts against the project's own model and law (``fmu_src.mk_model``), by finite differences;
+* the linearised interval map (Φ_k, Γ_k, d_k) against the nonlinear flow of ``mk_model.derivatives``
+  integrated by scipy's DOP853, torques held;
+* stability against the closed form of the double integrator with ZOH and the PD law (10), in the
+  one case where the robot's sampled loop *is* that double integrator exactly;
+* the prediction against the full co-simulation (the real FMUs through the project's master), true-state
+  feedback, where the linear theory should hold.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from cosim.config import RunConfig
+from cosim.experiment import run
+from cosim.mk_metrics import window_rms
+from cosim.predict.robot import (
+    REFERENCES,
+    Loop,
+    ReferenceSpec,
+    input_matrix,
+    law_jacobian,
+    law_torques,
+    linearise,
+    nominal,
+    plant_jacobian,
+    plant_rhs,
+    predict,
+)
+from fmu_src import mk_model
+
+ROBOT, GAINS = mk_model.PAPER_ROBOT, mk_model.PAPER_CONTROLLER
+#: A robot with every term of (4) present: a tilted body (Coriolis c_n != 0) and hub friction.
+TILTED = ROBOT._replace(alpha=0.2, k1=0.08)
+
+
+def _states(n: int, seed: int = 3) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    z = rng.uniform(-1.0, 1.0, size=(5, n))
+    z[2] *= math.pi
+    return z
+
+
+def _refs(n: int, seed: int = 4) -> tuple[np.ndarray, ...]:
+    rng = np.random.default_rng(seed)
+    return tuple(rng.uniform(-1.0, 1.0, size=n) for _ in range(6))
+
+
+def _law(robot: mk_model.Robot, gains: mk_model.Controller = GAINS) -> mk_model.ControlLaw:
+    return mk_model.ControlLaw(m=mk_model.coefficients(robot), **gains._asdict())
+
+
+def _scalar_law(law: mk_model.ControlLaw, z: np.ndarray, ref: tuple[np.ndarray, ...], i: int) -> np.ndarray:
+    r = [float(a[i]) for a in ref]
+    (u1, u2), _ = mk_model.control(law, *(float(v) for v in z[:, i]), ((r[0], r[1]), (r[2], r[3]), (r[4], r[5])))
+    return np.array([u1, u2])
+
+
+def test_the_law_on_arrays_is_the_controllers_float64_law() -> None:
+    """The same operations in the same order as ``mk_model.control``: equal but for numpy's sin/cos.
+
+    numpy's and libm's sine may differ in the last bit; through the law (a few dozen operations on
+    numbers of order 1..10) that is a relative difference of a few 1e-15: 1e-12 leaves room.
+    """
+    from fmu_src.mk_law import law_constants
+
+    for robot in (ROBOT, TILTED):
+        law = _law(robot, GAINS._replace(delta=0.3, e=0.15))
+        z, ref = _states(64), _refs(64)
+        u, _ = law_torques(law_constants(law), z, ref)
+        for i in range(64):
+            np.testing.assert_allclose(u[:, i], _scalar_law(law, z, ref, i), rtol=1e-12, atol=1e-12)
+
+
+def test_the_laws_jacobian_against_central_differences_of_the_fmus_law() -> None:
+    """K = ∂u/∂z against central differences of ``mk_model.control`` with a step of 1e-6.
+
+    Truncation h²/6·|u'''| ~ 1e-12·|u'''| and round-off eps·|u|/h ~ 1e-10 for |u| ~ 1: 1e-7 is far above
+    both and far below the entries of K (order 0.1..10).
+    """
+    from fmu_src.mk_law import law_constants
+
+    law = _law(TILTED, GAINS._replace(delta=0.3))
+    z, ref = _states(16), _refs(16)
+    _, K = law_jacobian(law_constants(law), z, ref)
+    h = 1e-6
+    for i in range(16):
+        for j in range(5):
+            zp, zm = z.copy(), z.copy()
+            zp[j, i] += h
+            zm[j, i] -= h
+            fd = (_scalar_law(law, zp, ref, i) - _scalar_law(law, zm, ref, i)) / (2 * h)
+            np.testing.assert_allclose(K[i, :, j], fd, rtol=0, atol=1e-7)
+
+
+def _six(z: np.ndarray, robot: mk_model.Robot) -> list[float]:
+    """The plant's 6-state of a reduced state (x, y, θ, η1, η2): wheel angles ∓θ·d/R."""
+    half = robot.d / robot.R
+    return [z[0], z[1], -z[2] * half, z[2] * half, z[3], z[4]]
+
+
+def _five(s: np.ndarray, robot: mk_model.Robot) -> np.ndarray:
+    return np.array([s[0], s[1], mk_model.theta_of(s[2], s[3], robot.R, robot.d), s[4], s[5]])
+
+
+def test_the_plants_jacobian_against_central_differences_of_the_fmus_model() -> None:
+    """A(z) and B against central differences of ``mk_model.derivatives`` (1e-6 step; as above, 1e-7)."""
+    c = mk_model.coefficients(TILTED)
+    z = _states(8)
+    A, B = plant_jacobian(z, c), input_matrix(c)
+    u = np.array([0.3, -0.2])
+
+    def f(zz: np.ndarray, uu: np.ndarray) -> np.ndarray:
+        d = mk_model.derivatives(_six(zz, TILTED), uu[0], uu[1], c)
+        return np.array([d[0], d[1], TILTED.R / (2 * TILTED.d) * (d[3] - d[2]), d[4], d[5]])
+
+    h = 1e-6
+    for i in range(8):
+        np.testing.assert_allclose(plant_rhs(z[:, i], u, c), f(z[:, i], u), rtol=1e-13, atol=1e-14)
+        for j in range(5):
+            e = np.zeros(5)
+            e[j] = h
+            fd = (f(z[:, i] + e, u) - f(z[:, i] - e, u)) / (2 * h)
+            np.testing.assert_allclose(A[i, :, j], fd, rtol=0, atol=1e-7)
+        for j in range(2):
+            e = np.zeros(2)
+            e[j] = h
+            fd = (f(z[:, i], u + e) - f(z[:, i], u - e)) / (2 * h)
+            np.testing.assert_allclose(B[:, j], fd, rtol=0, atol=1e-7)
+
+
+def test_the_nominal_motion_tracks_the_reference_and_is_periodic() -> None:
+    """ζ*(t) = ζ_d(t) (the continuous loop started on the reference), the state periodic, the circle's torque constant.
+
+    DOP853 at rtol = atol = 1e-12 over two periods: the error dynamics are stable, so the integration error
+    stays near the tolerance; 1e-9 m (and 1e-9 in the state a period apart) is a thousand times that.
+    """
+    for name in ("circle", "lissajous"):
+        nom = nominal(REFERENCES[name], ROBOT, ROBOT, GAINS)
+        assert nom.tracking < 1e-9, name
+        assert nom.periodicity < 1e-9, name
+    circle = nominal(REFERENCES["circle"], ROBOT, ROBOT, GAINS)
+    u = circle.torque(np.linspace(circle.t0, circle.t0 + 8.0, 801))
+    # constant torques drive the robot round the circle: steady v and yaw rate, constant friction
+    assert np.ptp(u, axis=1).max() < 1e-9 * np.abs(u).max()
+
+
+def _flow(robot: mk_model.Robot, z0: np.ndarray, pieces: list[tuple[float, float, np.ndarray]]) -> np.ndarray:
+    """The nonlinear plant (6 states, ``mk_model.derivatives``) from ``z0`` through held torques ``(t_a, t_b, u)``."""
+    c = mk_model.coefficients(robot)
+    s = np.array(_six(z0, robot))
+    for a, b, u in pieces:
+        if b <= a:
+            continue
+        sol = solve_ivp(
+            lambda _t, y, u=u: mk_model.derivatives(y, u[0], u[1], c), (a, b), s, method="DOP853", rtol=1e-13, atol=1e-15
+        )
+        s = sol.y[:, -1]
+    return _five(s, robot)
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.0037])
+def test_the_interval_map_against_the_nonlinear_flow(delay: float) -> None:
+    """Φ_k, Γ_k^a, Γ_k^b by central differences of the nonlinear flow; d_k from the flow with the nominal torques held.
+
+    Differences with a step of 1e-5 of a flow integrated at rtol 1e-13: truncation ~ 1e-10·|f''|,
+    integration error ~ 1e-13/1e-5 = 1e-8; 1e-6 bounds both (entries of Φ, Γ are 1e-3..1).  d_k: the
+    flow from s*(t_k) with the held nominal torques minus s*(t_k+1) is d_k plus terms of second order in
+    d_k (|d_k| ~ 1e-7: ~1e-14) and the nominal's own error (~1e-12); 1e-3 of |d_k| + 1e-11 covers them.
+    """
+    Ts = 0.01
+    lin = linearise(Loop(Ts=Ts, delay=delay, trajectory="lissajous", plant=TILTED))
+    nom = lin.nominal
+    for k in (0, 1234, 4321):
+        tk = float(lin.t[k])
+        z0 = nom.state(np.array([tk]))[:, 0]
+        u_prev, u_now = nom.torque(np.array([tk - Ts]))[:, 0], nom.torque(np.array([tk]))[:, 0]
+
+        def flow(dz: np.ndarray, du_prev: np.ndarray, du: np.ndarray, tk: float = tk, z0: np.ndarray = z0) -> np.ndarray:
+            pieces = [(tk, tk + delay, u_prev + du_prev), (tk + delay, tk + Ts, u_now + du)]  # noqa: B023
+            return _flow(TILTED, z0 + dz, pieces)
+
+        h, zero2, zero5 = 1e-5, np.zeros(2), np.zeros(5)
+        for j in range(5):
+            e = np.zeros(5)
+            e[j] = h
+            fd = (flow(e, zero2, zero2) - flow(-e, zero2, zero2)) / (2 * h)
+            np.testing.assert_allclose(lin.Phi[k, :, j], fd, rtol=0, atol=1e-6)
+        for j in range(2):
+            e2 = np.zeros(2)
+            e2[j] = h
+            fd_b = (flow(zero5, zero2, e2) - flow(zero5, zero2, -e2)) / (2 * h)
+            np.testing.assert_allclose(lin.Gamma_b[k, :, j], fd_b, rtol=0, atol=1e-6)
+            fd_a = (flow(zero5, e2, zero2) - flow(zero5, -e2, zero2)) / (2 * h)
+            np.testing.assert_allclose(lin.Gamma_a[k, :, j], fd_a, rtol=0, atol=1e-6)
+        held = flow(zero5, zero2, zero2) - nom.state(np.array([tk + Ts]))[:, 0]
+        d = lin.d[k]
+        assert np.max(np.abs(d)) > 1e-9  # the Lissajous figure's torques change within the sample
+        np.testing.assert_allclose(held, d, rtol=0, atol=1e-3 * np.max(np.abs(d)) + 1e-11)
+
+
+def _double_integrator(Ts: float, delay: float, K0: float, K1: float) -> np.ndarray:
+    """One axis of ζ̈ = w with the PD law (10) held by a ZOH after a delay: the closed-form map of (p, v, w_prev)."""
+    T, r = Ts, Ts - delay  # r: how long this sample's w acts
+    Phi = np.array([[1.0, T], [0.0, 1.0]])
+    Gb = np.array([r * r / 2.0, r])  # ∫ of this sample's w over [t_k + τ, t_k+1)
+    Ga = np.array([(T * T - r * r) / 2.0, T - r])  # of the previous one's over [t_k, t_k + τ)
+    K = np.array([K0, K1])
+    F = np.zeros((3, 3))
+    F[:2, :2] = Phi - np.outer(Gb, K)
+    F[:2, 2] = Ga
+    F[2, :2] = -K
+    return F
+
+
+def _at_rest(Ts: float) -> ReferenceSpec:
+    return ReferenceSpec("rest", lambda _t: ((0.3, 0.2), (0.0, 0.0), (0.0, 0.0)), period=Ts, theta_rest=0.4)
+
+
+@pytest.mark.parametrize(("Ts", "delay"), [(0.01, 0.0), (0.1, 0.03), (0.3, 0.0), (0.2, 0.2), (0.45, 0.0), (0.3, 0.2)])
+def test_at_rest_without_friction_the_loop_is_the_double_integrator_exactly(Ts: float, delay: float) -> None:
+    """At rest (a reference that stands still) with no hub friction the robot's sampled loop is two double integrators.
+
+    Linearised at v = 0 the kinematics are x' = cos θ·δv, y' = sin θ·δv, θ' = δ(η2 − η1)/d, and without
+    friction (k1 = 0) and Coriolis term (α = 0) η' = M⁻¹B·u: a held torque gives a constant ζ̈, and the law
+    (8) makes it w = −K1 ξ − K0 ζ exactly.  So the monodromy (one sample) has the eigenvalues of the double
+    integrator's closed form on each axis (3 with the delay's previous input), and the eigenvalue 1 of the
+    heading: the robot may stand at any heading with ζ = ζ_d (a family of equilibria).  RK4 is exact for
+    this polynomial motion: the eigenvalues agree to round-off, 1e-9 (the eigenvalues of a nilpotent-like
+    block are sensitive: double roots at 0 for τ = 0 move by sqrt(eps) ~ 1e-8... see the tolerance below).
+    The closed-form stability limits: without delay Ts < min(2·K1/K0, 2/K1) = 0.4 s (Jury), so 0.45 s is
+    unstable; with a one-sample delay (τ = Ts) the cubic z³ − 2z² + (1 + K0T²/2 + K1T)z + K0T²/2 − K1T.
+    """
+    flat = ROBOT._replace(k1=0.0)
+    loop = Loop(Ts=Ts, delay=delay, trajectory=_at_rest(Ts), plant=flat, u_max=1e9)
+    F, _ = linearise(loop).closed_loop()
+    robot_eig = np.linalg.eigvals(F[0])
+    di = _double_integrator(Ts, delay, GAINS.K0_1, GAINS.K1_1)
+    expected = np.concatenate([np.linalg.eigvals(di), np.linalg.eigvals(di), [1.0]])
+    # match each expected eigenvalue to the nearest remaining one; double roots (0 at τ = 0, and the two
+    # axes' identical pairs) are split by round-off ε·|F| to about sqrt(ε·|F|) ~ 1e-7 at most
+    remaining = list(robot_eig)
+    for lam in expected:
+        i = int(np.argmin([abs(lam - r) for r in remaining]))
+        assert abs(remaining.pop(i) - lam) < 1e-6, (lam, robot_eig)
+    p = predict(loop)
+    rho_di = float(np.max(np.abs(np.linalg.eigvals(di))))
+    assert p.spectral_radius == pytest.approx(max(1.0, rho_di), rel=1e-6)
+    if delay == Ts:  # the one-sample delay's closed-form characteristic polynomial
+        K0, K1, T = GAINS.K0_1, GAINS.K1_1, Ts
+        roots = np.roots([1.0, -2.0, 1 + K0 * T * T / 2 + K1 * T, K0 * T * T / 2 - K1 * T])
+        assert max(abs(roots)) == pytest.approx(rho_di, rel=1e-9)
+    if delay == 0.0:
+        assert (rho_di < 1.0) == (Ts < min(2 * GAINS.K1_1 / GAINS.K0_1, 2 / GAINS.K1_1))
+
+
+# -- against the co-simulation ----------------------------------------------------------------------
+
+
+def _cosim(fmus: dict[str, Path], trajectory: str, Ts: float, delay: float, stop: float, window: tuple[float, float]):  # type: ignore[no-untyped-def]
+    """``error_rms_window`` and the saturation of the real FMUs through the master, dt = 1 ms, true-state feedback."""
+    config = RunConfig(
+        dt=0.001,
+        stop_time=stop,
+        steps={"controller": Ts},
+        parameters={"controller": {"trajectory": mk_model.TRAJECTORIES[trajectory], "delay": delay}},
+    )
+    result = run(config, fmus)
+    assert result.ok
+    return window_rms(result.simulation, config.values(), *window), result
+
+
+@pytest.mark.parametrize(("Ts", "delay"), [(0.01, 0.0), (0.01, 0.004), (0.04, 0.0), (0.04, 0.01)])
+def test_the_prediction_against_the_cosimulation_on_the_lissajous_figure(
+    fmus: dict[str, Path], Ts: float, delay: float
+) -> None:
+    """Lissajous (13), true-state feedback, torques below the limit: the co-simulated RMS within the derived tolerance.
+
+    The window 16..80 s is one whole period (64 s) after the start-up: the initial velocity error (0.2 m/s)
+    decays as exp(-2.5 t), below 1e-16 m by 16 s, and the heading settles at a rate of at least 0.69/s.
+    The neglected terms are of second order in the deviation δz: relative to the first-order ones they are
+    of the size of the deviation against the scale on which the loop bends — 1 rad for the heading (the
+    kinematics' cos θ, sin θ and the law's rotation), the nominal speed for the wheel speeds (the terms
+    v·δθ, δv·δθ).  So the prediction holds to a relative ``rel = max|δθ| + max|δη|/min|v*|``, taken from
+    the prediction itself; the co-simulation adds its plant's RK4 error at 1 ms (below 1e-12 m) and is
+    compared with a tolerance of 3·rel (measured: agreement within 4e-7 where rel is about 1e-3).
+    """
+    window = (16.0, 80.0)
+    pred = predict(Loop(Ts=Ts, delay=delay, trajectory="lissajous", dt=0.001, window=window))
+    assert pred.stable and not pred.saturates
+    measured, result = _cosim(fmus, "lissajous", Ts, delay, 80.0, window)
+    nom = nominal(REFERENCES["lissajous"], ROBOT, ROBOT, GAINS)
+    z = nom.state(np.linspace(nom.t0, nom.t0 + nom.period, 6401))
+    v_min = float(np.min(np.abs(z[3] + z[4])))
+    dev = pred.deviation
+    rel = float(np.max(np.abs(dev[:, 2])) + np.max(np.abs(dev[:, 3:])) / v_min)
+    assert rel < 0.05  # the deviation is small: the linear theory applies
+    assert measured == pytest.approx(pred.error_rms, rel=3 * rel + 1e-12 / pred.error_rms)
+    # the co-simulation saturated only in the start-up, before the window: the samples after 10 s are below u_max
+    u = result.simulation.column("plant.u1"), result.simulation.column("plant.u2")
+    late = result.simulation.column("time") >= 10.0
+    assert max(np.max(np.abs(u[0][late])), np.max(np.abs(u[1][late]))) < 1.5
+
+
+def test_on_the_circle_prediction_and_cosimulation_are_zero(fmus: dict[str, Path]) -> None:
+    """Circle (12) at Ts = 10 ms: constant torques drive the robot round the circle by themselves.
+
+    On the circle the nominal torque u*(t) is constant (steady speed and yaw rate), so holding it
+    between samples changes nothing: the forcing d_k = ∫Φ·B·(u*(t_k) − u*(s)) ds is zero and the steady
+    periodic response is the nominal motion itself, on the reference.  The prediction is zero to the
+    nominal's accuracy (1e-12 relative: 1e-12 m); the co-simulation stays below 3e-10 m (the issue's
+    measurement; its plant's RK4 and the start-up transient's remains), where the double integrator
+    would predict 2.4e-4 m.
+    """
+    window = (16.0, 24.0)
+    pred = predict(Loop(Ts=0.01, trajectory="circle", dt=0.001, window=window))
+    assert pred.stable and not pred.saturates
+    assert pred.error_rms < 1e-12
+    measured, _ = _cosim(fmus, "circle", 0.01, 0.0, 24.0, window)
+    assert measured < 3e-10
