@@ -20,7 +20,7 @@ from scipy.integrate import solve_ivp
 
 from cosim.config import RunConfig
 from cosim.experiment import run
-from cosim.mk_metrics import window_rms
+from cosim.mk_metrics import reference, true_control_point, window_rms
 from cosim.predict.robot import (
     REFERENCES,
     Loop,
@@ -150,6 +150,13 @@ def test_the_nominal_motion_tracks_the_reference_and_is_periodic() -> None:
     u = circle.torque(np.linspace(circle.t0, circle.t0 + 8.0, 801))
     # constant torques drive the robot round the circle: steady v and yaw rate, constant friction
     assert np.ptp(u, axis=1).max() < 1e-9 * np.abs(u).max()
+
+
+def test_the_fast_dense_output_is_scipys() -> None:
+    """The nominal's vectorised evaluation gives scipy's OdeSolution values: the same operations, so equal to 1 ulp."""
+    nom = nominal(REFERENCES["lissajous"], ROBOT, ROBOT, GAINS)
+    t = np.concatenate([np.random.default_rng(5).uniform(0.0, 2 * nom.period, 2000), nom.ode.ts[:50]])
+    np.testing.assert_allclose(nom.solution(t), nom.ode(t), rtol=4e-16, atol=1e-300)
 
 
 def _flow(robot: mk_model.Robot, z0: np.ndarray, pieces: list[tuple[float, float, np.ndarray]]) -> np.ndarray:
@@ -303,6 +310,19 @@ def test_the_prediction_against_the_cosimulation_on_the_lissajous_figure(
     rel = float(np.max(np.abs(dev[:, 2])) + np.max(np.abs(dev[:, 3:])) / v_min)
     assert rel < 0.05  # the deviation is small: the linear theory applies
     assert measured == pytest.approx(pred.error_rms, rel=3 * rel + 1e-12 / pred.error_rms)
+    # point by point, per axis, intersample included: the co-simulated ζ − ζ_d at every row of the window
+    sim = result.simulation
+    t = sim.column("time")
+    rows = (t >= window[0]) & (t < window[1])
+    zeta = true_control_point(sim, GAINS.e, GAINS.delta)[rows] - reference(t[rows], "lissajous")
+    predicted = pred.error_at(t[rows])
+    assert np.max(np.abs(zeta - predicted)) <= 3 * rel * np.max(np.abs(predicted)) + 1e-12
+    # a window that is not a whole period: the prediction's rows at their phase in the period
+    part = (30.0, 50.0)
+    pred_part = predict(Loop(Ts=Ts, delay=delay, trajectory="lissajous", dt=0.001, window=part))
+    assert abs(pred_part.error_rms / pred.error_rms - 1.0) > 0.01  # a window that differs from the whole period
+    measured_part = window_rms(result.simulation, result.config.values(), *part)
+    assert measured_part == pytest.approx(pred_part.error_rms, rel=3 * rel + 1e-12 / pred_part.error_rms)
     # the co-simulation saturated only in the start-up, before the window: the samples after 10 s are below u_max
     u = result.simulation.column("plant.u1"), result.simulation.column("plant.u2")
     late = result.simulation.column("time") >= 10.0

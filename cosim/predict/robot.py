@@ -331,6 +331,38 @@ def _count(what: str, whole: float, part: float) -> int:
 # -- 1. the nominal motion ----------------------------------------------------------------------------
 
 
+class _Dense:
+    """DOP853's dense output (scipy's ``OdeSolution`` of ``Dop853DenseOutput`` pieces) evaluated at once.
+
+    The same polynomials, evaluated by the same operations as scipy's ``Dop853DenseOutput`` (so the
+    same values), but for all times in one vectorised pass instead of one call per step: the
+    prediction evaluates the nominal at some 1e5 times.
+    """
+
+    def __init__(self, solution: Any) -> None:
+        pieces = solution.interpolants
+        self.ts = np.asarray(solution.ts, dtype=float)
+        self.t_old = np.array([p.t_old for p in pieces])
+        self.h = np.array([p.h for p in pieces])
+        self.y_old = np.array([p.y_old for p in pieces])  # (S, n)
+        self.F = np.array([p.F for p in pieces])  # (S, 7, n)
+
+    def __call__(self, t: Array) -> Array:
+        """The solution at times ``t`` (1-D): shape (n, len(t)); a time at a step's end is the earlier step's."""
+        seg = np.clip(np.searchsorted(self.ts, t, side="left") - 1, 0, self.t_old.size - 1)
+        x = ((t - self.t_old[seg]) / self.h[seg])[:, None]
+        y = np.zeros((t.size, self.y_old.shape[1]))
+        F = self.F[seg]
+        for i in range(F.shape[1]):
+            y += F[:, F.shape[1] - 1 - i]
+            if i % 2 == 0:
+                y *= x
+            else:
+                y *= 1 - x
+        y += self.y_old[seg]
+        return y.T
+
+
 @dataclass(frozen=True)
 class Nominal:
     """The continuous closed loop along the reference: ``state(t)`` (5, n) on ``[0, t0 + period]``.
@@ -349,6 +381,7 @@ class Nominal:
     periodicity: float
     tracking: float
     evaluations: int
+    ode: Any = field(repr=False)  # scipy's OdeSolution, which ``solution`` evaluates faster
 
     def state(self, t: Array) -> Array:
         """s*(t) at times ``t`` (any shape): shape (5, *t.shape)."""
@@ -410,7 +443,9 @@ def nominal(
     z = sol.sol(t)
     ref = reference.at(t)
     tracking = float(np.max(np.hypot(*(law_torques(k, z, ref)[1] - np.array(ref[:2])))))
-    return Nominal(reference, pc, k, sol.sol, t0, period, float(np.max(np.abs(diff))), tracking, count[0])
+    return Nominal(
+        reference, pc, k, _Dense(sol.sol), t0, period, float(np.max(np.abs(diff))), tracking, count[0], sol.sol
+    )
 
 
 # -- 2. the sampled loop about it ---------------------------------------------------------------------
@@ -493,27 +528,32 @@ def linearise(loop: Loop) -> Linearisation:
     rel = np.array([[s, s + 0.5 * h, s + h] for s, h, _ in steps])  # (n_steps, 3)
     times = t[:, None, None] + rel[None, :, :]
     z = nom.state(times)  # (5, N, n_steps, 3)
-    A = plant_jacobian(z, nom.plant)  # (N, n_steps, 3, 5, 5)
-    ustar, _ = law_torques(nom.law, z.reshape(5, -1), ref.at(times.ravel()))
-    ustar = ustar.reshape(2, *times.shape)
+    # the variational equations with the sample axis last, and only the entries of A that are not 0
+    zT = np.moveaxis(z, 1, -1)  # (5, n_steps, 3, N)
+    A = np.ascontiguousarray(np.moveaxis(plant_jacobian(zT, nom.plant), (-2, -1), (0, 1)))  # (5, 5, n_steps, 3, N)
+    pattern = [(r, j) for r in range(5) for j in range(5) if np.any(A[r, j] != 0.0)]
+    ustar, _ = law_torques(nom.law, zT.reshape(5, -1), ref.at(np.moveaxis(times, 0, -1).ravel()))
+    BuStar = np.einsum("ij,j...->i...", B, ustar.reshape(2, *zT.shape[1:]))  # (5, n_steps, 3, N)
     u_now = nom.torque(t)  # (2, N)
     u_prev = nom.torque(t - Ts)
     Bu_now, Bu_prev = B @ u_now, B @ u_prev  # (5, N)
-    BuStar = np.einsum("ij,j...->...i", B, ustar)  # (N, n_steps, 3, 5)
-    X = np.zeros((N, 5, 10))
-    X[:, :, :5] = np.eye(5)
-    outs = np.zeros((N, n_out, 5, 10))
-    outs[:, 0] = X
+    X = np.zeros((5, 10, N))  # [Φ | Γ_a | Γ_b | d] of every interval
+    X[:, :5] = np.eye(5)[:, :, None]
+    outs = np.zeros((n_out, 5, 10, N))
+    outs[0] = X
     j_out = {s: j for j, s in enumerate(out_at) if s >= 0}
+    Bcol = B[:, :, None]
 
     def deriv(Xc: Array, i: int, c: int, before: bool) -> Array:
-        D = A[:, i, c] @ Xc
+        D = np.zeros_like(Xc)
+        for r, j in pattern:
+            D[r] += A[r, j, i, c] * Xc[j]
         if before:
-            D[:, :, 5:7] += B
-            D[:, :, 9] += Bu_prev.T - BuStar[:, i, c]
+            D[:, 5:7] += Bcol
+            D[:, 9] += Bu_prev - BuStar[:, i, c]
         else:
-            D[:, :, 7:9] += B
-            D[:, :, 9] += Bu_now.T - BuStar[:, i, c]
+            D[:, 7:9] += Bcol
+            D[:, 9] += Bu_now - BuStar[:, i, c]
         return D
 
     for i, (_s, h, before) in enumerate(steps):
@@ -523,7 +563,9 @@ def linearise(loop: Loop) -> Linearisation:
         k4 = deriv(X + h * k3, i, 2, before)
         X = X + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         if i in j_out and j_out[i] < n_out:
-            outs[:, j_out[i]] = X
+            outs[j_out[i]] = X
+    X = np.moveaxis(X, -1, 0)  # (N, 5, 10)
+    outs = np.moveaxis(outs, -1, 0)  # (N, n_out, 5, 10)
     zk = nom.state(t)
     u_k, K = law_jacobian(nom.law, zk, ref.at(t))
     out_t = t[:, None] + dt * np.arange(n_out)[None, :]
@@ -586,6 +628,12 @@ class Prediction:
     error: Array = field(repr=False)
     torques: Array = field(repr=False)
     deviation: Array = field(repr=False)
+
+    def error_at(self, t: Array) -> Array:
+        """δζ = ζ − ζ_d [m] of the steady periodic response at times ``t`` on the output grid: shape (len(t), 2)."""
+        dt = float(self.times[1] - self.times[0]) if self.times.size > 1 else self.period
+        phase = np.mod(np.rint((np.asarray(t, dtype=float) - self.times[0]) / dt).astype(np.int64), self.times.size)
+        return np.asarray(self.error[phase])
 
 
 def _monodromy(F: Array) -> tuple[Array, float]:
@@ -652,6 +700,8 @@ def predict(loop: Loop) -> Prediction:
     rows = np.arange(math.floor(start / dt) - 1, math.ceil(stop / dt) + 2)
     rows = rows[(rows * dt >= start) & (rows * dt < stop)]
     phase = np.mod(rows - round(lin.nominal.t0 / dt), err2.size)
+    if phase.size == 0:
+        raise ValueError(f"window = {start!r}:{stop!r} holds no point of the output grid (dt = {dt!r} s)")
     deterministic = math.sqrt(float(np.mean(err2[phase])))
     torque_max = float(np.max(np.abs(torques)))
     return Prediction(
