@@ -345,3 +345,48 @@ def test_on_the_circle_prediction_and_cosimulation_are_zero(fmus: dict[str, Path
     assert pred.error_rms < 1e-12
     measured, _ = _cosim(fmus, "circle", 0.01, 0.0, 24.0, window)
     assert measured < 3e-10
+
+
+def test_dac_noise_against_a_monte_carlo_of_the_linear_model() -> None:
+    """The DAC's rounding as white noise (uniform over one LSB) on each applied torque, against a Monte-Carlo.
+
+    The Monte-Carlo is the linearised loop written out from its definitions — the applied torque
+    u_k + ν_k of sample k acts from t_k + τ and, as the previous torque, over the next interval's first τ;
+    the rows between samples from the matrices to each output point — with ν_k drawn uniform on
+    ±LSB/2, 400 paths over one period after a period of burn-in (the loop contracts by ~1e-42 per period).
+    A 6-bit DAC (LSB = 0.048 N·m) makes the noise part dominate.  Tolerance: 5 standard errors of the
+    Monte-Carlo's mean square (from the spread of its paths), a 1-in-1.7-million chance of failing.
+    """
+    Ts, delay, bits = 0.04, 0.01, 6
+    loop = Loop(Ts=Ts, delay=delay, trajectory="lissajous", dac_bits=bits, window=(64.0, 128.0))
+    pred = predict(loop)
+    lin = linearise(loop)
+    assert pred.error_rms_stochastic > 3 * pred.error_rms_deterministic
+    lsb = 1.5 / (2 ** (bits - 1) - 1)
+    rng = np.random.default_rng(11)
+    paths, N = 400, lin.t.size
+    dz = np.zeros((paths, 5))
+    applied_prev = np.zeros((paths, 2))
+    sums = np.zeros(paths)
+    for rep in range(2):
+        for k in range(N):
+            applied = np.einsum("ij,pj->pi", lin.K[k], dz) + rng.uniform(-lsb / 2, lsb / 2, size=(paths, 2))
+            if rep == 1:
+                rows = (
+                    np.einsum("jab,pb->pja", lin.out_Phi[k], dz)
+                    + np.einsum("jab,pb->pja", lin.out_Gamma_a[k], applied_prev)
+                    + np.einsum("jab,pb->pja", lin.out_Gamma_b[k], applied)
+                    + lin.out_d[k]
+                )
+                zeta = np.einsum("jab,pjb->pja", lin.C[k], rows) + lin.offset[k]
+                sums += np.sum(zeta**2, axis=(1, 2))
+            dz = (
+                np.einsum("ij,pj->pi", lin.Phi[k], dz)
+                + np.einsum("ij,pj->pi", lin.Gamma_a[k], applied_prev)
+                + np.einsum("ij,pj->pi", lin.Gamma_b[k], applied)
+                + lin.d[k]
+            )
+            applied_prev = applied
+    ms = sums / (N * lin.out_Phi.shape[1])  # each path's mean square over the period
+    se = float(np.std(ms, ddof=1) / math.sqrt(paths))
+    assert abs(float(np.mean(ms)) - pred.error_rms**2) < 5 * se

@@ -301,6 +301,16 @@ class Loop:
     dt: float | None = None
     window: tuple[float, float] | None = None
     h_int: float = 0.002
+    dac_bits: int = 0
+
+    @property
+    def dac_lsb(self) -> float:
+        """The DAC's step [N·m] (``mk_sensors.dac``: levels k·LSB over ±u_max), 0 for an ideal DAC."""
+        if self.dac_bits == 0:
+            return 0.0
+        if not 2 <= self.dac_bits <= 32:
+            raise ValueError(f"dac_bits = {self.dac_bits!r} is not allowed: 0 (ideal) or 2..32")
+        return self.u_max / (2 ** (self.dac_bits - 1) - 1)
 
     @property
     def reference(self) -> ReferenceSpec:
@@ -650,6 +660,34 @@ def _monodromy(F: Array) -> tuple[Array, float]:
     return P, log_scale
 
 
+def _torque_noise_variance(lin: Linearisation, F: Array, variance: float) -> Array:
+    """E|δζ|² [m²] at every output point (N, n_out) of white noise of ``variance`` [N²·m²] on each applied torque.
+
+    The DAC's rounding ν_k (uniform over one LSB: variance LSB²/12, independent of the sample before)
+    adds to the torque of sample k: ``w_k+1 = F_k w_k + G_k ν_k`` with ``G_k = (Γ_k^b, I)`` (it acts from
+    t_k + τ, and over the next interval's first τ as its previous torque).  The periodic Lyapunov
+    recursion ``Σ_k+1 = F_k Σ_k F_kᵀ + G_k V G_kᵀ`` from Σ = 0 over two periods (the loop contracts by the
+    spectral radius per period, ~1e-41 on the Lissajous figure: the second period is stationary), then at
+    the output points ``δζ = C·(M_kj w_k + Γ_kj^b ν_k)`` with ``M_kj = (Φ_kj + Γ_kj^b K_k, Γ_kj^a)``.
+    """
+    N = F.shape[0]
+    G = np.zeros((N, 7, 2))
+    G[:, :5] = lin.Gamma_b
+    G[:, 5:] = np.eye(2)
+    Q = variance * np.einsum("kab,kcb->kac", G, G)
+    sigma = np.zeros((7, 7))
+    sigmas = np.zeros((N, 7, 7))
+    for rep in range(2):
+        for k in range(N):
+            if rep == 1:
+                sigmas[k] = sigma
+            sigma = F[k] @ sigma @ F[k].T + Q[k]
+    M = np.concatenate([lin.out_Phi + lin.out_Gamma_b @ lin.K[:, None], lin.out_Gamma_a], axis=-1)  # (N, n_out, 5, 7)
+    L = lin.C @ M  # (N, n_out, 2, 7)
+    Lb = lin.C @ lin.out_Gamma_b  # (N, n_out, 2, 2)
+    return np.einsum("kjab,kbc,kjac->kj", L, sigmas, L) + variance * np.einsum("kjab,kjab->kj", Lb, Lb)
+
+
 def predict(loop: Loop) -> Prediction:
     """The predicted tracking error, stability and largest torque of ``loop`` (module docstring, 3)."""
     lin = linearise(loop)
@@ -703,11 +741,15 @@ def predict(loop: Loop) -> Prediction:
     if phase.size == 0:
         raise ValueError(f"window = {start!r}:{stop!r} holds no point of the output grid (dt = {dt!r} s)")
     deterministic = math.sqrt(float(np.mean(err2[phase])))
+    stochastic = 0.0
+    if loop.dac_lsb > 0.0:
+        var = _torque_noise_variance(lin, F, loop.dac_lsb**2 / 12.0)
+        stochastic = math.sqrt(float(np.mean(var.ravel()[phase])))
     torque_max = float(np.max(np.abs(torques)))
     return Prediction(
-        error_rms=deterministic,
+        error_rms=math.hypot(deterministic, stochastic),
         error_rms_deterministic=deterministic,
-        error_rms_stochastic=0.0,
+        error_rms_stochastic=stochastic,
         spectral_radius=rho,
         spectral_radius_per_sample=per_sample,
         stable=True,
