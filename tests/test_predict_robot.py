@@ -167,7 +167,12 @@ def _flow(robot: mk_model.Robot, z0: np.ndarray, pieces: list[tuple[float, float
         if b <= a:
             continue
         sol = solve_ivp(
-            lambda _t, y, u=u: mk_model.derivatives(y, u[0], u[1], c), (a, b), s, method="DOP853", rtol=1e-13, atol=1e-15
+            lambda _t, y, u=u: mk_model.derivatives(y, u[0], u[1], c),
+            (a, b),
+            s,
+            method="DOP853",
+            rtol=1e-13,
+            atol=1e-15,
         )
         s = sol.y[:, -1]
     return _five(s, robot)
@@ -190,7 +195,9 @@ def test_the_interval_map_against_the_nonlinear_flow(delay: float) -> None:
         z0 = nom.state(np.array([tk]))[:, 0]
         u_prev, u_now = nom.torque(np.array([tk - Ts]))[:, 0], nom.torque(np.array([tk]))[:, 0]
 
-        def flow(dz: np.ndarray, du_prev: np.ndarray, du: np.ndarray, tk: float = tk, z0: np.ndarray = z0) -> np.ndarray:
+        def flow(
+            dz: np.ndarray, du_prev: np.ndarray, du: np.ndarray, tk: float = tk, z0: np.ndarray = z0
+        ) -> np.ndarray:
             pieces = [(tk, tk + delay, u_prev + du_prev), (tk + delay, tk + Ts, u_now + du)]  # noqa: B023
             return _flow(TILTED, z0 + dz, pieces)
 
@@ -301,7 +308,8 @@ def test_the_prediction_against_the_cosimulation_on_the_lissajous_figure(
     """
     window = (16.0, 80.0)
     pred = predict(Loop(Ts=Ts, delay=delay, trajectory="lissajous", dt=0.001, window=window))
-    assert pred.stable and not pred.saturates
+    assert pred.stable
+    assert not pred.saturates
     measured, result = _cosim(fmus, "lissajous", Ts, delay, 80.0, window)
     nom = nominal(REFERENCES["lissajous"], ROBOT, ROBOT, GAINS)
     z = nom.state(np.linspace(nom.t0, nom.t0 + nom.period, 6401))
@@ -341,7 +349,8 @@ def test_on_the_circle_prediction_and_cosimulation_are_zero(fmus: dict[str, Path
     """
     window = (16.0, 24.0)
     pred = predict(Loop(Ts=0.01, trajectory="circle", dt=0.001, window=window))
-    assert pred.stable and not pred.saturates
+    assert pred.stable
+    assert not pred.saturates
     assert pred.error_rms < 1e-12
     measured, _ = _cosim(fmus, "circle", 0.01, 0.0, 24.0, window)
     assert measured < 3e-10

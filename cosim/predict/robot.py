@@ -42,6 +42,7 @@ saturation (the prediction says when its torques exceed ``u_max``).
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -241,7 +242,8 @@ def _law_ref(ref: Sequence[Array]) -> tuple[Pair, Pair, Pair]:
 
 def law_torques(k: LawConstants, z: Array, ref: Sequence[Array]) -> tuple[Array, Array]:
     """The float64 law (8)–(10) on arrays: torques ``u`` (2, n) and control points ζ (2, n) at states ``z`` (5, n)."""
-    (u1, u2), (z1, z2) = control_law(_Jet(), k, *z, _law_ref(ref))  # type: ignore[arg-type]
+    x, y, theta, eta1, eta2 = z
+    (u1, u2), (z1, z2) = control_law(_Jet(), k, x, y, theta, eta1, eta2, _law_ref(ref))
     return np.array([u1, u2]), np.array([z1, z2])
 
 
@@ -251,18 +253,19 @@ def law_jacobian(k: LawConstants, z: Array, ref: Sequence[Array]) -> tuple[Array
     Exact to round-off: forward-mode derivatives through ``mk_law.control_law``.
     """
     n = np.shape(z[0])[0]
-    inputs = []
+    inputs: list[Any] = []
     for i in range(5):
-        g = np.zeros((n, 5))
-        g[:, i] = 1.0
-        inputs.append(_Dual(np.asarray(z[i], dtype=float), g))
-    (u1, u2), _ = control_law(_Jet(), k, *inputs, _law_ref(ref))  # type: ignore[arg-type]
+        seed = np.zeros((n, 5))
+        seed[:, i] = 1.0
+        inputs.append(_Dual(np.asarray(z[i], dtype=float), seed))
+    x, y, theta, eta1, eta2 = inputs
+    (u1, u2), _ = control_law(_Jet(), k, x, y, theta, eta1, eta2, _law_ref(ref))
     values = np.array([_parts(u1)[0], _parts(u2)[0]])
     jac = np.zeros((n, 2, 5))
     for row, u in enumerate((u1, u2)):
-        g = _parts(u)[1]
-        if g is not None:
-            jac[:, row, :] = g
+        grad = _parts(u)[1]
+        if grad is not None:
+            jac[:, row, :] = grad
     return values, jac
 
 
@@ -512,7 +515,7 @@ def _substeps(Ts: float, delay: float, dt: float, h_int: float) -> tuple[list[tu
         nodes = sorted({*nodes, delay})
     steps: list[tuple[float, float, bool]] = []
     ends: dict[float, int] = {0.0: -1}
-    for a, b in zip(nodes[:-1], nodes[1:], strict=True):
+    for a, b in itertools.pairwise(nodes):
         m = max(1, math.ceil((b - a) / h_int - 1e-9))
         h = (b - a) / m
         for i in range(m):
@@ -712,7 +715,7 @@ def predict(loop: Loop) -> Prediction:
         return Prediction(nan, nan, 0.0, rho, per_sample, False, nan, loop.u_max, False, ref.period, N, times,
                           np.full((times.size, 2), nan), np.full((N, 2), nan), np.full((N, 5), nan))  # fmt: skip
     # the response from w_0 = 0 over one period, then the periodic steady state w_0 = (I - Ψ)^-1 w_N
-    w = np.zeros(7)
+    w: Array = np.zeros(7)
     for k in range(N):
         w = F[k] @ w + g[k]
     psi = P * math.exp(log_scale) if log_scale > -700.0 else np.zeros_like(P)
