@@ -101,9 +101,10 @@ def test_the_laws_jacobian_against_central_differences_of_the_fmus_law() -> None
 
 
 def _six(z: np.ndarray, robot: mk_model.Robot) -> list[float]:
-    """The plant's 6-state of a reduced state (x, y, θ, η1, η2): wheel angles ∓θ·d/R."""
+    """The plant's 6-state of a reduced state (x, y, θ, η1, η2[, σ]): φ2 − φ1 = (2d/R)θ, φ1 + φ2 = σ (default 0)."""
     half = robot.d / robot.R
-    return [z[0], z[1], -z[2] * half, z[2] * half, z[3], z[4]]
+    sigma = z[5] if len(z) > 5 else 0.0
+    return [z[0], z[1], 0.5 * sigma - z[2] * half, 0.5 * sigma + z[2] * half, z[3], z[4]]
 
 
 def _five(s: np.ndarray, robot: mk_model.Robot) -> np.ndarray:
@@ -175,12 +176,15 @@ def _flow(robot: mk_model.Robot, z0: np.ndarray, pieces: list[tuple[float, float
             atol=1e-15,
         )
         s = sol.y[:, -1]
-    return _five(s, robot)
+    return np.array([*_five(s, robot), s[2] + s[3]])
 
 
 @pytest.mark.parametrize("delay", [0.0, 0.0037])
 def test_the_interval_map_against_the_nonlinear_flow(delay: float) -> None:
     """Φ_k, Γ_k^a, Γ_k^b by central differences of the nonlinear flow; d_k from the flow with the nominal torques held.
+
+    In the six states (x, y, θ, η1, η2, σ = φ1 + φ2) of the odometry's linearisation (the first five are
+    the true-state loop's ``Phi``, ``Gamma_a``, ``Gamma_b``, ``d``: checked to be the same).
 
     Differences with a step of 1e-5 of a flow integrated at rtol 1e-13: truncation ~ 1e-10·|f''|,
     integration error ~ 1e-13/1e-5 = 1e-8; 1e-6 bounds both (entries of Φ, Γ are 1e-3..1).  d_k: the
@@ -192,7 +196,7 @@ def test_the_interval_map_against_the_nonlinear_flow(delay: float) -> None:
     nom = lin.nominal
     for k in (0, 1234, 4321):
         tk = float(lin.t[k])
-        z0 = nom.state(np.array([tk]))[:, 0]
+        z0 = np.concatenate([nom.state(np.array([tk]))[:, 0], [np.sum(nom.wheels(np.array([tk]))[:, 0])]])
         u_prev, u_now = nom.torque(np.array([tk - Ts]))[:, 0], nom.torque(np.array([tk]))[:, 0]
 
         def flow(
@@ -201,23 +205,29 @@ def test_the_interval_map_against_the_nonlinear_flow(delay: float) -> None:
             pieces = [(tk, tk + delay, u_prev + du_prev), (tk + delay, tk + Ts, u_now + du)]  # noqa: B023
             return _flow(TILTED, z0 + dz, pieces)
 
-        h, zero2, zero5 = 1e-5, np.zeros(2), np.zeros(5)
-        for j in range(5):
-            e = np.zeros(5)
+        h, zero2, zero6 = 1e-5, np.zeros(2), np.zeros(6)
+        for j in range(6):
+            e = np.zeros(6)
             e[j] = h
             fd = (flow(e, zero2, zero2) - flow(-e, zero2, zero2)) / (2 * h)
-            np.testing.assert_allclose(lin.Phi[k, :, j], fd, rtol=0, atol=1e-6)
+            np.testing.assert_allclose(lin.Phi6[k, :, j], fd, rtol=0, atol=1e-6)
         for j in range(2):
             e2 = np.zeros(2)
             e2[j] = h
-            fd_b = (flow(zero5, zero2, e2) - flow(zero5, zero2, -e2)) / (2 * h)
-            np.testing.assert_allclose(lin.Gamma_b[k, :, j], fd_b, rtol=0, atol=1e-6)
-            fd_a = (flow(zero5, e2, zero2) - flow(zero5, -e2, zero2)) / (2 * h)
-            np.testing.assert_allclose(lin.Gamma_a[k, :, j], fd_a, rtol=0, atol=1e-6)
-        held = flow(zero5, zero2, zero2) - nom.state(np.array([tk + Ts]))[:, 0]
-        d = lin.d[k]
+            fd_b = (flow(zero6, zero2, e2) - flow(zero6, zero2, -e2)) / (2 * h)
+            np.testing.assert_allclose(lin.Gamma_b6[k, :, j], fd_b, rtol=0, atol=1e-6)
+            fd_a = (flow(zero6, e2, zero2) - flow(zero6, -e2, zero2)) / (2 * h)
+            np.testing.assert_allclose(lin.Gamma_a6[k, :, j], fd_a, rtol=0, atol=1e-6)
+        end = np.array([tk + Ts])
+        held = flow(zero6, zero2, zero2) - np.concatenate([nom.state(end)[:, 0], [np.sum(nom.wheels(end)[:, 0])]])
+        d = lin.d6[k]
         assert np.max(np.abs(d)) > 1e-9  # the Lissajous figure's torques change within the sample
-        np.testing.assert_allclose(held, d, rtol=0, atol=1e-3 * np.max(np.abs(d)) + 1e-11)
+        # σ is some 100 rad after two periods: its own integration error is rtol 1e-12 of that
+        np.testing.assert_allclose(held, d, rtol=0, atol=1e-3 * np.max(np.abs(d)) + 1e-11 * max(1.0, abs(z0[5])))
+    np.testing.assert_array_equal(lin.Phi6[:, :5, :5], lin.Phi)
+    np.testing.assert_array_equal(lin.Gamma_b6[:, :5], lin.Gamma_b)
+    np.testing.assert_array_equal(lin.Gamma_a6[:, :5], lin.Gamma_a)
+    np.testing.assert_array_equal(lin.d6[:, :5], lin.d)
 
 
 def _double_integrator(Ts: float, delay: float, K0: float, K1: float) -> np.ndarray:

@@ -378,7 +378,7 @@ class _Dense:
 
 @dataclass(frozen=True)
 class Nominal:
-    """The continuous closed loop along the reference: ``state(t)`` (5, n) on ``[0, t0 + period]``.
+    """The continuous closed loop along the reference: ``state(t)`` (5, n) on ``[0, t0 + period]``, ``wheels(t)``.
 
     ``t0 = period``: the linearisation's first sample (the heading has settled by then);
     ``periodicity`` the largest difference of the state (θ modulo 2π) one period apart,
@@ -397,9 +397,19 @@ class Nominal:
     ode: Any = field(repr=False)  # scipy's OdeSolution, which ``solution`` evaluates faster
 
     def state(self, t: Array) -> Array:
-        """s*(t) at times ``t`` (any shape): shape (5, *t.shape)."""
+        """s*(t) = (x, y, θ, η1, η2) at times ``t`` (any shape): shape (5, *t.shape)."""
         t = np.asarray(t, dtype=float)
-        return np.asarray(self.solution(t.ravel())).reshape(5, *t.shape)
+        return np.asarray(self.solution(t.ravel())[:5]).reshape(5, *t.shape)
+
+    def wheels(self, t: Array) -> Array:
+        """The wheel angles (φ1, φ2) [rad] of the nominal motion at times ``t``: shape (2, *t.shape).
+
+        From θ and σ = φ1 + φ2 (integrated from 0 at t = 0): φ2 − φ1 = (2d/R)·θ.
+        """
+        t = np.asarray(t, dtype=float)
+        full = self.solution(t.ravel())
+        diff = 2.0 * self.plant.d / self.plant.R * full[2]
+        return np.array([0.5 * (full[5] - diff), 0.5 * (full[5] + diff)]).reshape(2, *t.shape)
 
     def torque(self, t: Array) -> Array:
         """u*(t) = the law at (s*(t), t): shape (2, *t.shape)."""
@@ -435,25 +445,25 @@ def nominal(
 
     def rhs(t: float, z: Array) -> list[float]:
         count[0] += 1
-        x, y, theta, eta1, eta2 = (float(v) for v in z)
+        x, y, theta, eta1, eta2, _sigma = (float(v) for v in z)
         (u1, u2), _ = mk_model.control(law, x, y, theta, eta1, eta2, reference.function(t))
         s6 = (x, y, -theta * half, theta * half, eta1, eta2)  # the wheel angles of the heading θ
         dx, dy, dphi1, dphi2, deta1, deta2 = mk_model.derivatives(s6, u1, u2, pc)
-        return [dx, dy, (dphi2 - dphi1) / (2.0 * half), deta1, deta2]
+        return [dx, dy, (dphi2 - dphi1) / (2.0 * half), deta1, deta2, dphi1 + dphi2]
 
     period = reference.period
     t0, t1 = period, 2.0 * period
     if not t1 < reference.end:
         raise ValueError(f"the reference {reference.name} is periodic only until {reference.end} s, not 2 periods")
-    z0 = _on_reference(reference, pc, gains.e, gains.delta)
+    z0 = [*_on_reference(reference, pc, gains.e, gains.delta), 0.0]  # and σ = φ1 + φ2 from 0
     sol = solve_ivp(rhs, (0.0, t1), z0, method="DOP853", rtol=1e-12, atol=1e-12, dense_output=True)
     if not sol.success:
         raise RuntimeError(f"the nominal motion along {reference.name} could not be integrated: {sol.message}")
-    a, b = sol.sol(t0), sol.sol(t1)
+    a, b = sol.sol(t0)[:5], sol.sol(t1)[:5]
     diff = b - a
     diff[2] = (diff[2] + math.pi) % (2.0 * math.pi) - math.pi
     t = np.linspace(t0, t1, round(period / 0.001) + 1)
-    z = sol.sol(t)
+    z = sol.sol(t)[:5]
     ref = reference.at(t)
     tracking = float(np.max(np.hypot(*(law_torques(k, z, ref)[1] - np.array(ref[:2])))))
     return Nominal(
@@ -473,6 +483,8 @@ class Linearisation:
     Jacobian, ``u`` (N, 2) the nominal torque u*(t_k).  At the output points ``t_k + j·dt``
     (``j < n_out``) the same quantities from t_k: ``out_Phi`` (N, n_out, 5, 5), ``out_Gamma_a``,
     ``out_Gamma_b``, ``out_d``, and ``C`` (N, n_out, 2, 5), ``offset`` (N, n_out, 2) = ζ* − ζ_d.
+    ``Phi6``, ``Gamma_a6``, ``Gamma_b6``, ``d6``: the interval map with the wheel-angle sum
+    σ = φ1 + φ2 as a sixth state.
     """
 
     t: Array
@@ -489,6 +501,10 @@ class Linearisation:
     out_Gamma_a: Array
     out_Gamma_b: Array
     out_d: Array
+    Phi6: Array
+    Gamma_a6: Array
+    Gamma_b6: Array
+    d6: Array
     C: Array
     offset: Array
     nominal: Nominal
@@ -569,14 +585,24 @@ def linearise(loop: Loop) -> Linearisation:
             D[:, 9] += Bu_now - BuStar[:, i, c]
         return D
 
+    # the wheel-angle sum σ = φ1 + φ2 (for the odometry): σ' = (2/R)(η1 + η2), nothing depends on it
+    sigma = np.zeros((10, N))
+    rate = 2.0 / nom.plant.R
     for i, (_s, h, before) in enumerate(steps):
         k1 = deriv(X, i, 0, before)
-        k2 = deriv(X + 0.5 * h * k1, i, 1, before)
-        k3 = deriv(X + 0.5 * h * k2, i, 1, before)
-        k4 = deriv(X + h * k3, i, 2, before)
+        X2 = X + 0.5 * h * k1
+        k2 = deriv(X2, i, 1, before)
+        X3 = X + 0.5 * h * k2
+        k3 = deriv(X3, i, 1, before)
+        X4 = X + h * k3
+        k4 = deriv(X4, i, 2, before)
+        sigma += h / 6.0 * rate * (X[3] + X[4] + 2.0 * (X2[3] + X2[4]) + 2.0 * (X3[3] + X3[4]) + X4[3] + X4[4])
         X = X + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         if i in j_out and j_out[i] < n_out:
             outs[j_out[i]] = X
+    X6 = np.zeros((N, 6, 11))
+    X6[:, :5, :5], X6[:, :5, 6:] = np.moveaxis(X[:, :5], -1, 0), np.moveaxis(X[:, 5:], -1, 0)
+    X6[:, 5, :5], X6[:, 5, 5], X6[:, 5, 6:] = sigma[:5].T, 1.0, sigma[5:].T
     X = np.moveaxis(X, -1, 0)  # (N, 5, 10)
     outs = np.moveaxis(outs, -1, 0)  # (N, n_out, 5, 10)
     zk = nom.state(t)
@@ -602,6 +628,10 @@ def linearise(loop: Loop) -> Linearisation:
         out_Gamma_a=outs[..., 5:7],
         out_Gamma_b=outs[..., 7:9],
         out_d=outs[..., 9],
+        Phi6=X6[:, :, :6],
+        Gamma_a6=X6[:, :, 6:8],
+        Gamma_b6=X6[:, :, 8:10],
+        d6=X6[:, :, 10],
         C=C,
         offset=offset,
         nominal=nom,
