@@ -305,6 +305,8 @@ class Loop:
     window: tuple[float, float] | None = None
     h_int: float = 0.002
     dac_bits: int = 0
+    feedback: str = "ideal"
+    encoder_counts: int = 0
 
     @property
     def dac_lsb(self) -> float:
@@ -721,6 +723,120 @@ def _torque_noise_variance(lin: Linearisation, F: Array, variance: float) -> Arr
     return np.einsum("kjab,kbc,kjac->kj", L, sigmas, L) + variance * np.einsum("kjab,kjab->kj", Lb, Lb)
 
 
+def _odometry(loop: Loop, lin: Linearisation, start: float, stop: float) -> tuple[float, float, float]:
+    """Deterministic and stochastic RMS [m] over the window, and the largest torque, with odometry feedback.
+
+    The controller's estimate (``mk_sensors``: heading from the encoders, position by the midpoint
+    rule, wheel rates by the backward difference) is linearised about the estimator run on the nominal
+    motion (the FMU's own ``odometry_update`` on the nominal wheel angles), whose deterministic errors
+    (the backward difference's lag of about Ts/2, the midpoint rule's drift along the track) enter the
+    law through its Jacobian.  The state is ``(δx, δy, δθ, δη1, δη2, δσ, r_k-1, δx̂_k-1, δŷ_k-1, δu_k-1)``
+    (12; ``r`` the deviation of the encoders' reading).  The odometry's pose error is not corrected by
+    anything (an eigenvalue 1 of the loop, x and y): there is no periodic steady state, so the mean and
+    the covariance are carried forward from t = 0 — the robot on the nominal motion, the odometry started
+    on its pose — to the window's end.  Encoder quantisation: white noise of variance q²/12 on each
+    reading (q = 2π/counts), none at t = 0 (the wheels start at angle 0, a level).
+    """
+    if loop.dt is not None and abs(loop.grid_step - lin.dt) > 0.0:
+        raise ValueError("internal: the output grid differs")
+    nom = lin.nominal
+    model = loop.model if loop.model is not None else loop.plant
+    Rc, dc = model.R, model.d
+    c_theta = Rc / (2.0 * dc)
+    wide = 2.0 * nom.plant.d / nom.plant.R  # φ2 − φ1 = wide·θ in the plant
+    Ts, N = lin.Ts, lin.t.size
+    n_out = lin.out_Phi.shape[1]
+    k_end = math.ceil(stop / Ts - 1e-9) + 1
+    ks = np.arange(-1, k_end + 1)
+    phase = np.mod(ks, N)
+    per = nom.wheels(np.array([nom.t0 + nom.period])) - nom.wheels(np.array([nom.t0]))
+    phi = nom.wheels(lin.t[phase]) + per * np.floor_divide(ks, N)  # (2, k_end + 2): φ* at t_-1 ... t_k_end
+    z = nom.state(lin.t[phase])
+    # the estimator on the nominal motion, as the FMU runs it
+    from fmu_src import mk_sensors
+
+    phi0 = (float(phi[0, 1]), float(phi[1, 1]))
+    o = mk_sensors.odometry_start(float(z[0, 1]), float(z[1, 1]), float(z[2, 1]), *phi0)
+    est = np.zeros((5, ks.size))
+    for i in range(1, ks.size):
+        if i > 1:
+            o = mk_sensors.odometry_update(o, float(phi[0, i]), float(phi[1, i]), Rc, dc, float(z[2, 1]), phi0)
+        est[:3, i] = o.x, o.y, o.theta
+    est[3:, 1:] = 0.5 * Rc * np.diff(phi, axis=1) / Ts  # backward difference (from t_-1: no start-up)
+    err = est - z  # ê*_k, from index 1 (k = 0) on
+    err[2] = (err[2] + math.pi) % (2.0 * math.pi) - math.pi
+    # the affine map of one step, in the columns (s_k [12], n_k [2], 1)
+    T_phi = np.array([[0, 0, -wide / 2, 0, 0, 0.5], [0, 0, wide / 2, 0, 0, 0.5]])
+    q = 2.0 * math.pi / loop.encoder_counts if loop.encoder_counts else 0.0
+    V = q * q / 12.0 * np.eye(2)
+    mean = np.zeros(12)
+    cov = np.zeros((12, 12))
+    det2 = np.zeros(0)
+    var = np.zeros(0)
+    torque_max = 0.0
+    rows_det: list[Array] = []
+    rows_var: list[Array] = []
+    for i in range(1, ks.size - 1):
+        k, p = int(ks[i]), int(phase[i])
+        th_prev, th = est[2, i - 1] if i > 1 else est[2, i], est[2, i]
+        mid = 0.5 * (th_prev + th)
+        ds = 0.5 * Rc * float(np.sum(phi[:, i] - phi[:, i - 1]))
+        E = np.zeros((15, 15))  # rows: quantities as affine functions of (s, n, 1)
+        # r_k = T_phi δp + n
+        r = np.zeros((2, 15))
+        r[:, :6] = T_phi
+        r[:, 12:14] = np.eye(2)
+        r_prev = np.zeros((2, 15))
+        r_prev[:, 6:8] = np.eye(2)
+        dr = r - r_prev
+        th_k = c_theta * (r[1] - r[0])
+        th_p = c_theta * (r_prev[1] - r_prev[0])
+        xh = np.zeros(15)
+        xh[8] = 1.0
+        yh = np.zeros(15)
+        yh[9] = 1.0
+        xh = xh + 0.5 * Rc * math.cos(mid) * (dr[0] + dr[1]) - ds * math.sin(mid) * 0.5 * (th_p + th_k)
+        yh = yh + 0.5 * Rc * math.sin(mid) * (dr[0] + dr[1]) + ds * math.cos(mid) * 0.5 * (th_p + th_k)
+        zhat = np.array([xh, yh, th_k, 0.5 * Rc / Ts * dr[0], 0.5 * Rc / Ts * dr[1]])  # δẑ (5, 15)
+        zhat[:, 14] += err[:, i]  # + ê*: the estimate's deviation from z*(t_k)
+        du = lin.K[p] @ zhat  # (2, 15)
+        du_prev = np.zeros((2, 15))
+        du_prev[:, 10:12] = np.eye(2)
+        dp = np.zeros((6, 15))
+        dp[:, :6] = np.eye(6)
+        nxt = lin.Phi6[p] @ dp + lin.Gamma_a6[p] @ du_prev + lin.Gamma_b6[p] @ du
+        nxt[:, 14] += lin.d6[p]
+        E[:6], E[6:8], E[8], E[9], E[10:12] = nxt, r, xh, yh, du
+        E[12:14, 12:14] = np.eye(2)
+        E[14, 14] = 1.0
+        t_k = k * Ts
+        noise = V if k > 0 else np.zeros((2, 2))
+        if t_k + Ts > start and t_k < stop:
+            out = (
+                np.einsum("jab,bc->jac", lin.out_Phi[p], dp[:5])
+                + np.einsum("jab,bc->jac", lin.out_Gamma_a[p], du_prev)
+                + np.einsum("jab,bc->jac", lin.out_Gamma_b[p], du)
+            )
+            out[:, :, 14] += lin.out_d[p]
+            L = np.einsum("jab,jbc->jac", lin.C[p], out)  # (n_out, 2, 15)
+            m = L[:, :, :12] @ mean + L[:, :, 14] + lin.offset[p]
+            v = np.einsum("jab,bc,jac->j", L[:, :, :12], cov, L[:, :, :12])
+            v += np.einsum("jab,bc,jac->j", L[:, :, 12:14], noise, L[:, :, 12:14])
+            tj = t_k + lin.dt * np.arange(n_out)
+            keep = (tj >= start) & (tj < stop)
+            rows_det.append(np.sum(m**2, axis=1)[keep])
+            rows_var.append(v[keep])
+            u_mean = du[:, :12] @ mean + du[:, 14] + lin.u[p]
+            torque_max = max(torque_max, float(np.max(np.abs(u_mean))))
+        A = E[:12, :12]
+        Gn = E[:12, 12:14]
+        mean = A @ mean + E[:12, 14]
+        cov = A @ cov @ A.T + Gn @ noise @ Gn.T
+    det2 = np.concatenate(rows_det)
+    var = np.concatenate(rows_var)
+    return math.sqrt(float(np.mean(det2))), math.sqrt(float(np.mean(var))), torque_max
+
+
 def predict(loop: Loop) -> Prediction:
     """The predicted tracking error, stability and largest torque of ``loop`` (module docstring, 3)."""
     lin = linearise(loop)
@@ -775,6 +891,29 @@ def predict(loop: Loop) -> Prediction:
         raise ValueError(f"window = {start!r}:{stop!r} holds no point of the output grid (dt = {dt!r} s)")
     deterministic = math.sqrt(float(np.mean(err2[phase])))
     stochastic = 0.0
+    if loop.feedback == "odometry":
+        if loop.dac_lsb > 0.0:
+            raise ValueError("odometry feedback with a DAC is not modelled yet")
+        deterministic, stochastic, torque_max = _odometry(loop, lin, start, stop)
+        return Prediction(
+            error_rms=math.hypot(deterministic, stochastic),
+            error_rms_deterministic=deterministic,
+            error_rms_stochastic=stochastic,
+            spectral_radius=rho,
+            spectral_radius_per_sample=per_sample,
+            stable=True,
+            torque_max=torque_max,
+            u_max=loop.u_max,
+            saturates=torque_max > loop.u_max,
+            period=ref.period,
+            samples_per_period=N,
+            times=times,
+            error=dzeta.reshape(-1, 2),
+            torques=torques,
+            deviation=dz,
+        )
+    if loop.feedback != "ideal":
+        raise ValueError(f"feedback = {loop.feedback!r} is not allowed; choose one of: ideal, odometry")
     if loop.dac_lsb > 0.0:
         var = _torque_noise_variance(lin, F, loop.dac_lsb**2 / 12.0)
         stochastic = math.sqrt(float(np.mean(var.ravel()[phase])))
