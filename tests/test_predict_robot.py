@@ -409,3 +409,125 @@ def test_dac_noise_against_a_monte_carlo_of_the_linear_model() -> None:
     ms = sums / (N * lin.out_Phi.shape[1])  # each path's mean square over the period
     se = float(np.std(ms, ddof=1) / math.sqrt(paths))
     assert abs(float(np.mean(ms)) - pred.error_rms**2) < 5 * se
+
+
+def _odometry_monte_carlo(  # type: ignore[no-untyped-def]
+    Ts: float, counts: int, paths: int, h: float, stop: float, window: tuple[float, float], start: float = 0.0
+):
+    """The nonlinear sampled loop with odometry feedback, vectorised over paths; white encoder noise.
+
+    Written here from the documented behaviour (README, ``mk_sensors``): the plant (3)–(4) by RK4 with
+    steps ``h`` (torques held, clipped at 1.5 N·m), starting at rest at the origin; at each sample the
+    wheel angles plus noise uniform on ±q/2 (none at t = 0, where the wheels read 0 exactly), the heading
+    from the encoders, the position by the midpoint rule, the wheel rates by the backward difference
+    (0 at the first sample), the law (8)–(10) in float64.  Path 0 has no noise.  Returns each path's
+    mean square of |ζ − ζ_d| over the window's grid points (spacing ``h``).  ``start`` > 0: the loop
+    starts at that time on the nominal motion instead (the odometry on its pose), and the times of
+    ``stop`` and ``window`` count from there.
+    """
+    from fmu_src.mk_law import law_constants
+
+    robot = ROBOT
+    c = mk_model.coefficients(robot)
+    k = law_constants(_law(robot))
+    R, d = robot.R, robot.d
+    q = 2 * math.pi / counts
+    rng = np.random.default_rng(21)
+    s = np.zeros((6, paths))  # x, y, φ1, φ2, η1, η2
+    pose = np.zeros((3, paths))
+    if start > 0.0:
+        nom = nominal(REFERENCES["lissajous"], ROBOT, ROBOT, GAINS)
+        z0, w0 = nom.state(np.array([start]))[:, 0], nom.wheels(np.array([start]))[:, 0]
+        s[:] = np.array([z0[0], z0[1], w0[0], w0[1], z0[3], z0[4]])[:, None]
+        pose[:] = z0[:3, None]
+
+    def f(s: np.ndarray, u: np.ndarray) -> np.ndarray:
+        theta = R / (2 * d) * (s[3] - s[2])
+        v, deta = s[4] + s[5], s[5] - s[4]
+        r1 = c.g_b * u[0] - (-c.c_n * s[5] * deta + c.f_n * s[4])
+        r2 = c.g_b * u[1] - (c.c_n * s[4] * deta + c.f_n * s[5])
+        return np.array(
+            [v * np.cos(theta), v * np.sin(theta), 2 / R * s[4], 2 / R * s[5], (c.a * r1 - c.b * r2) / c.det,
+             (c.a * r2 - c.b * r1) / c.det]
+        )  # fmt: skip
+
+    n_sub = round(Ts / h)
+    sums, count = np.zeros(paths), 0
+    phi_prev = phi0 = np.zeros((2, paths))
+    theta0 = float(pose[2, 0])
+    for kk in range(round(stop / Ts)):
+        t = start + kk * Ts
+        noise = np.zeros((2, paths))
+        if kk > 0:  # antithetic pairs: paths 1..m and m+1..2m see opposite noise
+            m = (paths - 1) // 2
+            draw = rng.uniform(-q / 2, q / 2, size=(2, m))
+            noise[:, 1 : m + 1], noise[:, m + 1 : 2 * m + 1] = draw, -draw
+        phi = s[2:4] + noise
+        if kk == 0:
+            phi0, rates = phi, np.zeros((2, paths))
+            if start > 0.0:  # as the prediction: the backward difference from the nominal's sample before
+                rates = (phi - nom.wheels(np.array([start - Ts]))[:, :1]) / Ts
+        else:
+            ds = R / 2 * ((phi[0] - phi_prev[0]) + (phi[1] - phi_prev[1]))
+            theta = theta0 + R / (2 * d) * ((phi[1] - phi0[1]) - (phi[0] - phi0[0]))
+            mid = 0.5 * (pose[2] + theta)
+            pose = np.array([pose[0] + ds * np.cos(mid), pose[1] + ds * np.sin(mid), theta])
+            rates = (phi - phi_prev) / Ts
+        phi_prev = phi
+        zd, xd, ad = mk_model.lissajous(t)
+        ref = tuple(np.full(paths, v) for v in (*zd, *xd, *ad))
+        zhat = np.array([pose[0], pose[1], pose[2], R / 2 * rates[0], R / 2 * rates[1]])
+        u = np.clip(law_torques(k, zhat, ref)[0], -1.5, 1.5)
+        for j in range(n_sub):
+            tj = t + j * h
+            if window[0] <= tj - start < window[1]:
+                theta = R / (2 * d) * (s[3] - s[2])
+                zeta = s[0] + GAINS.e * np.cos(theta + GAINS.delta), s[1] + GAINS.e * np.sin(theta + GAINS.delta)
+                zdj = mk_model.lissajous(tj)[0]
+                sums += (zeta[0] - zdj[0]) ** 2 + (zeta[1] - zdj[1]) ** 2
+                count += 1
+            k1 = f(s, u)
+            k2 = f(s + 0.5 * h * k1, u)
+            k3 = f(s + 0.5 * h * k2, u)
+            k4 = f(s + h * k3, u)
+            s = s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return sums / count
+
+
+def test_odometry_with_ideal_encoders_against_the_nonlinear_loop_on_the_nominal() -> None:
+    """The deterministic part with odometry feedback (its lag and midpoint-rule drift) against the nonlinear loop.
+
+    Both start on the nominal motion at the start of its second period, the odometry on the true pose, so
+    they differ by the terms of second order in the deviation (the deviation is some 1e-4 m, 1e-3 rad and
+    1e-3 m/s against the scales of 1 m, 1 rad and the nominal speed 0.06..0.2 m/s: ~1e-2 at most) and the
+    plant's RK4 at 5 ms (1e-10 m): 2 %.  Also measured against the co-simulation, which starts at rest:
+    0.6 % apart at Ts = 10 ms, 5.6 % at 40 ms (the start-up's turn adds to the odometry's drift, which
+    nothing corrects).
+    """
+    for Ts in (0.01, 0.04):
+        pred = predict(Loop(Ts=Ts, trajectory="lissajous", dt=0.005, window=(16.0, 80.0), feedback="odometry"))
+        ms = _odometry_monte_carlo(Ts, 4096, 1, 0.005, 80.0, (16.0, 80.0), start=64.0)
+        assert math.sqrt(ms[0]) == pytest.approx(pred.error_rms_deterministic, rel=0.02)
+
+
+def test_odometry_with_white_encoder_noise_against_a_nonlinear_monte_carlo() -> None:
+    """Odometry feedback, Lissajous, Ts = 10 ms, white encoder noise of 16384 counts: the prediction against 201 paths.
+
+    Deterministic part (path 0, no noise): the prediction's linearised estimator against the nonlinear
+    loop started at rest; their odometry drifts differ by what the start-up (about 2 s of 80 s) adds to
+    the midpoint rule's drift, a few per cent of it: 5 % (measured 0.6 %, also against the co-simulation).
+    Stochastic part: the odometry's heading noise integrates into a random walk of the position, so each
+    path's mean square varies a lot.  Antithetic pairs (noise n and −n) cancel the part of first order in
+    the noise: half their sum minus path 0 is the noise's own mean square, whose mean over 100 pairs is
+    compared with the predicted one within 4 standard errors (from the pairs' spread).  At 16384 counts the
+    loop is linear in the noise (measured: ratio 0.99 ± 0.07, and 0.97 at 2^18 counts; at 4096 counts the
+    nonlinear loop has 1.34 times the predicted noise variance, at 1024 about 7).
+    """
+    Ts, counts, h, window = 0.01, 16384, 0.005, (16.0, 80.0)
+    pred = predict(Loop(Ts=Ts, trajectory="lissajous", dt=h, window=window, feedback="odometry", encoder_counts=counts))
+    ms = _odometry_monte_carlo(Ts, counts, 201, h, 80.0, window)
+    assert math.sqrt(ms[0]) == pytest.approx(pred.error_rms_deterministic, rel=0.05)
+    pairs = 0.5 * (ms[1:101] + ms[101:201]) - ms[0]
+    se = float(np.std(pairs, ddof=1) / math.sqrt(pairs.size))
+    assert se < 0.2 * pred.error_rms_stochastic**2  # the Monte-Carlo resolves the noise part
+    assert abs(float(np.mean(pairs)) - pred.error_rms_stochastic**2) < 4 * se
