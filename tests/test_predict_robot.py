@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -531,3 +532,23 @@ def test_odometry_with_white_encoder_noise_against_a_nonlinear_monte_carlo() -> 
     se = float(np.std(pairs, ddof=1) / math.sqrt(pairs.size))
     assert se < 0.2 * pred.error_rms_stochastic**2  # the Monte-Carlo resolves the noise part
     assert abs(float(np.mean(pairs)) - pred.error_rms_stochastic**2) < 4 * se
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"Ts": 0.03}, "0.03 s must divide 64.0 s"),
+        ({"Ts": 0.01, "delay": 0.02}, "delay = 0.02 s is not allowed"),
+        ({"Ts": 0.01, "window": (100.0, 200.0)}, "periodic on [0, 192.0) s"),
+        ({"Ts": 0.01, "trajectory": "square"}, "trajectory = 'square' is not allowed"),
+        ({"Ts": 0.01, "feedback": "gps"}, "feedback = 'gps' is not allowed"),
+        ({"Ts": 0.01, "encoder_counts": 1024}, "encoder_counts needs feedback = odometry"),
+        ({"Ts": 0.01, "dac_bits": 1}, "dac_bits = 1 is not allowed"),
+        ({"Ts": -0.01}, "Ts = -0.01 is not allowed"),
+    ],
+)
+def test_a_configuration_the_model_cannot_predict_is_one_line(changes: dict[str, object], message: str) -> None:
+    """What the prediction cannot do is a ValueError of one line naming the value, before any work."""
+    with pytest.raises(ValueError, match=re.escape(message)) as err:
+        predict(Loop(**changes))  # type: ignore[arg-type]
+    assert "\n" not in str(err.value)

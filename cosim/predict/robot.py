@@ -34,10 +34,26 @@ Gauss–Seidel, optional computation delay τ):
    ``δζ = C(t)·δz`` at every point of the output grid (the co-simulation's rows, intersample
    included), and its RMS over a window as ``cosim.mk_metrics.window_rms`` takes it.
 
+4. **Noise** (the stochastic part, added in quadrature): DAC rounding as white noise of variance
+   LSB²/12 on each applied torque, by a periodic Lyapunov recursion (``_torque_noise_variance``);
+   with odometry feedback (``feedback="odometry"``, backward-difference rates) the estimator
+   linearised about itself run on the nominal motion, and encoder quantisation as white noise of
+   variance q²/12 on each reading, carried forward from t = 0 (``_odometry``: the odometry's pose
+   error is corrected by nothing, so there is no periodic steady state).
+
+Measured (``tests/test_predict_robot.py``): with true-state feedback on the Lissajous figure the
+prediction and the co-simulation agree within 4e-7 (relative) at Ts = 10 and 40 ms, τ = 0 … Ts; on
+the circle both are ~0.  Where the real loop leaves the theory: the quantisers.  The DAC's and the
+encoders' rounding in the co-simulation are not white noise for this slowly moving robot: a 10-bit
+DAC changes the co-simulated error by 100 % where the white model says 17 %, and the odometry on
+4096-count encoders gives 3 times the white model's error (floor quantisation; with white noise of
+the same variance the nonlinear loop agrees with the prediction at 16384 counts and has 1.34 times
+its noise variance at 4096).
+
 Neglected: terms of second order in the deviation (a few 1e-4 m, 1e-3 rad), i.e. a relative
 error of order 1e-3 of the prediction; the plant's own RK4 error in the co-simulation (below
-1e-10 m at 1 ms).  Not modelled yet: odometry feedback, encoder and DAC quantisation, jitter,
-saturation (the prediction says when its torques exceed ``u_max``).
+1e-10 m at 1 ms).  Not modelled: jitter, the least-squares rate estimator, a DAC with odometry,
+saturation (the prediction says when its torques exceed ``u_max``: then it does not hold).
 """
 
 from __future__ import annotations
@@ -307,6 +323,17 @@ class Loop:
     dac_bits: int = 0
     feedback: str = "ideal"
     encoder_counts: int = 0
+
+    def __post_init__(self) -> None:
+        if self.feedback not in ("ideal", "odometry"):
+            raise ValueError(f"feedback = {self.feedback!r} is not allowed; choose one of: ideal, odometry")
+        if not (isinstance(self.encoder_counts, int) and self.encoder_counts >= 0):
+            raise ValueError(f"encoder_counts = {self.encoder_counts!r} is not allowed: it must be >= 0 (0: ideal)")
+        if self.encoder_counts and self.feedback != "odometry":
+            raise ValueError("encoder_counts needs feedback = odometry: the true-state feedback reads no encoder")
+        if not (math.isfinite(self.Ts) and self.Ts > 0.0):
+            raise ValueError(f"Ts = {self.Ts!r} is not allowed: the sampling period must be > 0")
+        _ = self.dac_lsb  # refuses a DAC resolution the FMU refuses
 
     @property
     def dac_lsb(self) -> float:
@@ -839,8 +866,16 @@ def _odometry(loop: Loop, lin: Linearisation, start: float, stop: float) -> tupl
 
 def predict(loop: Loop) -> Prediction:
     """The predicted tracking error, stability and largest torque of ``loop`` (module docstring, 3)."""
-    lin = linearise(loop)
     ref = loop.reference
+    window = loop.window if loop.window is not None else (ref.period, 2.0 * ref.period)
+    start, stop = window
+    if not (0.0 <= start < stop <= ref.end):
+        raise ValueError(
+            f"window = {start!r}:{stop!r} is not allowed: the reference {ref.name} is periodic on [0, {ref.end}) s"
+        )
+    if loop.feedback == "odometry" and loop.dac_lsb > 0.0:
+        raise ValueError("odometry feedback with a DAC is not modelled yet")
+    lin = linearise(loop)
     F, g = lin.closed_loop()
     N = F.shape[0]
     P, log_scale = _monodromy(F)
@@ -849,12 +884,6 @@ def predict(loop: Loop) -> Prediction:
     rho = math.exp(log_rho) if log_rho < 700.0 else math.inf
     per_sample = math.exp(log_rho / N) if log_rho > -math.inf else 0.0
     stable = log_rho < 0.0
-    window = loop.window if loop.window is not None else (lin.nominal.t0, lin.nominal.t0 + ref.period)
-    start, stop = window
-    if not (0.0 <= start < stop <= ref.end):
-        raise ValueError(
-            f"window = {start!r}:{stop!r} is not allowed: the reference {ref.name} is periodic on [0, {ref.end}) s"
-        )
     times = (lin.t[:, None] + lin.dt * np.arange(lin.out_Phi.shape[1])[None, :]).ravel()
     if not stable:
         nan = math.nan
@@ -892,8 +921,6 @@ def predict(loop: Loop) -> Prediction:
     deterministic = math.sqrt(float(np.mean(err2[phase])))
     stochastic = 0.0
     if loop.feedback == "odometry":
-        if loop.dac_lsb > 0.0:
-            raise ValueError("odometry feedback with a DAC is not modelled yet")
         deterministic, stochastic, torque_max = _odometry(loop, lin, start, stop)
         return Prediction(
             error_rms=math.hypot(deterministic, stochastic),
@@ -912,8 +939,6 @@ def predict(loop: Loop) -> Prediction:
             torques=torques,
             deviation=dz,
         )
-    if loop.feedback != "ideal":
-        raise ValueError(f"feedback = {loop.feedback!r} is not allowed; choose one of: ideal, odometry")
     if loop.dac_lsb > 0.0:
         var = _torque_noise_variance(lin, F, loop.dac_lsb**2 / 12.0)
         stochastic = math.sqrt(float(np.mean(var.ravel()[phase])))
