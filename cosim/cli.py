@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import os
 import sys
 import time
@@ -330,6 +331,66 @@ def _run_into(
     return 0 if result.ok else 1
 
 
+def cmd_predict(args: argparse.Namespace, caught: list[int]) -> int:
+    """``cosim predict``: what linear sampled-data theory predicts for the run the options describe."""
+    from .config import ConfigError
+    from .sweep.command import _window
+
+    try:
+        config = _config(args)
+        window = _window(args.window)
+        from .predict.config import loop_of, prediction_metrics
+        from .predict.robot import predict
+
+        loop = loop_of(config, window)
+        if caught:
+            _error(f"cosim predict: interrupted by signal {caught[0]}")
+            return 128 + caught[0]
+        try:
+            prediction = predict(loop)
+        except ValueError as err:
+            raise ConfigError(str(err)) from None
+    except ConfigError as err:
+        _error(f"cosim predict: error: {_phrased(err)}")
+        return 2
+    numbers = prediction_metrics(prediction)
+    start, stop = loop.window or (0.0, 0.0)
+    if args.json:
+        document = {
+            "trajectory": config.resolved()["trajectory"],
+            "Ts": loop.Ts,
+            "delay": loop.delay,
+            "feedback": loop.feedback,
+            "window": [start, stop],
+            "prediction": numbers,
+        }
+        _say(json.dumps(document, indent=2, allow_nan=False))
+        return 0
+
+    def shown(key: str, unit: str) -> str:
+        value = numbers[key]
+        return "n/a" if value is None else f"{value:.6g} {unit}".rstrip()
+
+    verdict = "stable" if prediction.stable else "UNSTABLE"
+    lines = [
+        f"cosim predict: {config.resolved()['trajectory']}, Ts = {loop.Ts:g} s, delay = {loop.delay:g} s, "
+        f"{loop.feedback} feedback, window {start:g}-{stop:g} s: {verdict} (linear theory)",
+        f"  {'error_rms':<26}{shown('error_rms', 'm')}",
+        f"  {'error_rms_deterministic':<26}{shown('error_rms_deterministic', 'm')}",
+        f"  {'error_rms_stochastic':<26}{shown('error_rms_stochastic', 'm')}",
+        f"  {'spectral_radius':<26}{shown('spectral_radius', '')} over one period of the reference "
+        f"({prediction.samples_per_period} samples; {shown('spectral_radius_per_sample', '')} per sample)",
+        f"  {'torque_max':<26}{shown('torque_max', 'N.m')} (u_max {loop.u_max:g} N.m)",
+    ]
+    _say("\n".join(lines))
+    if prediction.stable and prediction.saturates:
+        _error(
+            f"cosim predict: warning: the linear loop commands {prediction.torque_max:.3g} N.m, beyond u_max = "
+            f"{loop.u_max:g} N.m: the torques saturate, and the prediction does not hold"
+        )
+    return 0
+
+
 #: What ``cosim export`` writes: the module in ``cosim`` of each (``write``, ``limitations``, ``DEFAULT_OUT``).
 EXPORT_FORMATS = ("ssp", "osp")
 
@@ -536,6 +597,18 @@ def _build_parser() -> argparse.ArgumentParser:
         "another file or folder; and export what the target tool cannot run as configured",
     )
     p.set_defaults(func=cmd_export)
+    p = sub.add_parser("predict", help="what linear sampled-data theory predicts for the run the options describe")
+    _add_run_options(p)
+    p.add_argument(
+        "--window",
+        action=_Once,
+        default=None,
+        metavar="START:STOP",
+        help="[s] of the predicted RMS error, as a sweep's error_rms_window (default: the reference's second "
+        "period, 8:16 circle, 64:128 lissajous)",
+    )
+    p.add_argument("--json", action=_Once, nargs=0, default=False, help="print the prediction as one JSON object")
+    p.set_defaults(func=cmd_predict)
     p = sub.add_parser("doctor", help="check what a non-Python host needs to load the FMUs on this machine")
     p.add_argument(
         "--libpython",
