@@ -80,6 +80,20 @@ def add_parser(sub: Any, once: type[argparse.Action]) -> None:
     o.add_argument("--resume", action=once, default=None, metavar="DIR", help="run what the sweep in DIR lacks")
     o.add_argument("--keep-runs", action=once, nargs=0, default=False, help="keep each point's results.csv/metrics")
     o.add_argument("--no-plot", action=once, nargs=0, default=False, help="no figures")
+    o.add_argument(
+        "--predict",
+        action=once,
+        nargs=0,
+        default=False,
+        help="also each point's linear prediction (cosim predict): predicted.* columns, a line in the figures",
+    )
+    o.add_argument(
+        "--predict-factor",
+        action=once,
+        default=None,
+        metavar="F",
+        help="summary.md flags the points whose simulated and predicted error differ by more than F (default 2)",
+    )
     e = p.add_argument_group("execution")
     e.add_argument("--workers", action=once, default=None, help="local worker processes (default: one per core)")
     e.add_argument("--point-timeout", action=once, default=None, metavar="SECONDS", help="abandon a point after")
@@ -114,6 +128,25 @@ def _seconds(name: str, text: str | None) -> float | None:
     value = parse_number(name, str(text))
     if not (value > 0 and value < float("inf")):
         raise ConfigError(f"{name} {text!r} must be a finite number > 0")
+    return value
+
+
+def _factor(text: str | None, predict: bool) -> float | None:
+    """``--predict-factor``: None without ``--predict``; a finite number > 1 (default 2) with it."""
+    from .predicted import DEFAULT_FACTOR
+
+    if not predict:
+        if text is not None:
+            raise ConfigError(f"--predict-factor {text!r} needs --predict")
+        return None
+    if text is None:
+        return DEFAULT_FACTOR
+    try:
+        value = float(str(text).strip())
+    except ValueError:
+        raise ConfigError(f"--predict-factor {text!r} is not a number") from None
+    if not (value > 1.0 and value < float("inf")):
+        raise ConfigError(f"--predict-factor {text!r} must be a finite number > 1")
     return value
 
 
@@ -413,7 +446,10 @@ def _sweep(args: argparse.Namespace, caught: list[int]) -> int:
             again = _parse_again([*replay_argv, "--resume", args.resume])
         except SystemExit:
             raise ConfigError(f"--resume {args.resume!r}: the options saved in study.json are not valid") from None
-        later = ("workers", "point_timeout", "recycle", "scheduler", "fmu", "junit", "keep_runs", "no_plot")
+        later = (
+            *("workers", "point_timeout", "recycle", "scheduler", "fmu", "junit", "keep_runs", "no_plot"),
+            *("predict", "predict_factor"),
+        )
         for option in (*later, *_REPORT_OPTIONS):
             if getattr(args, option) in (None, [], False):
                 setattr(args, option, getattr(again, option))
@@ -453,6 +489,7 @@ def _sweep(args: argparse.Namespace, caught: list[int]) -> int:
                     f"--window {study.window[0]:g}:{study.window[1]:g} starts at or after the stop time {stop:g} s "
                     f"of point {point.name}; error_rms_window would have no rows"
                 )
+    predict_factor = _factor(args.predict_factor, bool(args.predict))
     workers = _int("--workers", args.workers, low=1) or (os.cpu_count() or 1)
     timeout = _seconds("--point-timeout", args.point_timeout)
     recycle = _int("--recycle", args.recycle, low=1) or 200
@@ -498,6 +535,7 @@ def _sweep(args: argparse.Namespace, caught: list[int]) -> int:
             fmus,
             executor,
             keep_runs=bool(args.keep_runs),
+            predict=bool(args.predict),
             should_stop=stopped,
             on_progress=progress,
         )
@@ -514,7 +552,16 @@ def _sweep(args: argparse.Namespace, caught: list[int]) -> int:
             f"{out / 'points.csv'}; cosim sweep --resume {shlex.quote(str(out))} runs the rest"
         )
         return 128 + signum
-    finish(study, sweep_folder, outcome, gates=gates, metrics=metric_names, plot=not args.no_plot, junit=junit)
+    finish(
+        study,
+        sweep_folder,
+        outcome,
+        gates=gates,
+        metrics=metric_names,
+        plot=not args.no_plot,
+        junit=junit,
+        predict_factor=predict_factor,
+    )
     if caught:  # while drawing or writing the reports: every point is in the table; some reports may be missing
         _error(f"cosim sweep: stopped by signal {caught[0]} after every point was written to {out / 'points.csv'}")
         return 128 + caught[0]

@@ -121,7 +121,8 @@ class SweepFolder:
         if not (p / TABLE).is_file():
             raise ConfigError(f"--resume {str(p)!r} has no {TABLE}")
         columns, _, _ = _read_table(p / TABLE)
-        if columns != columns_for([axis.name for axis in self.study.axes]):
+        inputs = [axis.name for axis in self.study.axes]
+        if columns not in (columns_for(inputs), columns_for(inputs, predict=True)):
             raise ConfigError(f"--resume {str(p)!r}: {TABLE} has other columns than this study's")
         try:
             self._lock(os.open(p / STUDY_FILE, os.O_RDONLY))
@@ -161,7 +162,9 @@ def read_study_file(folder: Path) -> dict[str, Any]:
     return document
 
 
-def _row(point: Point, digest: str, result: PointResult) -> dict[str, Any]:
+def _row(point: Point, digest: str, result: PointResult, predict: bool = False) -> dict[str, Any]:
+    from .predicted import PREDICTED_COLUMNS
+
     return {
         "point": point.index,
         "name": point.name,
@@ -171,6 +174,7 @@ def _row(point: Point, digest: str, result: PointResult) -> dict[str, Any]:
         "wall_time": round(result.wall_time, 6),
         "digest": digest,
         **dict.fromkeys(METRIC_NAMES),
+        **dict.fromkeys(PREDICTED_COLUMNS if predict else ()),
         **result.metrics,
     }
 
@@ -182,22 +186,25 @@ def run_sweep(
     executor: Executor,
     *,
     keep_runs: bool = False,
+    predict: bool = False,
     should_stop: Callable[[], bool] = lambda: False,
     on_progress: Callable[[int, int, int, int], None] | None = None,
 ) -> Outcome:
     """Run the points of ``study`` that the folder's table lacks, appending a row as each finishes.
 
-    ``on_progress(done, failed, running, total)`` is called as points start and finish.
+    ``on_progress(done, failed, running, total)`` is called as points start and finish.  ``predict``:
+    each point also gets its linear prediction (:mod:`.predicted`); a row kept from before counts only
+    if it carries one (its digest says so), and a table of the other columns is rewritten in these.
     """
     inputs = [axis.name for axis in study.axes]
-    columns = columns_for(inputs)
+    columns = columns_for(inputs, predict)
     fmus_digest = fmu_digest(fmus)
-    digests = {p.index: point_digest(fmus_digest, p.config.digest(), study.window) for p in study.points}
+    digests = {p.index: point_digest(fmus_digest, p.config.digest(), study.window, predict) for p in study.points}
     path = folder.path / TABLE
     kept: dict[int, dict[str, Any]] = {}
     if folder.resume:
         old_columns, rows, cut = _read_table(path)
-        if old_columns != columns:
+        if old_columns not in (columns_for(inputs), columns_for(inputs, predict=True)):
             raise ConfigError(f"--resume {str(folder.path)!r}: {TABLE} has other columns than this study's")
         stale = []
         for row in rows:
@@ -206,14 +213,14 @@ def run_sweep(
                 kept[index] = row
             else:
                 stale.append(row)
-        if stale or cut or len(kept) != len(rows):  # cut: the next row must not continue a half line
-            append_superseded(folder.path, columns, stale)
+        if stale or cut or len(kept) != len(rows) or old_columns != columns:  # cut: no row after a half line
+            append_superseded(folder.path, old_columns, stale)
             rewrite(path, columns, sorted(kept.values(), key=lambda r: r["point"]))
     elif not (folder.path / STUDY_FILE).exists():
         folder.create()
     by_index = {p.index: p for p in study.points}
     todo = [p for p in study.points if p.index not in kept]
-    tasks = [PointTask(p.index, p.config.to_dict(), keep=keep_runs, window=study.window) for p in todo]
+    tasks = [PointTask(p.index, p.config.to_dict(), keep=keep_runs, window=study.window, predict=predict) for p in todo]
     total = len(study.points)
     state = {"done": len(kept), "failed": sum(r["status"] != "ok" for r in kept.values()), "running": 0}
     rows_now = dict(kept)
@@ -232,7 +239,7 @@ def run_sweep(
             if result.status in ("crashed", "timeout") and should_stop():
                 return  # killed by the stop itself (a signal to the process group, or our own kill): not a result
             point = by_index[result.index]
-            row = _row(point, digests[point.index], result)
+            row = _row(point, digests[point.index], result, predict)
             if result.files:
                 run_dir = folder.path / "runs" / f"{point.index:04d}"
                 run_dir.mkdir(parents=True, exist_ok=True)
@@ -274,13 +281,23 @@ def finish(
     metrics: Sequence[str],
     plot: bool,
     junit: Path | None,
+    predict_factor: float | None = None,
 ) -> None:
-    """After the points: Parquet, sensitivity indices, figures, gates, the summary and the JUnit file."""
+    """After the points: Parquet, sensitivity indices, figures, gates, the summary and the JUnit file.
+
+    ``predict_factor``: the sweep ran with ``--predict``; the summary and the JUnit file compare
+    simulation and prediction with this factor (:func:`.predicted.compare`).
+    """
     from .gates import evaluate
     from .report import append_step_summary, junit_xml, markdown_summary
 
     inputs = [axis.name for axis in study.axes]
-    columns = columns_for(inputs)
+    columns = columns_for(inputs, predict_factor is not None)
+    prediction = None
+    if predict_factor is not None:
+        from .report import PredictionReport
+
+        prediction = PredictionReport(predict_factor, study.window is not None, point_settings(study))
     try:
         if write_parquet(folder.path / "points.parquet", columns, outcome.rows):
             outcome.files.append(folder.path / "points.parquet")
@@ -303,20 +320,54 @@ def finish(
     outcome.failures = evaluate(gates, outcome.rows)
     title = f"cosim sweep: {study.name}"
     text = markdown_summary(
-        outcome.rows, study.axes, gates, outcome.failures, figures, title, folder.path, metrics=metrics
+        outcome.rows,
+        study.axes,
+        gates,
+        outcome.failures,
+        figures,
+        title,
+        folder.path,
+        metrics=metrics,
+        prediction=prediction,
     )
     (folder.path / "summary.md").write_text(text)
     outcome.files.append(folder.path / "summary.md")
     # the job's summary page has no files beside it: no images there (they are in the output folder)
     append_step_summary(
-        markdown_summary(outcome.rows, study.axes, gates, outcome.failures, [], title, folder.path, metrics=metrics)
+        markdown_summary(
+            outcome.rows,
+            study.axes,
+            gates,
+            outcome.failures,
+            [],
+            title,
+            folder.path,
+            metrics=metrics,
+            prediction=prediction,
+        )
     )
     if junit is not None:
-        data = junit_xml(outcome.rows, gates, outcome.failures, study.name)
+        data = junit_xml(outcome.rows, gates, outcome.failures, study.name, prediction=prediction)
         temporary = junit.with_name(f".{junit.name}.tmp")
         temporary.write_bytes(data)
         os.replace(temporary, junit)
         outcome.files.append(junit)
+
+
+def point_settings(study: Study) -> dict[int, dict[str, Any]]:
+    """Per point, the controller's settings that say whether quantisation enters (:func:`.predicted.reasons`)."""
+    from fmu_src.mk_variables import FEEDBACK
+
+    out = {}
+    for point in study.points:
+        c = point.config.values()["controller"]
+        feedback = "odometry" if c.get("feedback") == FEEDBACK["odometry"] else "ideal"
+        out[point.index] = {
+            "encoder_counts": c.get("encoder_counts"),
+            "dac_bits": c.get("dac_bits"),
+            "feedback": feedback,
+        }
+    return out
 
 
 def _sensitivity(study: Study, rows: Sequence[Mapping[str, Any]], metric: str) -> dict[str, Any]:

@@ -15,6 +15,11 @@ own (no pyplot); :func:`draw_figures` writes them as PNG.  Which figures:
   ``sensitivity`` is given (SALib's Sobol' ``S1``/``ST`` or Morris ``mu_star``/``sigma``), a bar chart
   of the indices.
 
+With ``--predict`` (rows that have ``predicted.error_rms``), a line plot of ``error_rms_window`` or
+``error_rms`` also draws the predicted RMS error (:mod:`.predicted`) as a dashed line of the same
+colour beside each simulated one, labelled ``predicted``, at every point that has a prediction
+(whatever its status: the prediction of a point that diverged says whether the linear loop is stable).
+
 Log scales: x where the axis says ``log`` or its values are log-spaced (:func:`.axes.log_spaced`); y
 where the values drawn are all positive and span more than two decades.
 
@@ -65,6 +70,9 @@ _CELL_TEXT = 64  # heat maps with at most this many cells write each cell's valu
 _METHODS = {"sobol": "Sobol'", "morris": "Morris"}
 _NAMED = 3  # a legend names the failed points when there are at most this many
 _GROUPS = 8  # most lines a histogram draws by the values of a grid axis
+#: The metrics beside which the prediction is drawn, and its column.
+PREDICTED_BESIDE = ("error_rms_window", "error_rms")
+PREDICTED = "predicted.error_rms"
 
 
 def draw_figures(
@@ -262,6 +270,8 @@ def _lines(
     numeric, where = _positions(x, levels)
     groups = [(None, list(rows))] if line is None else [(v, _with(rows, line, v)) for v in _levels(line, rows)]
     drawn: list[float] = []
+    predicted = metric in PREDICTED_BESIDE and any(PREDICTED in row for row in rows)
+    said = False  # the legend's "predicted" is given
     for i, (level, subset) in enumerate(groups):
         points = sorted(
             ((where[row.get(x.name)], _value(row, metric)) for row in subset if _finished(row)), key=lambda p: p[0]
@@ -270,16 +280,11 @@ def _lines(
         ys = [math.nan if p[1] is None else p[1] for p in points]
         drawn += [y for y in ys if not math.isnan(y)]
         label = None if line is None else f"{line.name} = {_label(level)}"
-        ax.plot(
-            xs,
-            ys,
-            ls="-" if numeric else "none",
-            marker="o",
-            ms=4,
-            lw=1.2,
-            color=f"C{i % 10 if i % 10 != 3 else 9}",
-            label=label,
-        )
+        colour = f"C{i % 10 if i % 10 != 3 else 9}"
+        ax.plot(xs, ys, ls="-" if numeric else "none", marker="o", ms=4, lw=1.2, color=colour, label=label)
+        if predicted:
+            got = _predicted_line(ax, subset, lambda row: where[row.get(x.name)], numeric, colour, not said)
+            said, drawn = said or bool(got), drawn + got
     drawn += _mark_failed(ax, rows, lambda row: where[row.get(x.name)], metric)
     if numeric and (x.log or log_spaced(levels)) and min(where.values()) > 0:
         ax.set_xscale("log")
@@ -293,9 +298,37 @@ def _lines(
     ax.set(xlabel=x.name + (f" (with {', '.join(a.name for a in along)})" if along else ""), ylabel=metric)
     ax.set_title(f"{metric} against {x.name}" + (f", {fixed}" if fixed else ""))
     ax.grid(True, lw=0.3)
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(loc="best", frameon=False)
+    handles, labels = ax.get_legend_handles_labels()
+    if handles:
+        order = sorted(range(len(labels)), key=lambda k: labels[k] == "predicted")  # the simulated lines first
+        ax.legend([handles[k] for k in order], [labels[k] for k in order], loc="best", frameon=False)
     return fig
+
+
+def _predicted_line(
+    ax: Axes, rows: Sequence[Mapping[str, Any]], at: Any, numeric: bool, colour: str, labelled: bool
+) -> list[float]:
+    """The predicted RMS error of ``rows`` as a dashed line (open markers) of ``colour``; the values drawn.
+
+    The first line drawn is labelled ``predicted`` in the legend; the others' carry the label too,
+    hidden (matplotlib leaves out a label that starts with ``_``): one legend entry says what dashes mean.
+    """
+    points = sorted((at(row), v) for row in rows if (v := _value(row, PREDICTED)) is not None)
+    if not points:
+        return []
+    ax.plot(
+        [p[0] for p in points],
+        [p[1] for p in points],
+        ls="--" if numeric else "none",
+        marker="o",
+        mfc="none",
+        ms=6,
+        lw=1.0,
+        color=colour,
+        label="predicted" if labelled else "_predicted",
+        gid="predicted",
+    )
+    return [p[1] for p in points]
 
 
 def _with(rows: Sequence[Mapping[str, Any]], axis: Axis, value: Any) -> list[Mapping[str, Any]]:

@@ -30,6 +30,8 @@ class PointTask:
     keep: bool = False
     #: ``(start, stop)`` [s] of the metric ``error_rms_window`` (:func:`cosim.mk_metrics.window_rms`), or None
     window: tuple[float, float] | None = None
+    #: also the linear prediction of the point (``cosim sweep --predict``: :mod:`cosim.sweep.predicted`)
+    predict: bool = False
 
 
 @dataclass
@@ -38,7 +40,9 @@ class PointResult:
 
     ``metrics`` are the run's numeric metrics flattened to one level
     (``communication_steps.plant``), ``None`` where a metric has no value; empty
-    unless the run started.  ``files`` holds ``results.csv`` and ``metrics.json``
+    unless the run started; with ``task.predict`` also the columns
+    :data:`cosim.sweep.predicted.PREDICTED_COLUMNS` (``predicted.note`` a text, two truth values).
+    ``files`` holds ``results.csv`` and ``metrics.json``
     (bytes) when the task asked to keep them and the run produced them.
     ``wall_time`` [s] is the point's time in the worker (or until it was abandoned).
     """
@@ -46,7 +50,7 @@ class PointResult:
     index: int
     status: str
     reason: str = ""
-    metrics: dict[str, float | int | None] = field(default_factory=dict)
+    metrics: dict[str, float | int | str | None] = field(default_factory=dict)
     wall_time: float = 0.0
     files: dict[str, bytes] = field(default_factory=dict)
 

@@ -22,6 +22,12 @@ test (the build goes unstable) and shows the message and text; GitLab's unit tes
 both); GitHub has no reader of its own, and the common report actions (mikepenz/action-junit-report,
 dorny/test-reporter) count error and failure as failed and show the message.  None of them changes
 the job's result: the exit status of ``cosim sweep`` does.
+
+With ``--predict`` (a :class:`PredictionReport`): the summary has a section comparing each point's
+simulated RMS error with its linear prediction (the points that differ by more than the factor,
+with why when the row tells; the points without a prediction, with the model's note; a line for
+those that agree), and each test case's ``<system-out>`` has the prediction and that verdict.  A
+difference is no failure of the test case: only ``--fail-if`` gates fail points.
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ import re
 import sys
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 from urllib.parse import quote
@@ -41,10 +48,12 @@ from ..mk_metrics import METRIC_NAMES
 from .axes import Axis, is_number
 from .gates import Failure, Gate
 from .point import STATUSES
+from .predicted import PREDICTED_COLUMNS, Comparison, compare, simulated_metric
 
 __all__ = [
     "CLASSNAME",
     "SUMMARY_VARIABLE",
+    "PredictionReport",
     "append_step_summary",
     "input_columns",
     "junit_xml",
@@ -57,12 +66,84 @@ CLASSNAME = "cosim.sweep"
 #: The environment variable naming GitHub Actions' job summary file.
 SUMMARY_VARIABLE = "GITHUB_STEP_SUMMARY"
 #: The columns of a row that are neither inputs nor metrics.
-_BOOKKEEPING = ("point", "name", "status", "reason", "wall_time", "digest")
+_BOOKKEEPING = ("point", "name", "status", "reason", "wall_time", "digest", *PREDICTED_COLUMNS)
 # XML 1.0 has no other characters (a worker's reason may quote a crash's bytes)
 _NOT_XML = re.compile("[^\t\n\r\x20-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
 _CONTROL = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\x7f]")  # no terminal escapes in a Markdown cell
 _SAID = {"skipped": "not judged", "error": "**error**"}  # a verdict in the summary's table
 _REASON_CHARS = 200  # of a reason in the summary's table
+_TABLE_ROWS = 200  # most points the prediction's table lists (the table has them all)
+_AGREE_NAMED = 20  # the line of the points that agree names them when there are at most this many
+
+
+@dataclass(frozen=True)
+class PredictionReport:
+    """How to judge the rows of a ``--predict`` sweep: the factor, whether it has a window, each point's settings."""
+
+    factor: float
+    window: bool
+    settings: dict[int, dict[str, Any]] = field(default_factory=dict)
+
+    @property
+    def metric(self) -> str:
+        return simulated_metric(self.window)
+
+    def judge(self, row: Mapping[str, Any]) -> Comparison:
+        index = row.get("point")
+        return compare(row, self.metric, self.factor, self.settings.get(index) if isinstance(index, int) else None)
+
+
+def _ratio(comparison: Comparison) -> str:
+    r = comparison.ratio
+    return "—" if r is None else ("∞" if math.isinf(r) else f"{r:.3g}")
+
+
+def _prediction_said(comparison: Comparison, factor: float) -> str:
+    """One line for a JUnit test case's output."""
+    if comparison.kind == "agrees":
+        return f"prediction: agrees within a factor {factor:g} (simulated/predicted = {_ratio(comparison)})"
+    if comparison.kind == "differs":
+        why = f"; why: {'; '.join(comparison.why)}" if comparison.why else "; why: not told by the row"
+        return f"prediction: differs by more than a factor {factor:g} (simulated/predicted = {_ratio(comparison)}){why}"
+    if comparison.kind == "no prediction":
+        return f"prediction: none ({'; '.join(comparison.why)})"
+    return "prediction: not compared (the point did not finish)"
+
+
+def _prediction_section(rows: Sequence[Mapping[str, Any]], names: Sequence[str], report: PredictionReport) -> list[str]:
+    judged = [report.judge(row) for row in rows]
+    kinds = [c.kind for c in judged]
+    metric, factor = report.metric, report.factor
+    lines = ["", f"## Prediction (`--predict`, factor {factor:g})", ""]
+    lines.append(
+        f"Simulated `{metric}` against the linear prediction `predicted.error_rms`: "
+        f"{kinds.count('agrees')} agree within a factor {factor:g}, **{kinds.count('differs')} differ**, "
+        f"{kinds.count('no prediction')} have no prediction, {kinds.count('not compared')} not compared "
+        "(did not finish)."
+    )
+    shown = [i for i, kind in enumerate(kinds) if kind in ("differs", "no prediction")]
+    if shown:
+        lines += ["", f"| point | {_md(metric)} | predicted | simulated/predicted | why |"]
+        lines.append("| --- | ---: | ---: | ---: | --- |")
+        for i in shown[:_TABLE_ROWS]:
+            c = judged[i]
+            why = "; ".join(c.why) if c.why else "not told by the row"
+            if c.kind == "no prediction":
+                why = "no prediction: " + why
+            cells = [names[i], _cell(c.simulated), _cell(c.predicted), _ratio(c), _clip(why)]
+            lines.append("| " + " | ".join(_md(cell) for cell in cells) + " |")
+        if len(shown) > _TABLE_ROWS:
+            lines += ["", f"… and {len(shown) - _TABLE_ROWS} more points (differ, no prediction): see the table."]
+    agree = [i for i, kind in enumerate(kinds) if kind == "agrees"]
+    if agree:
+        ratios = [r for i in agree if (r := judged[i].ratio) is not None]
+        worst = max((abs(r - 1.0) for r in ratios), default=0.0)
+        span = (
+            f" (simulated/predicted {min(ratios):.4g} … {max(ratios):.4g}, at most {worst:.2g} apart)" if ratios else ""
+        )
+        who = ": " + ", ".join(names[i] for i in agree) if len(agree) <= _AGREE_NAMED else ""
+        lines += ["", f"**{len(agree)} points agree** within a factor {factor:g}{span}{_md(who)}."]
+    return lines
 
 
 def unique_names(rows: Sequence[Mapping[str, Any]]) -> list[str]:
@@ -112,7 +193,12 @@ def _verdicts(
 
 
 def junit_xml(
-    rows: Sequence[Mapping[str, Any]], gates: Sequence[Gate], failures: Sequence[Failure], suite_name: str
+    rows: Sequence[Mapping[str, Any]],
+    gates: Sequence[Gate],
+    failures: Sequence[Failure],
+    suite_name: str,
+    *,
+    prediction: PredictionReport | None = None,
 ) -> bytes:
     """The JUnit XML report of a sweep (UTF-8, with declaration): one test case per row.
 
@@ -126,6 +212,8 @@ def junit_xml(
         :func:`~cosim.sweep.gates.evaluate` of ``gates`` on ``rows``.
     suite_name : str
         The name of the test suite (and of the report), e.g. the output folder's name.
+    prediction : PredictionReport, optional
+        A ``--predict`` sweep: each case's output also has the prediction and its comparison.
     """
     verdicts = _verdicts(rows, gates, failures)
     count = {kind: sum(1 for v, _ in verdicts if v == kind) for kind in ("error", "failure", "skipped")}
@@ -157,6 +245,9 @@ def junit_xml(
             ET.SubElement(case, "skipped", {"message": note})
         out = [f"{key} = {_cell(row.get(key))}" for key in (*columns, "status", "reason", "digest")]
         out += [f"{key} = {_cell(row[key])}" for key in METRIC_NAMES if row.get(key) is not None]
+        if prediction is not None:
+            out += [f"{key} = {_cell(row[key])}" for key in PREDICTED_COLUMNS if row.get(key) not in (None, "")]
+            out.append(_prediction_said(prediction.judge(row), prediction.factor))
         ET.SubElement(case, "system-out").text = _text("\n".join(out))
     ET.indent(root)
     return ET.tostring(root, encoding="utf-8", xml_declaration=True) + b"\n"
@@ -173,6 +264,7 @@ def markdown_summary(
     *,
     metrics: Sequence[str] = (),
     max_rows: int = 200,
+    prediction: PredictionReport | None = None,
 ) -> str:
     """The sweep's summary in Markdown (GitHub's flavour): counts, gates, points (failures first), figures.
 
@@ -192,6 +284,9 @@ def markdown_summary(
         Metrics to show besides those the gates name (e.g. the plotted one).
     max_rows : int
         Most points in the table (failing points first); a line says how many more there are.
+    prediction : PredictionReport, optional
+        A ``--predict`` sweep: the points' table shows ``predicted.error_rms`` too, and a section
+        compares it with the simulation.
     """
     verdicts = _verdicts(rows, gates, failures)
     statuses = [str(row.get("status", "")) for row in rows]
@@ -210,6 +305,8 @@ def markdown_summary(
         lines += ["", "No gates (`--fail-if`)." + (f" {broken} points did not finish." if broken else "")]
 
     shown = list(dict.fromkeys([*(g.metric for g in gates if g.metric != "status"), *metrics]))
+    if prediction is not None:
+        shown.append("predicted.error_rms")
     inputs = input_columns(rows, axes)
     order = sorted(range(len(rows)), key=lambda i: (verdicts[i][0] not in ("error", "failure"), i))
     header = ["point", *inputs, "status", "verdict", *shown, "reason"]
@@ -230,6 +327,8 @@ def markdown_summary(
         lines.append("| " + " | ".join(_md(c) for c in cells) + " |")
     if len(rows) > max_rows:
         lines += ["", f"… and {len(rows) - max_rows} more points: see the table."]
+    if prediction is not None:
+        lines += _prediction_section(rows, names, prediction)
     if figures:
         lines += ["", "## Figures", ""]
         for path in figures:

@@ -6,7 +6,8 @@ rows only.  A line cut short by a crash of the machine itself is dropped when th
 table is read back (:func:`read_rows`).
 
 Every row carries the point's digest (:func:`point_digest`): the FMUs' contents,
-the fully resolved configuration and the metric window.  ``--resume`` keeps a row
+the fully resolved configuration and the metric window (and, with ``--predict``, that
+the row carries the prediction: a row without it is not current for ``--predict``).  ``--resume`` keeps a row
 only if its digest is the one its point has now; other rows move to
 ``superseded.csv`` (never deleted) and their points run again.
 """
@@ -25,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from ..mk_metrics import METRIC_NAMES
+from .predicted import BOOLEAN_COLUMNS, NOTE, PREDICTED_COLUMNS
 
 __all__ = [
     "TABLE",
@@ -40,14 +42,14 @@ TABLE = "points.csv"
 SUPERSEDED = "superseded.csv"
 _HEAD = ("point", "name")
 _TAIL = ("status", "reason", "wall_time", "digest")
-_TEXT = frozenset(("name", "status", "reason", "digest"))
+_TEXT = frozenset(("name", "status", "reason", "digest", NOTE))
 #: What PythonFMU writes anew at every build of the same sources: the time, and a GUID made from it
 _GENERATED = re.compile(rb'\s+(?:generationDateAndTime|guid)="[^"]*"')
 
 
-def columns_for(inputs: Sequence[str]) -> list[str]:
-    """The table's columns for a study whose inputs are ``inputs``."""
-    return [*_HEAD, *inputs, *_TAIL, *METRIC_NAMES]
+def columns_for(inputs: Sequence[str], predict: bool = False) -> list[str]:
+    """The table's columns for a study whose inputs are ``inputs`` (``predict``: and the prediction's)."""
+    return [*_HEAD, *inputs, *_TAIL, *METRIC_NAMES, *(PREDICTED_COLUMNS if predict else ())]
 
 
 def fmu_digest(fmus: Mapping[str, Path]) -> str:
@@ -71,9 +73,13 @@ def fmu_digest(fmus: Mapping[str, Path]) -> str:
     return h.hexdigest()[:16]
 
 
-def point_digest(fmus: str, config_digest: str, window: tuple[float, float] | None) -> str:
-    """The digest of one point: the FMUs' (:func:`fmu_digest`), its configuration's and its metric window."""
-    text = json.dumps([fmus, config_digest, list(window) if window else None])
+def point_digest(fmus: str, config_digest: str, window: tuple[float, float] | None, predict: bool = False) -> str:
+    """The digest of one point: the FMUs' (:func:`fmu_digest`), its configuration's, its metric window.
+
+    ``predict``: the row carries the prediction too (its digest differs; without, it is the digest it always was).
+    """
+    items: list[Any] = [fmus, config_digest, list(window) if window else None]
+    text = json.dumps([*items, "predict"] if predict else items)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -96,6 +102,8 @@ def _parse(column: str, text: str) -> Any:
         return text
     if text == "":
         return None
+    if column in BOOLEAN_COLUMNS and text in ("True", "False"):
+        return text == "True"
     try:
         return int(text)
     except ValueError:
@@ -171,11 +179,20 @@ def rewrite(path: Path, columns: Sequence[str], rows: Iterable[Mapping[str, Any]
 
 
 def append_superseded(folder: Path, columns: Sequence[str], rows: Sequence[Mapping[str, Any]]) -> None:
-    """Keep ``rows`` (no longer current) in ``superseded.csv`` of ``folder``, header first if it is new."""
+    """Keep ``rows`` (no longer current) in ``superseded.csv`` of ``folder``, header first if it is new.
+
+    A ``superseded.csv`` of other columns (of a sweep with or without ``--predict`` before) is rewritten
+    first with the columns of both, its rows kept.
+    """
     if not rows:
         return
     path = folder / SUPERSEDED
     new = not path.exists()
+    if not new:
+        old_columns, old_rows, _cut = read_rows(path)
+        if old_columns != list(columns):
+            columns = [*old_columns, *(c for c in columns if c not in old_columns)]
+            rewrite(path, columns, old_rows)
     with open(path, "ab") as f:
         if new:
             f.write(_line(columns, dict(zip(columns, columns, strict=True))))
@@ -196,7 +213,9 @@ def write_parquet(path: Path, columns: Sequence[str], rows: Sequence[Mapping[str
     for column in columns:
         values = [row.get(column) for row in rows]
         kinds = {type(v) for v in values if v is not None}
-        if kinds <= {int}:
+        if kinds and kinds <= {bool}:
+            arrays[column] = pa.array(values, type=pa.bool_())
+        elif kinds <= {int}:
             arrays[column] = pa.array(values, type=pa.int64())
         elif kinds <= {int, float}:
             arrays[column] = pa.array([None if v is None else float(v) for v in values], type=pa.float64())

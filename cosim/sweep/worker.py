@@ -164,10 +164,14 @@ def run_point(task: PointTask, fmus: Mapping[str, ExtractedFmu], scratch: Path) 
         except (ConfigError, FmuError) as err:  # raised before the first step (a step's error is the run's)
             return PointResult(task.index, "rejected", _one_line(str(err)))
         flat = flatten(result.metrics)
-        metrics = {name: _number(flat.get(name)) for name in METRIC_NAMES}
+        metrics: dict[str, Any] = {name: _number(flat.get(name)) for name in METRIC_NAMES}
         if task.window is not None:
             start, stop = task.window
             metrics["error_rms_window"] = _number(window_rms(result.simulation, config.values(), start, stop))
+        if task.predict:
+            from .predicted import point_prediction
+
+            metrics.update(point_prediction(config, task.window))
         files: dict[str, bytes] = {}
         if task.keep:
             for name, write in (
