@@ -11,6 +11,7 @@ finished points are in the table; ``--resume`` continues).
 from __future__ import annotations
 
 import argparse
+import csv
 import os
 import shlex
 import sys
@@ -148,6 +149,19 @@ def _factor(text: str | None, predict: bool) -> float | None:
     if not (value > 1.0 and value < float("inf")):
         raise ConfigError(f"--predict-factor {text!r} must be a finite number > 1")
     return value
+
+
+def _carries_prediction(folder: Path) -> bool:
+    """Whether the table of the sweep in ``folder`` has the prediction's columns (its header says)."""
+    from .predicted import NOTE
+    from .table import TABLE
+
+    try:
+        with open(folder / TABLE, encoding="utf-8", newline="") as f:
+            header = next(csv.reader([f.readline()]), [])
+    except (OSError, UnicodeDecodeError):
+        return False  # the resume itself says what is wrong with the folder
+    return NOTE in header
 
 
 def _split(option: str, item: str) -> tuple[str, str]:
@@ -489,6 +503,8 @@ def _sweep(args: argparse.Namespace, caught: list[int]) -> int:
                     f"--window {study.window[0]:g}:{study.window[1]:g} starts at or after the stop time {stop:g} s "
                     f"of point {point.name}; error_rms_window would have no rows"
                 )
+    if args.resume is not None and not args.predict and _carries_prediction(Path(args.resume)):
+        args.predict = True  # a table that carries the prediction keeps it (a resume that added it, resumed)
     predict_factor = _factor(args.predict_factor, bool(args.predict))
     workers = _int("--workers", args.workers, low=1) or (os.cpu_count() or 1)
     timeout = _seconds("--point-timeout", args.point_timeout)

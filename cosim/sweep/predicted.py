@@ -138,7 +138,9 @@ def compare(row: Mapping[str, Any], metric: str, factor: float, settings: Mappin
     if row.get("status") != "ok" or simulated is None:
         return Comparison("not compared", simulated, predicted, None)
     if predicted is None:
-        return Comparison("no prediction", simulated, None, None, tuple(reasons(row, settings)))
+        note = str(row.get(NOTE) or "")  # first: why there is no prediction; then what else the row tells
+        others = [why for why in reasons(row, settings) if why != note]
+        return Comparison("no prediction", simulated, None, None, tuple(filter(None, [note, *others])))
     if simulated == predicted:
         return Comparison("agrees", simulated, predicted, 1.0)
     ratio = math.inf if predicted == 0.0 else simulated / predicted
