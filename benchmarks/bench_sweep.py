@@ -1,6 +1,6 @@
 """Speed of running sweep points in worker processes, locally and on Dask, in one run.
 
-    python benchmarks/bench_sweep.py [--points N] [--overhead-points N] [--repeat N]
+    python benchmarks/bench_sweep.py [--points N] [--overhead-points N] [--predict-points N] [--repeat N]
 
 Prints, side by side:
 
@@ -16,7 +16,14 @@ Prints, side by side:
   2 local workers (end to end, worker start-up included; and steady state, from the
   first result of each worker to the last result), and on the 2-worker LocalCluster
   (its worker children kept from a warm-up run); the parallel efficiency of 2 local
-  workers against 1 (rate with 2 / (2 x rate with 1)).
+  workers against 1 (rate with 2 / (2 x rate with 1));
+- ``--predict``: the cost of a point's linear prediction (``cosim.sweep.predicted.point_prediction``,
+  what the worker adds to each point) against the point's co-simulation (``run`` with extracted
+  FMUs), in this process, for the circle (32 s, window [8, 16) s) and the Lissajous figure (128 s
+  at Ts = 10 ms, window [64, 128) s): cold (the nominal motion integrated anew, as for the first
+  point of a worker or a point with another plant or gains) and warm (it is cached per worker
+  process: the points of a Ts or delay sweep share it); and ``--predict-points`` circle points
+  through one local worker with and without ``--predict`` (points per second, end to end).
 
 Best (minimum time) of ``--repeat`` interleaved rounds; the machine is shared and
 noisy.  The load average at the start and the end is printed with the results.
@@ -39,14 +46,19 @@ from cosim.experiment import run
 from cosim.fmu import ExtractedFmu, FmuInstance
 from cosim.master import simulate
 from cosim.mk_system import MK
+from cosim.predict import robot
 from cosim.sweep.cluster import DaskExecutor
 from cosim.sweep.local import LocalExecutor
 from cosim.sweep.point import PointResult, PointTask
+from cosim.sweep.predicted import point_prediction
 from cosim.sweep.table import TableWriter, columns_for
 
 DT = 0.01
 CIRCLE = RunConfig(dt=DT)  # the paper's circle: 32 s at 10 ms
 ONE_STEP = RunConfig(dt=DT, stop_time=DT)
+LISSAJOUS = RunConfig(dt=DT, stop_time=128.0, parameters={"controller": {"trajectory": 2}})
+#: the windows of the prediction: the circle's default (its second period), the Lissajous sweep's of the tests
+WINDOWS = {"circle": None, "lissajous": (64.0, 128.0)}
 
 
 class Timeline:
@@ -80,8 +92,30 @@ class Timeline:
         return statistics.median(b - a for a, b in zip(self.times, self.times[1:], strict=False))
 
 
-def tasks(config: RunConfig, n: int) -> list[PointTask]:
-    return [PointTask(i, config.to_dict()) for i in range(n)]
+def tasks(config: RunConfig, n: int, predict: bool = False) -> list[PointTask]:
+    return [PointTask(i, config.to_dict(), predict=predict) for i in range(n)]
+
+
+def prediction_cost(fmus: dict[str, Path]) -> dict[str, float]:
+    """One co-simulation and one prediction (cold, warm) of the circle and the Lissajous figure [s]."""
+    out: dict[str, float] = {}
+    with ExitStack() as stack:
+        extracted = {name: stack.enter_context(ExtractedFmu(path)) for name, path in fmus.items()}
+        run(ONE_STEP, extracted)  # warm
+        for name, config in (("circle", CIRCLE), ("lissajous", LISSAJOUS)):
+            t0 = time.perf_counter()
+            run(config, extracted)
+            out[f"{name} run"] = time.perf_counter() - t0
+            robot.nominal.cache_clear()
+            t0 = time.perf_counter()
+            predicted = point_prediction(config, WINDOWS[name])
+            out[f"{name} cold"] = time.perf_counter() - t0
+            if predicted["predicted.note"]:
+                raise SystemExit(f"{name}: no prediction: {predicted['predicted.note']}")
+            t0 = time.perf_counter()
+            point_prediction(config, WINDOWS[name])
+            out[f"{name} warm"] = time.perf_counter() - t0
+    return out
 
 
 def one_step_simulation(fmus: dict[str, Path], repeat: int = 200) -> float:
@@ -130,6 +164,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--points", type=int, default=16, help="circle points per measurement")
     parser.add_argument("--overhead-points", type=int, default=200, help="one-step points per measurement")
+    parser.add_argument("--predict-points", type=int, default=4, help="circle points with and without --predict")
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
     from distributed import LocalCluster
@@ -160,6 +195,11 @@ def main() -> None:
                 keep(f"local {workers} e2e", line.end_to_end())
                 keep(f"local {workers} steady", line.steady(workers))
             keep("dask", timed(dask.run, tasks(CIRCLE, args.points)).end_to_end())
+            for key, value in prediction_cost(fmus).items():
+                keep(key, value, larger=False)
+            for predict in (False, True):
+                line = timed(LocalExecutor(fmus, workers=1).run, tasks(CIRCLE, args.predict_points, predict))
+                keep(f"local 1 predict={predict}", line.end_to_end())
     load_end = os.getloadavg()
     per_point, in_worker = best["per point"], statistics.median(worker_1)
     print(f"machine: {os.cpu_count()} CPUs; load average {load[0]:.2f} at the start, {load_end[0]:.2f} at the end")
@@ -185,6 +225,18 @@ def main() -> None:
     eff_steady = best["local 2 steady"] / (2 * best["local 1 steady"])
     print(
         f"  parallel efficiency, 2 local vs 1       {100 * eff_e2e:8.1f} % end to end, {100 * eff_steady:.1f} % steady"
+    )
+    print(f"--predict: a point's prediction against its co-simulation, in this process, best of {args.repeat}")
+    for name, what in (("circle", "circle, 32 s, dt = 0.01 s"), ("lissajous", "Lissajous, 128 s, Ts = 0.01 s")):
+        sim, cold, warm = best[f"{name} run"], best[f"{name} cold"], best[f"{name} warm"]
+        print(
+            f"  {what:30} co-simulation {sim * 1e3:7.0f} ms, prediction {cold * 1e3:6.0f} ms cold "
+            f"({cold / sim:.2f} x), {warm * 1e3:6.0f} ms warm ({warm / sim:.2f} x)"
+        )
+    plain, predicted = best["local 1 predict=False"], best["local 1 predict=True"]
+    print(
+        f"  circle, 1 local worker, {args.predict_points} points: {plain:.2f} points/s without --predict, "
+        f"{predicted:.2f} with ({plain / predicted:.2f} x the time per point)"
     )
 
 

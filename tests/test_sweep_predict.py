@@ -223,3 +223,20 @@ def test_a_bad_factor_is_one_line_exit_2_nothing_written(tmp_path: Path, args: t
     assert len(proc.stderr.strip().splitlines()) == 1
     assert "Traceback" not in proc.stderr
     assert not out.exists()
+
+
+def test_against_random_parameters_the_prediction_is_open_markers_of_the_same_colour() -> None:
+    """The drawing alone (rows made here): beside each drawn point, its prediction; none where it has no number."""
+    rows = [
+        {"point": i, "name": f"draw {i}", "status": "ok", "plant.mc": mc, "error_rms": e, "predicted.error_rms": p}
+        for i, (mc, e, p) in enumerate([(8.0, 1e-4, 1.1e-4), (8.5, 2e-4, None), (9.0, 3e-4, 2.9e-4)])
+    ]
+    figures = dict(build_figures(rows, [Axis("plant.mc", (), kind="random")], "error_rms"))
+    ax = figures["error_rms-scatter"].axes[0]
+    (simulated,) = [line for line in ax.get_lines() if line.get_label() == "finished"]
+    (predicted,) = [line for line in ax.get_lines() if line.get_gid() == "predicted"]
+    assert predicted.get_label() == "predicted"
+    assert predicted.get_color() == simulated.get_color()
+    assert predicted.get_markerfacecolor() == "none"
+    assert list(predicted.get_xdata()) == [8.0, 9.0]
+    assert list(predicted.get_ydata()) == [1.1e-4, 2.9e-4]

@@ -18,7 +18,8 @@ own (no pyplot); :func:`draw_figures` writes them as PNG.  Which figures:
 With ``--predict`` (rows that have ``predicted.error_rms``), a line plot of ``error_rms_window`` or
 ``error_rms`` also draws the predicted RMS error (:mod:`.predicted`) as a dashed line of the same
 colour beside each simulated one, labelled ``predicted``, at every point that has a prediction
-(whatever its status: the prediction of a point that diverged says whether the linear loop is stable).
+(whatever its status: the prediction of a point that diverged says whether the linear loop is
+stable); the metric against the random parameters draws it as open markers of the same colour.
 
 Log scales: x where the axis says ``log`` or its values are log-spaced (:func:`.axes.log_spaced`); y
 where the values drawn are all positive and span more than two decades.
@@ -452,6 +453,9 @@ def _scatter(rows: Sequence[Mapping[str, Any]], random_axes: Sequence[Axis], met
     fig = _new_figure((3.2 * columns + 0.8, 2.9 * lines + 0.6))
     panels = fig.subplots(lines, columns, squeeze=False, sharey=True)
     drawn = [v for row in rows if (v := _value(row, metric)) is not None]
+    predicted = metric in PREDICTED_BESIDE and any(PREDICTED in row for row in rows)
+    if predicted:
+        drawn += [v for row in rows if (v := _value(row, PREDICTED)) is not None]
     for k, axis in enumerate(random_axes):
         ax = panels[k // columns][k % columns]
         numbered = [row for row in rows if is_number(row.get(axis.name))]
@@ -469,6 +473,19 @@ def _scatter(rows: Sequence[Mapping[str, Any]], random_axes: Sequence[Axis], met
                 color=f"C{i if i < 3 else i + 1}",
                 label=label,
             )
+            if predicted:  # open markers of the same colour: a scatter has no line to draw beside
+                guessed = [(float(row[axis.name]), v) for row in subset if (v := _value(row, PREDICTED)) is not None]
+                ax.plot(
+                    [p[0] for p in guessed],
+                    [p[1] for p in guessed],
+                    ls="none",
+                    marker="o",
+                    mfc="none",
+                    ms=5,
+                    color=f"C{i if i < 3 else i + 1}",
+                    label="predicted" if i == 0 else "_predicted",
+                    gid="predicted",
+                )
         _mark_failed(ax, numbered, lambda row, name=axis.name: float(row[name]), metric)
         if axis.log:
             ax.set_xscale("log")
