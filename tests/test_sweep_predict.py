@@ -150,8 +150,12 @@ def test_a_dask_local_cluster_gives_the_same_predicted_columns(linear: Path, tmp
     ]
 
 
-def test_where_the_loop_leaves_linear_theory_the_summary_says_why(tmp_path: Path, fmus: dict[str, Path]) -> None:
+def test_where_the_loop_leaves_linear_theory_the_summary_says_why(
+    tmp_path: Path, fmus: dict[str, Path], monkeypatch: pytest.MonkeyPatch
+) -> None:
     out = tmp_path / "sweep"
+    step_summary = tmp_path / "step-summary.md"
+    monkeypatch.setenv("GITHUB_STEP_SUMMARY", str(step_summary))
     rows = _sweep(out, *LEAVES, "--predict", "--predict-factor", "3", "--no-plot")
     coarse, full = rows
     assert (coarse["controller.encoder_counts"], full["plant.model"]) == (256, "full")
@@ -169,6 +173,8 @@ def test_where_the_loop_leaves_linear_theory_the_summary_says_why(tmp_path: Path
     assert "the run saturated" in line
     line = next(s for s in summary.splitlines() if s.startswith("| controller.encoder_counts=0"))
     assert "no prediction: plant.model = 'full' is not modelled" in line
+    assert QUANTISATION not in line  # 0 counts: no quantisation to blame
+    assert summary in step_summary.read_text()  # the job's summary page says the same (it has no figures)
 
 
 def test_without_predict_the_digest_is_the_one_it_always_was() -> None:

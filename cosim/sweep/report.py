@@ -139,10 +139,13 @@ def _prediction_section(rows: Sequence[Mapping[str, Any]], names: Sequence[str],
         ratios = [r for i in agree if (r := judged[i].ratio) is not None]
         worst = max((abs(r - 1.0) for r in ratios), default=0.0)
         span = (
-            f" (simulated/predicted {min(ratios):.4g} … {max(ratios):.4g}, at most {worst:.2g} apart)" if ratios else ""
+            f" (simulated/predicted {min(ratios):.4g} … {max(ratios):.4g}; |simulated/predicted − 1| ≤ {worst:.2g})"
+            if ratios
+            else ""
         )
         who = ": " + ", ".join(names[i] for i in agree) if len(agree) <= _AGREE_NAMED else ""
-        lines += ["", f"**{len(agree)} points agree** within a factor {factor:g}{span}{_md(who)}."]
+        said = "1 point agrees" if len(agree) == 1 else f"{len(agree)} points agree"
+        lines += ["", f"**{said}** within a factor {factor:g}{span}{_md(who)}."]
     return lines
 
 

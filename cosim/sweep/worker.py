@@ -27,7 +27,10 @@ Per FMU path and content digest, the child extracts the FMU once and reads its
 model description once (:class:`cosim.fmu.ExtractedFmu`, in the folder the parent
 gave it, which the parent removes after the child is reaped, even after a
 SIGKILL); a point then costs the instantiation, initialisation and freeing of the
-two FMUs and its metrics (about 4.5 ms, measured by ``benchmarks/bench_sweep.py``) beyond its simulation.
+two FMUs and its metrics (about 4.5 ms, measured by ``benchmarks/bench_sweep.py``) beyond its simulation;
+with ``--predict`` (``PointTask.predict``) also the point's linear prediction after its run
+(:func:`cosim.sweep.predicted.point_prediction`: about as long as the co-simulation for a worker's first
+point, 0.06-0.2 times it once the worker has the nominal motion of the reference, same benchmark).
 """
 
 from __future__ import annotations
