@@ -246,3 +246,33 @@ def test_against_random_parameters_the_prediction_is_open_markers_of_the_same_co
     assert predicted.get_markerfacecolor() == "none"
     assert list(predicted.get_xdata()) == [8.0, 9.0]
     assert list(predicted.get_ydata()) == [1.1e-4, 2.9e-4]
+
+
+def test_a_superseded_table_of_other_columns_keeps_every_row(tmp_path: Path) -> None:
+    """Rows superseded without the prediction, then with it: one superseded.csv of both columns, every row kept."""
+    from cosim.sweep.table import append_superseded
+
+    plain, predicted = columns_for(["x"]), columns_for(["x"], predict=True)
+    append_superseded(tmp_path, plain, [{"point": 0, "name": "a", "x": 1.0, "status": "ok", "digest": "d0"}])
+    row = {"point": 0, "name": "a", "x": 1.0, "status": "ok", "digest": "d1", "predicted.note": "why"}
+    append_superseded(tmp_path, predicted, [row])
+    columns, rows, cut = read_rows(tmp_path / "superseded.csv")
+    assert not cut
+    assert columns == predicted
+    assert [(r["digest"], r["predicted.note"]) for r in rows] == [("d0", ""), ("d1", "why")]
+
+
+@pytest.mark.parametrize(
+    ("simulated", "predicted", "kind"),
+    [
+        *[(1.0, 1.0, "agrees"), (2.0, 1.0, "agrees"), (0.5, 1.0, "agrees")],
+        *[(2.01, 1.0, "differs"), (0.49, 1.0, "differs"), (0.0, 1e-9, "differs"), (1e-9, 0.0, "differs")],
+        *[(0.0, 0.0, "agrees"), (None, 1.0, "not compared")],
+    ],
+)
+def test_the_factor_is_a_ratio_both_ways(simulated: float | None, predicted: float, kind: str) -> None:
+    from cosim.sweep.predicted import compare
+
+    row = {"status": "ok", "error_rms": simulated, "predicted.error_rms": predicted, "predicted.note": ""}
+    assert compare(row, "error_rms", 2.0, None).kind == kind
+    assert compare({**row, "status": "failed"}, "error_rms", 2.0, None).kind == "not compared"
