@@ -463,6 +463,12 @@ def test_a_cycle_of_one_loop_repeated_is_that_loop() -> None:
         (lambda: Timing(0.01, (TimingMode(1.0, 0.005, 0.002),)), r"^actuation offset 0\.002 s before the sample"),
         (lambda: Timing(0.01, (TimingMode(0.0, 0.0, 0.0),)), r"^probability 0\.0: it must be in \(0, 1\]$"),
         (lambda: Timing(0.01, (), 0), r"^modes: at least one timing mode$"),
+        (lambda: Timing("0.01", ((1.0, 0.0, 0.0),)), r"^h = '0\.01': it must be a number$"),
+        (
+            lambda: Timing(0.01, ((1.0, 0.0),)),
+            r"^modes = \(\(1\.0, 0\.0\),\): \(probability, sample, actuation\) triples$",
+        ),
+        (lambda: Timing.delay(0.01, None), r"^delay = None: it must be a number$"),  # type: ignore[arg-type]
         (lambda: Timing(0.01, ((1.0, 0.0, 0.0),), -1), r"^whole_samples = -1: it must be an integer >= 0$"),
         (
             lambda: Timing(0.01, ((0.5, 0.0, 0.001), (0.5, 0.002, 0.003)), 1),

@@ -96,6 +96,13 @@ def _array(name: str, value: object) -> Array:
         raise ConfigError(f"{name}: {value!r} is not a matrix of numbers", parameter=name, value=value) from None
 
 
+def _number(name: str, value: object) -> float:
+    """``value`` as a float (not a bool), or a ConfigError naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ConfigError(f"{name} = {value!r}: it must be a number", parameter=name, value=value)
+    return float(value)
+
+
 def _matrix(name: str, value: object, shape: tuple[int, int]) -> Array:
     """``value`` as a finite float matrix of ``shape``, or a ConfigError naming ``name``."""
     a = _array(name, value)
@@ -137,7 +144,7 @@ def _covariance(name: str, value: object, size: int) -> Array:
     return (a + a.T) / 2.0
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # arrays: compared by identity
 class Plant:
     """A continuous linear plant with held input, process noise and a quadratic cost.
 
@@ -225,7 +232,7 @@ class Plant:
         return np.block([[self.Q1, self.Q12], [self.Q12.T, self.Q2]])
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # arrays: compared by identity
 class Controller:
     """A discrete linear controller: ``u_k = Cc xc_k + Dc y_k + d_k``, ``xc_{k+1} = Ac xc_k + Bc y_k``.
 
@@ -319,7 +326,7 @@ class Timing:
     whole_samples: int = 0
 
     def __post_init__(self) -> None:
-        h = float(self.h)
+        h = _number("h", self.h)
         if not (math.isfinite(h) and h > 0.0):
             raise ConfigError(f"h = {self.h!r}: it must be a finite number > 0 [s]", parameter="h", value=self.h)
         if isinstance(self.whole_samples, bool) or not isinstance(self.whole_samples, int) or self.whole_samples < 0:
@@ -328,7 +335,12 @@ class Timing:
                 parameter="whole_samples",
                 value=self.whole_samples,
             )
-        modes = tuple(TimingMode(*map(float, mode)) for mode in self.modes)
+        try:
+            modes = tuple(TimingMode(*(_number("modes", v) for v in mode)) for mode in self.modes)
+        except TypeError:
+            raise ConfigError(
+                f"modes = {self.modes!r}: (probability, sample, actuation) triples", parameter="modes", value=self.modes
+            ) from None
         if not modes:
             raise ConfigError("modes: at least one timing mode", parameter="modes", value=self.modes)
         for p, s, a in modes:
@@ -375,10 +387,10 @@ class Timing:
         The delays must lie within one sample, ``[d h, (d + 1) h]`` for one integer ``d >= 0``
         (the input register has a fixed length); jitter across a whole sample is rejected.
         """
-        h = float(h)
+        h = _number("h", h)
         if not (math.isfinite(h) and h > 0.0):
             raise ConfigError(f"h = {h!r}: it must be a finite number > 0 [s]", parameter="h", value=h)
-        taus = [float(t) for t in taus]
+        taus = [_number("delay", t) for t in taus]
         if len(taus) != len(probabilities) or not taus:
             raise ConfigError(
                 f"{len(taus)} delays and {len(probabilities)} probabilities: one probability per delay",
@@ -424,7 +436,7 @@ class Timing:
         points : int, optional
             Number of bins, >= 1.
         """
-        h, jitter, tau = float(h), float(jitter), float(tau)
+        h, jitter, tau = _number("h", h), _number("jitter", jitter), _number("tau", tau)
         if not (math.isfinite(h) and h > 0.0):
             raise ConfigError(f"h = {h!r}: it must be a finite number > 0 [s]", parameter="h", value=h)
         if not (math.isfinite(jitter) and 0.0 <= jitter < h):
@@ -462,7 +474,7 @@ class Timing:
         return cls(h, tuple(modes))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # arrays: compared by identity
 class Forcing:
     """A deterministic forcing, periodic in samples: ``r(kh) = values[k mod N]``, then ``dr = S_r r dt``.
 
@@ -707,7 +719,7 @@ class RmsParts(NamedTuple):
     stochastic: float
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # arrays: compared by identity
 class Prediction:
     """The stationary statistics of a sampled loop (see :func:`predict`).
 
