@@ -229,7 +229,10 @@ class Plant:
 
     def cost_weight(self) -> Array:
         """The cost's weight on ``[x; u]``: ``[[Q1, Q12], [Q12', Q2]]``."""
-        return np.block([[self.Q1, self.Q12], [self.Q12.T, self.Q2]])
+        n = self.n
+        out = np.empty((n + self.m, n + self.m))
+        out[:n, :n], out[:n, n:], out[n:, :n], out[n:, n:] = self.Q1, self.Q12, self.Q12.T, self.Q2
+        return out
 
 
 @dataclass(frozen=True, eq=False)  # arrays: compared by identity
@@ -544,29 +547,6 @@ def van_loan(F: Array, R: Array, T: float) -> tuple[Array, Array, Array]:
     return _van_loan_many(np.asarray(F, dtype=float), np.asarray(R, dtype=float), [T])[0]
 
 
-def _moment_integrals(items: Sequence[tuple[Array, Array, float]]) -> list[Array]:
-    """``∫_0^T e^{Ft} M e^{F't} dt`` for each ``(F, M, T)``, all of one size, in one batched exponential.
-
-    Van Loan: ``e^{FT}`` times the upper right block of ``expm([[-F, M], [0, F']] T)``.
-    """
-    if not items:
-        return []
-    k = items[0][0].shape[0]
-    C = np.zeros((len(items), 2 * k, 2 * k))
-    for C_i, (F, M, T) in zip(C, items, strict=True):
-        C_i[:k, :k] = -F * T
-        C_i[:k, k:] = M * T
-        C_i[k:, k:] = F.T * T
-    X = scipy.linalg.expm(C)
-    out = np.swapaxes(X[:, k:, k:], 1, 2) @ X[:, :k, k:]
-    return list((out + np.swapaxes(out, 1, 2)) / 2.0)
-
-
-def _moment_integral(F: Array, M: Array, T: float) -> Array:
-    """``∫_0^T e^{Ft} M e^{F't} dt`` (see :func:`_moment_integrals`)."""
-    return _moment_integrals([(F, M, T)])[0]
-
-
 class SampledPiece(NamedTuple):
     """The held system sampled over one piece of a period: see :func:`sample_piece`."""
 
@@ -582,15 +562,15 @@ def sample_piece(plant: Plant, T: float) -> SampledPiece:
     return SampledPiece(T, *van_loan(F, R, T))
 
 
-class _ModeMap(NamedTuple):
-    """One mode's period map and what the time average needs: see :func:`_compose`."""
+class _ModeBatch(NamedTuple):
+    """One timing mode's period map over the loop's cycle (leading axis: its ``L`` periods): see :func:`_compose`."""
 
     probability: float
-    Phi: Array  # z_{k+1} from z_k
-    Gam: Array  # z_{k+1} from r_k
-    H: Array  # z_{k+1} from e_k = [v_k; d_k]
-    W: Array  # covariance of the continuous noise's contribution to z_{k+1}
-    pieces: tuple[tuple[SampledPiece, Array, Array], ...]  # (piece, T_ξ at its start, noise cov of ξ at its start)
+    Phi: Array  # (L, nz, nz): z_{k+1} from z_k
+    Gam: Array  # (L, nz, p): from r_k
+    H: Array  # (L, nz, ne): from e_k = [v_k; d_k]
+    W: Array  # (L, nz, nz): covariance of the continuous noise's contribution to z_{k+1}
+    pieces: tuple[tuple[float, Array, Array, Array], ...]  # (length, WW, T_ξ, noise cov of ξ) at each flow's start
 
 
 class _Events(NamedTuple):
@@ -600,17 +580,18 @@ class _Events(NamedTuple):
     nz: int  # size of the period state z = [x; u; pending d slots; xc]
     p: int
     z_rows: Array  # indices of z in ω
-    start: Array  # ω from [z; r; e] at the period's start
-    sample: Array  # ω after the sampling instant, from ω before
-    sample_noise: Array  # and from e = [v; d]
-    release: Array  # ω after the actuation (u ← the oldest pending input, slot d), from ω before
+    start: Array  # (size, cols): ω from [z; r; e] at the period's start
+    sample: Array  # (Lc, size, size): ω after the sampling instant, from ω before, per controller
+    sample_noise: Array  # (Lc, size, ne): and from e = [v; d]
+    release: Array  # (size, size): ω after the actuation (u ← the oldest pending input, slot d)
     release_early: Array  # the same before this period's sample (the oldest in slot d - 1; d >= 1)
 
 
-def _events(plant: Plant, controller: Controller, d: int) -> _Events:
-    """The event maps of ``controller`` on ``plant`` with ``d`` whole samples of delay."""
-    n, m, p, nc = plant.n, plant.m, plant.p, controller.nc
-    ny = controller.Cy.shape[0]
+def _events(plant: Plant, controllers: Sequence[Controller], d: int) -> _Events:
+    """The event maps of each of ``controllers`` on ``plant``'s shape with ``d`` whole samples of delay."""
+    ctrl = controllers[0]
+    n, m, p, nc = plant.n, plant.m, plant.p, ctrl.nc
+    ny = ctrl.Cy.shape[0]
     k = n + m + p
     size = k + m * (d + 1) + nc
     nz = n + m + m * d + nc
@@ -623,23 +604,24 @@ def _events(plant: Plant, controller: Controller, d: int) -> _Events:
     start = np.zeros((size, nz + p + ny + m))
     start[z_rows, np.arange(nz)] = 1.0
     start[n + m : k, nz : nz + p] = np.eye(p)
-    # sample: y = Cy x + v; u = Cc xc + Dc y + d; xc ← Ac xc + Bc y; the pending inputs shift by one
-    G = np.eye(size)
-    E = np.zeros((size, ny + m))
-    G[k : k + m * (d + 1)] = 0.0
-    G[pending(0), :n] = controller.Dc @ controller.Cy
-    G[pending(0), xc] = controller.Cc
-    if controller.Dr.shape[1]:
-        G[pending(0), n + m : k] = controller.Dr
+    # sample: y = Cy x + v; u = Cc xc + Dc y + Dr r + d; xc ← Ac xc + Bc y; the pending inputs shift by one
+    L = len(controllers)
+    G = np.broadcast_to(np.eye(size), (L, size, size)).copy()
+    E = np.zeros((L, size, ny + m))
+    G[:, k : k + m * (d + 1)] = 0.0
+    G[:, pending(0), :n] = np.array([c.Dc @ c.Cy for c in controllers])
+    G[:, pending(0), xc] = np.array([c.Cc for c in controllers])
+    if p and ctrl.Dr.shape[1]:
+        G[:, pending(0), n + m : k] = np.array([c.Dr if c.Dr.shape[1] else np.zeros((m, p)) for c in controllers])
     for j in range(d):
-        G[pending(j + 1), pending(j)] = np.eye(m)
-    E[pending(0), :ny] = controller.Dc
-    E[pending(0), ny:] = np.eye(m)
+        G[:, pending(j + 1), pending(j)] = np.eye(m)
+    E[:, pending(0), :ny] = np.array([c.Dc for c in controllers])
+    E[:, pending(0), ny:] = np.eye(m)
     if nc:
-        G[xc] = 0.0
-        G[xc, xc] = controller.Ac
-        G[xc, :n] = controller.Bc @ controller.Cy
-        E[xc, :ny] = controller.Bc
+        G[:, xc] = 0.0
+        G[:, xc, xc] = np.array([c.Ac for c in controllers])
+        G[:, xc, :n] = np.array([c.Bc @ c.Cy for c in controllers])
+        E[:, xc, :ny] = np.array([c.Bc for c in controllers])
     # release: u ← the oldest pending input, that slot cleared: slot d after this period's sample has
     # shifted the inputs by one, slot d - 1 before it (only with d >= 1: else the sample comes first)
     releases = []
@@ -662,51 +644,81 @@ def _piece_key(T: float, h: float) -> float:
     return round(T / h, 12)
 
 
-def _pieces(plant: Plant, timing: Timing) -> dict[float, SampledPiece]:
-    """The plant sampled over every flow length the timing's modes need, in one batched exponential."""
-    lengths = sorted({T for mode in timing.modes for T, _ in _segments(mode, timing.h) if T > _TIME_TOL * timing.h})
-    F, R = plant.held()
-    return {
-        _piece_key(T, timing.h): SampledPiece(T, *out)
-        for T, out in zip(lengths, _van_loan_many(F, R, lengths), strict=True)
-    }
+def _held_all(plants: Sequence[Plant]) -> tuple[Array, Array]:
+    """``F`` and ``R`` of each plant's held system, stacked: (Lp, k, k)."""
+    held = [pl.held() for pl in plants]
+    return np.array([F for F, _ in held]), np.array([R for _, R in held])
 
 
-def _compose(ev: _Events, pieces: dict[float, SampledPiece], mode: TimingMode, h: float) -> _ModeMap:
-    """One period of one timing mode as a linear map on ``[z_k; r_k; e_k]``, composed event by event.
+def _pieces(plants: Sequence[Plant], timing: Timing) -> dict[float, tuple[float, Array, Array, Array]]:
+    """Each plant sampled over every flow length the modes need: ``(T, Φ, W, WW)``, each (Lp, k, k).
+
+    All of Van Loan's exponentials (:func:`van_loan`) in one batched call.
+    """
+    h = timing.h
+    lengths = sorted({T for mode in timing.modes for T, _ in _segments(mode, h) if T > _TIME_TOL * h})
+    F, R = _held_all(plants)
+    Lp, k = F.shape[0], F.shape[1]
+    C = np.zeros((Lp, 3 * k, 3 * k))
+    C[:, :k, :k] = -F
+    C[:, :k, k : 2 * k] = np.eye(k)
+    C[:, k : 2 * k, k : 2 * k] = -F
+    C[:, k : 2 * k, 2 * k :] = R
+    C[:, 2 * k :, 2 * k :] = np.swapaxes(F, 1, 2)
+    if not lengths:
+        return {}
+    X = scipy.linalg.expm(np.concatenate([C * T for T in lengths])).reshape(len(lengths), Lp, 3 * k, 3 * k)
+    out = {}
+    for T, x in zip(lengths, X, strict=True):
+        Phi = np.swapaxes(x[:, 2 * k :, 2 * k :], 1, 2)
+        W = Phi @ x[:, k : 2 * k, 2 * k :]
+        WW = Phi @ x[:, :k, 2 * k :]
+        out[_piece_key(T, h)] = (T, Phi, (W + np.swapaxes(W, 1, 2)) / 2.0, (WW + np.swapaxes(WW, 1, 2)) / 2.0)
+    return out
+
+
+def _compose(
+    ev: _Events, pieces: dict[float, tuple[float, Array, Array, Array]], mode: TimingMode, h: float, L: int
+) -> _ModeBatch:
+    """One period of one timing mode as a linear map on ``[z_k; r_k; e_k]``, composed event by event, for
+    each of the ``L`` periods of the loop's cycle at once.
 
     ``ω = Tm [z; r; e] + w``, ``w`` the continuous noise so far, of covariance ``Nw``.
     """
     k, nz, p = ev.k, ev.nz, ev.p
-    Tm = ev.start
-    Nw = np.zeros((Tm.shape[0], Tm.shape[0]))
+    lp = next(iter(pieces.values()))[1].shape[0] if pieces else 1
+    jp, jc = np.arange(L) % lp, np.arange(L) % ev.sample.shape[0]
+    G, E = ev.sample[jc], ev.sample_noise[jc]
+    size = ev.start.shape[0]
+    Tm = np.broadcast_to(ev.start, (L, *ev.start.shape)).copy()
+    Nw = np.zeros((L, size, size))
     found = []
     sampled = False
     for T, event in _segments(mode, h):
         if T > _TIME_TOL * h:
-            piece = pieces[_piece_key(T, h)]
-            found.append((piece, Tm[:k], Nw[:k, :k]))
-            Tm = np.concatenate([piece.Phi @ Tm[:k], Tm[k:]])
-            Nw = Nw.copy()
-            Nw[:k] = piece.Phi @ Nw[:k]
-            Nw[:, :k] = Nw[:, :k] @ piece.Phi.T
-            Nw[:k, :k] += piece.W
+            _, Phi_all, W_all, WW_all = pieces[_piece_key(T, h)]
+            Phi, W = Phi_all[jp], W_all[jp]
+            found.append((T, WW_all[jp], Tm[:, :k].copy(), Nw[:, :k, :k].copy()))
+            Tm[:, :k] = Phi @ Tm[:, :k]
+            Nw[:, :k] = Phi @ Nw[:, :k]
+            Nw[:, :, :k] = Nw[:, :, :k] @ np.swapaxes(Phi, 1, 2)
+            Nw[:, :k, :k] += W
         if event == 0:
-            Tm = ev.sample @ Tm
-            Tm[:, nz + p :] += ev.sample_noise
-            Nw = ev.sample @ Nw @ ev.sample.T
+            Tm = G @ Tm
+            Tm[:, :, nz + p :] += E
+            Nw = G @ Nw @ np.swapaxes(G, 1, 2)
             sampled = True
         elif event == 1:
             release = ev.release if sampled else ev.release_early
             Tm = release @ Tm
             Nw = release @ Nw @ release.T
-    Tz = Tm[ev.z_rows]
-    return _ModeMap(
+    Tz = Tm[:, ev.z_rows]
+    return _ModeBatch(
         mode.probability,
-        Tz[:, :nz],
-        Tz[:, nz : nz + p],
-        Tz[:, nz + p :],
-        Nw[np.ix_(ev.z_rows, ev.z_rows)],
+        Tz[:, :, :nz],
+        Tz[:, :, nz : nz + p],
+        Tz[:, :, nz + p :],
+        Nw[:, ev.z_rows][:, :, ev.z_rows],
         tuple(found),
     )
 
@@ -805,44 +817,59 @@ class Prediction:
 
 
 def _block_diag(a: Array, b: Array) -> Array:
-    """``[[a, 0], [0, b]]``."""
-    out = np.zeros((a.shape[0] + b.shape[0], a.shape[1] + b.shape[1]))
-    out[: a.shape[0], : a.shape[1]] = a
-    out[a.shape[0] :, a.shape[1] :] = b
+    """``[[a, 0], [0, b]]``, batched over a leading axis if ``a`` has one (``b`` broadcast to it)."""
+    if a.ndim == 2:
+        out = np.zeros((a.shape[0] + b.shape[0], a.shape[1] + b.shape[1]))
+        out[: a.shape[0], : a.shape[1]] = a
+        out[a.shape[0] :, a.shape[1] :] = b
+        return out
+    out = np.zeros((a.shape[0], a.shape[1] + b.shape[-2], a.shape[2] + b.shape[-1]))
+    out[:, : a.shape[1], : a.shape[2]] = a
+    out[:, a.shape[1] :, a.shape[2] :] = b
     return out
 
 
-def _average_items(
-    plant: Plant, maps: Sequence[_ModeMap], joint: Array, Re: Array, noise: bool
-) -> tuple[list[tuple[Array, Array, float]], list[float], Array]:
-    """What ``∫ E[ξ ξ'] dt`` over one period of ``ξ = [x; u; r]`` needs, given the joint moment of
-    ``[z; r]`` at its start: the moment integrals (``F``, start moment, length), their weights (the
-    modes' probabilities) and the noise's own part (``Σ_i p_i Σ_pieces WW``)."""
-    F, _ = plant.held()
-    k = F.shape[0]
-    M = _block_diag(joint, Re if noise else np.zeros_like(Re))
-    items, weights, own = [], [], np.zeros((k, k))
-    for mm in maps:
-        for piece, T, N in mm.pieces:
-            items.append((F, T @ M @ T.T + (N if noise else 0.0), piece.T))
-            weights.append(mm.probability)
-            if noise:
-                own += mm.probability * piece.WW
-    return items, weights, own
-
-
-def _weighted(terms: Sequence[tuple[float, Array]]) -> Array:
-    """``Σ w_i a_i`` of arrays of one shape."""
-    out = np.zeros_like(terms[0][1], dtype=float)
-    for w, a in terms:
-        out += w * a
+def _moment_starts(mode: _ModeBatch, M: Array, noise: bool) -> list[tuple[float, Array]]:
+    """Each flow's length and ``E[ξ ξ']`` at its start, (L, k, k), from the joint moment ``M`` (L, cols, cols)
+    of ``[z; r; e]`` at the period's start (the noise's own part included if ``noise``)."""
+    out = []
+    for T, _, Txi, Nxi in mode.pieces:
+        start = Txi @ M @ np.swapaxes(Txi, 1, 2)
+        out.append((T, start + Nxi if noise else start))
     return out
+
+
+def _integrals(F: Array, starts: Sequence[tuple[float, Array, float]]) -> Array:
+    """``Σ w ∫_0^T e^{F_j t} M_j e^{F_j' t} dt`` summed over the periods ``j`` and over ``starts`` = ``(T, M, w)``.
+
+    Van Loan: ``e^{FT}`` times the upper right block of ``expm([[-F, M], [0, F']] T)``, all in one batch.
+    """
+    L, k = F.shape[0], F.shape[1]
+    if not starts:
+        return np.zeros((k, k))
+    C = np.zeros((len(starts), L, 2 * k, 2 * k))
+    for C_i, (T, M, _) in zip(C, starts, strict=True):
+        C_i[:, :k, :k] = -F * T
+        C_i[:, :k, k:] = M * T
+        C_i[:, k:, k:] = np.swapaxes(F, 1, 2) * T
+    X = scipy.linalg.expm(C.reshape(-1, 2 * k, 2 * k)).reshape(len(starts), L, 2 * k, 2 * k)
+    out = np.swapaxes(X[:, :, k:, k:], 2, 3) @ X[:, :, :k, k:]
+    w = np.array([w for _, _, w in starts])
+    total = np.einsum("s,sjab->ab", w, out)
+    return (total + total.T) / 2.0
+
+
+def _moment_integral(F: Array, M: Array, T: float) -> Array:
+    """``∫_0^T e^{Ft} M e^{F't} dt`` (Van Loan, see :func:`_integrals`)."""
+    return _integrals(np.asarray(F, dtype=float)[None], [(T, np.asarray(M, dtype=float)[None], 1.0)])
 
 
 def _kron(a: Array) -> Array:
-    """``a ⊗ a`` (numpy's kron, without its generality)."""
-    n = a.shape[0]
-    return (a[:, None, :, None] * a[None, :, None, :]).reshape(n * n, n * n)
+    """``a ⊗ a`` (numpy's kron, without its generality), batched over a leading axis if ``a`` has one."""
+    n = a.shape[-1]
+    if a.ndim == 2:
+        return (a[:, None, :, None] * a[None, :, None, :]).reshape(n * n, n * n)
+    return (a[:, :, None, :, None] * a[:, None, :, None, :]).reshape(a.shape[0], n * n, n * n)
 
 
 def _lyapunov(Phi: Array, Q: Array) -> Array:
@@ -855,77 +882,75 @@ def _lyapunov(Phi: Array, Q: Array) -> Array:
     return (X + X.T) / 2.0
 
 
-def _cycle(seq: Sequence[Sequence[_ModeMap]]) -> tuple[float, Array | None, list[Array] | None]:
-    """The per-period spectral radius of the cycle's second-moment operator; its matrix (the product over
-    the cycle) and each period's ``Σ p_i Φ_i ⊗ Φ_i`` if any period has more than one mode, else None."""
-    N = len(seq)
-    if all(len(maps) == 1 for maps in seq):
-        Psi = np.eye(seq[0][0].Phi.shape[0])
-        for maps in seq:
-            Psi = maps[0].Phi @ Psi
+def _cycle(modes: Sequence[_ModeBatch]) -> tuple[float, Array | None]:
+    """The per-period spectral radius of the loop cycle's second-moment operator, and each period's
+    ``Σ_i p_i Φ_i ⊗ Φ_i`` (L, nz², nz²) if there is more than one mode, else None."""
+    L = modes[0].Phi.shape[0]
+    if len(modes) == 1:
+        Psi = _product(modes[0].Phi, L)
         rho = float(np.max(np.abs(np.linalg.eigvals(Psi)))) if Psi.size else 0.0
-        return rho ** (2.0 / N), None, None
-    Ls = [_weighted([(mm.probability, _kron(mm.Phi)) for mm in maps]) for maps in seq]
-    Lc = np.eye(Ls[0].shape[0])
-    for Lk in Ls:
-        Lc = Lk @ Lc  # type: ignore[assignment]
+        return rho ** (2.0 / L), None
+    Ls = sum(mm.probability * _kron(mm.Phi) for mm in modes)
+    assert isinstance(Ls, np.ndarray)
+    Lc = _product(Ls, L)
     rho = float(np.max(np.abs(np.linalg.eigvals(Lc)))) if Lc.size else 0.0
-    return rho ** (1.0 / N), Lc, Ls  # type: ignore[return-value]
+    return rho ** (1.0 / L), Ls
 
 
-def _power_cycle(Ls: Sequence[Array]) -> Array:
-    """``L_{N-1} ⋯ L_0``."""
-    out = np.eye(Ls[0].shape[0])
-    for Lk in Ls:
-        out = Lk @ out
+def _product(maps: Array, N: int) -> Array:
+    """``maps[(N-1) % L] ⋯ maps[1] maps[0]`` over ``N`` periods of a cycle of ``L = len(maps)`` maps."""
+    out = np.eye(maps.shape[1])
+    for j in range(N):
+        out = maps[j % len(maps)] @ out
     return out
 
 
-def _periodic_moments(
-    seq: Sequence[Sequence[_ModeMap]], cs: Sequence[Array], Lc: Array | None, Ls: Sequence[Array] | None
-) -> list[Array]:
-    """The periodic solution of ``Σ_{k+1} = Σ_i p_i Φ_{k,i} Σ_k Φ_{k,i}' + C_k`` over the cycle.
+def _periodic_moments(Phi: Array | None, Ls: Array | None, cs: Array) -> Array:
+    """The periodic solution of ``Σ_{j+1} = Σ_i p_i Φ_{j,i} Σ_j Φ_{j,i}' + C_j`` over ``N = len(cs)``
+    periods (the maps' index ``j`` modulo their own cycle).
 
-    One mode per period: the cycle's monodromy ``Ψ`` and one Lyapunov equation; else the stacked
-    second moments, ``(I - L_cycle) vec Σ_0 = Σ_k L_{N-1} ⋯ L_{k+1} vec C_k``.
+    One mode: ``Φ`` (L, nz, nz), the cycle's monodromy and one Lyapunov equation; else ``Ls``
+    (L, nz², nz²), the stacked second moments, ``(I - L_cycle) vec Σ_0 = Σ_j L_{N-1} ⋯ L_{j+1} vec C_j``.
     """
-    nz = cs[0].shape[0]
+    N, nz = cs.shape[0], cs.shape[1]
+    out = np.zeros_like(cs)
     if Ls is None:
+        assert Phi is not None
+        L = Phi.shape[0]
         Psi, acc = np.eye(nz), np.zeros((nz, nz))
-        for maps, c in zip(seq, cs, strict=True):
-            Phi = maps[0].Phi
-            Psi, acc = Phi @ Psi, Phi @ acc @ Phi.T + c
-        out = [_lyapunov(Psi, acc)]
-        for maps, c in zip(seq[:-1], cs[:-1], strict=True):
-            Phi = maps[0].Phi
-            out.append(Phi @ out[-1] @ Phi.T + c)
+        for j in range(N):
+            P = Phi[j % L]
+            Psi, acc = P @ Psi, P @ acc @ P.T + cs[j]
+        out[0] = _lyapunov(Psi, acc)
+        for j in range(1, N):
+            P = Phi[(j - 1) % L]
+            out[j] = P @ out[j - 1] @ P.T + cs[j - 1]
     else:
-        assert Lc is not None
+        L = Ls.shape[0]
         b = np.zeros(nz * nz)
-        for Lk, c in zip(Ls, cs, strict=True):
-            b = Lk @ b + c.ravel()
-        s = np.linalg.solve(np.eye(nz * nz) - Lc, b)
-        out = [s.reshape(nz, nz)]
-        for Lk, c in zip(Ls[:-1], cs[:-1], strict=True):
-            out.append((Lk @ out[-1].ravel() + c.ravel()).reshape(nz, nz))
-    return [(x + x.T) / 2.0 for x in out]
+        for j in range(N):
+            b = Ls[j % L] @ b + cs[j].ravel()
+        out[0] = np.linalg.solve(np.eye(nz * nz) - _product(Ls, N), b).reshape(nz, nz)
+        for j in range(1, N):
+            out[j] = (Ls[(j - 1) % L] @ out[j - 1].ravel() + cs[j - 1].ravel()).reshape(nz, nz)
+    return (out + np.swapaxes(out, 1, 2)) / 2.0
 
 
-def _periodic_means(seq: Sequence[Sequence[_ModeMap]], values: Array) -> Array:
-    """The periodic mean ``m_{k+1} = Φ̄_k m_k + Γ̄_k r_k`` (``Φ̄ = Σ p_i Φ_i``) of the forcing-driven part of ``z``."""
-    N, nz = len(seq), seq[0][0].Phi.shape[0]
-    bars = [
-        (_weighted([(mm.probability, mm.Phi) for mm in maps]), _weighted([(mm.probability, mm.Gam) for mm in maps]))
-        for maps in seq
-    ]
+def _periodic_means(modes: Sequence[_ModeBatch], rows: Array) -> Array:
+    """The periodic mean ``m_{j+1} = Φ̄_j m_j + Γ̄_j r_j`` (``Φ̄ = Σ p_i Φ_i``) of the forcing-driven part of ``z``."""
+    N = rows.shape[0]
+    Phib = sum(mm.probability * mm.Phi for mm in modes)
+    Gamb = sum(mm.probability * mm.Gam for mm in modes)
+    assert isinstance(Phib, np.ndarray)
+    assert isinstance(Gamb, np.ndarray)
+    L, nz = Phib.shape[0], Phib.shape[1]
     P, b = np.eye(nz), np.zeros(nz)
-    for (Phib, Gamb), rk in zip(bars, values, strict=True):
-        P, b = Phib @ P, Phib @ b + Gamb @ rk
+    for j in range(N):
+        P, b = Phib[j % L] @ P, Phib[j % L] @ b + Gamb[j % L] @ rows[j]
     means = np.zeros((N, nz))
     means[0] = np.linalg.solve(np.eye(nz) - P, b)
     for j in range(1, N):
-        Phib, Gamb = bars[j - 1]
-        means[j] = Phib @ means[j - 1] + Gamb @ values[j - 1]
+        means[j] = Phib[(j - 1) % L] @ means[j - 1] + Gamb[(j - 1) % L] @ rows[j - 1]
     return means
 
 
@@ -991,84 +1016,67 @@ def predict(
         )
     if values.shape[1] != p:
         raise ConfigError(f"forcing: {values.shape[1]} columns for a plant with E of {p}", parameter="forcing")
-    pieces = [_pieces(pl, timing) for pl in plants]
-    events = [_events(first, other, timing.whole_samples) for other in controllers]
     # the loop's own cycle (the plants and controllers: 1 or N periods); the forcing's may be longer
-    n_loop = max(len(plants), len(controllers))
-    loops = [
-        [_compose(events[j % len(controllers)], pieces[j % len(plants)], mode, timing.h) for mode in timing.modes]
-        for j in range(n_loop)
-    ]
-    nz = loops[0][0].Phi.shape[0]
+    L = max(len(plants), len(controllers))
+    jp, jc = np.arange(L) % len(plants), np.arange(L) % len(controllers)
+    pieces = _pieces(plants, timing)
+    events = _events(first, controllers, timing.whole_samples)
+    modes = [_compose(events, pieces, mode, timing.h, L) for mode in timing.modes]
+    nz = modes[0].Phi.shape[1]
     k = first.n + first.m
-    weight = _weighted([(1.0 / n_loop, plants[j % len(plants)].cost_weight()) for j in range(n_loop)])
-    rho, Lc, Ls = _cycle(loops)
+    weight = np.mean([pl.cost_weight() for pl in plants], axis=0)  # L is a multiple of len(plants)
+    rho, Ls = _cycle(modes)
     if not rho < 1.0:
         nan_k = np.full((k, k), math.nan)
-        nans = np.full((n_loop, nz, nz), math.nan)
+        nans = np.full((L, nz, nz), math.nan)
         means = np.full((N, nz), math.nan)
         seconds_nan = np.full((N, nz, nz), math.nan)
         return Prediction(False, rho, nans, nan_k, nan_k.copy(), means, seconds_nan, weight, timing.h, first.n)
-    Res = [_block_diag(other.R2, other.Ru) for other in controllers]
-    # the noise-driven part: Σ_{k+1} = Σ_i p_i (Φ_i Σ_k Φ_i' + H_i Re H_i' + W_i), periodic over the loop's cycle
-    cs = [
-        _weighted([(mm.probability, mm.H @ Res[j % len(Res)] @ mm.H.T + mm.W) for mm in maps])
-        for j, maps in enumerate(loops)
-    ]
-    sigmas = _periodic_moments(loops, cs, Lc, Ls)
+    Re = np.array([_block_diag(other.R2, other.Ru) for other in controllers])[jc]  # (L, ne, ne)
+    Phi1 = modes[0].Phi if Ls is None else None
+    # the noise-driven part: Σ_{j+1} = Σ_i p_i (Φ_i Σ_j Φ_i' + H_i Re H_i' + W_i), periodic over the loop's cycle
+    cs = sum(mm.probability * (mm.H @ Re @ np.swapaxes(mm.H, 1, 2) + mm.W) for mm in modes)
+    assert isinstance(cs, np.ndarray)
+    sigmas = _periodic_moments(Phi1, Ls, cs)
+    F = _held_all(plants)[0][jp]  # (L, k + p, k + p)
     # the time averages: the integrals are linear in the start moments, so all the periods of one loop
-    # add their moments first; then all the moment integrals in one batched exponential
-    items: list[tuple[Array, Array, float]] = []
-    weights: list[float] = []
-    parts: list[int] = []  # 0: noise-driven, 1: forcing-driven
-    sto = np.zeros((k + p, k + p))
-    for j, (maps, sig) in enumerate(zip(loops, sigmas, strict=True)):
-        it, wt, own = _average_items(
-            plants[j % len(plants)], maps, _block_diag(sig, np.zeros((p, p))), Res[j % len(Res)], True
-        )
-        items += it
-        weights += wt
-        parts += [0] * len(it)
-        sto += own
-    sto_scale = timing.h * n_loop
+    # add their moments first; then all the moment integrals of a part in one batched exponential
+    M_sto = _block_diag(_block_diag(sigmas, np.zeros((p, p))), Re)
+    starts: list[tuple[float, Array, float]] = []
+    own = np.zeros((k + p, k + p))
+    for mm in modes:
+        starts += [(T, M, mm.probability) for T, M in _moment_starts(mm, M_sto, True)]
+        own += mm.probability * sum((WW.sum(axis=0) for _, WW, _, _ in mm.pieces), np.zeros((k + p, k + p)))
+    sto = (_integrals(F, starts) + own)[:k, :k] / (timing.h * L)
     # the forcing-driven part, random only through the timing, periodic over the whole cycle
     rows = np.array([values[j % len(values)] for j in range(N)])
     means = np.zeros((N, nz))
     seconds = np.zeros((N, nz, nz))
+    det = np.zeros((k, k))
     if p and np.any(rows):
-        seq = [loops[j % n_loop] for j in range(N)]
-        means = _periodic_means(seq, rows)
+        means = _periodic_means(modes, rows)
         if Ls is None:  # one mode: deterministic, its second moment m m'
             seconds = means[:, :, None] * means[:, None, :]
         else:
-            Ls_full = [Ls[j % n_loop] for j in range(N)]
-            Lc_full = Lc if N == n_loop else _power_cycle(Ls_full)
-            dcs = []
-            for maps, m_k, r_k in zip(seq, means, rows, strict=True):
-                c = np.zeros((nz, nz))
-                for mm in maps:
-                    g, f = mm.Gam @ r_k, mm.Phi @ m_k
-                    c += mm.probability * (np.outer(f, g) + np.outer(g, f) + np.outer(g, g))
-                dcs.append(c)
-            seconds = np.array(_periodic_moments(seq, dcs, Lc_full, Ls_full))
-        for j, maps in enumerate(loops):
-            idx = np.arange(j, N, n_loop)
+            dcs = np.zeros((N, nz, nz))
+            for mm in modes:
+                g = np.einsum("jab,jb->ja", mm.Gam[np.arange(N) % L], rows)
+                f = np.einsum("jab,jb->ja", mm.Phi[np.arange(N) % L], means)
+                dcs += mm.probability * (f[:, :, None] * g[:, None, :] + g[:, :, None] * f[:, None, :])
+                dcs += mm.probability * g[:, :, None] * g[:, None, :]
+            seconds = _periodic_moments(None, Ls, dcs)
+        joints = np.zeros((L, nz + p, nz + p))
+        for j in range(L):
+            idx = np.arange(j, N, L)
             m_j, r_j = means[idx], rows[idx]
             cross = m_j.T @ r_j
-            joint = np.block([[seconds[idx].sum(axis=0), cross], [cross.T, r_j.T @ r_j]])
-            it, wt, _ = _average_items(plants[j % len(plants)], maps, joint, Res[j % len(Res)], False)
-            items += it
-            weights += wt
-            parts += [1] * len(it)
-    det = np.zeros((k + p, k + p))
-    for integral, w, part in zip(_moment_integrals(items), weights, parts, strict=True):
-        if part:
-            det += w * integral
-        else:
-            sto += w * integral
-    sto = sto[:k, :k] / sto_scale
-    det = det[:k, :k] / (timing.h * N)
-    return Prediction(True, rho, np.array(sigmas), sto, det, means, seconds, weight, timing.h, first.n)
+            joints[j] = np.block([[seconds[idx].sum(axis=0), cross], [cross.T, r_j.T @ r_j]])
+        M_det = _block_diag(joints, np.zeros_like(Re))
+        starts = []
+        for mm in modes:
+            starts += [(T, M, mm.probability) for T, M in _moment_starts(mm, M_det, False)]
+        det = _integrals(F, starts)[:k, :k] / (timing.h * N)
+    return Prediction(True, rho, sigmas, sto, det, means, seconds, weight, timing.h, first.n)
 
 
 # --- the first model: a double integrator per axis under the sampled PD law -------------------------
