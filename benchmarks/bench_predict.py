@@ -11,7 +11,13 @@ four noises on):
 * ``delay 0.4 Ts``: build and ``predict`` with a computation delay inside the period;
 * ``delay 1.3 Ts``: beyond one period (one more input in the state);
 * ``jitter, 3 delays``: the delay drawn from {0, 0.5, 1} Ts each period (a Markov jump linear system);
-* ``jitter + forcing``: the same with a deterministic forcing of a cycle of 4 periods.
+* ``jitter + forcing``: the same with a deterministic forcing of a cycle of 4 periods;
+* ``tracking, Lissajous x``: ``double_integrator_tracking`` on the Lissajous figure's first axis
+  (cos(πt/32): a cycle of 64 s, 6400 periods), its acceleration held from each sample;
+* ``time-varying, 640 periods``: a 5-state, 2-input loop whose plant and gains vary over a cycle of
+  640 periods (the shape of a loop linearised along a periodic reference), one mode and three delays.
+
+The last three cost far more than a point; they run ``max(1, calls // 100)`` calls per repetition.
 
 Each variant runs ``--calls`` calls per repetition, the variants interleaved, ``--repeat``
 repetitions; the minimum is the stablest figure on a noisy machine.  The BLAS threads matter for
@@ -29,7 +35,17 @@ from collections.abc import Callable
 
 import numpy as np
 
-from cosim.predict import Forcing, Timing, double_integrator, double_integrator_loop, pd_controller, predict
+from cosim.predict import (
+    Controller,
+    Forcing,
+    Plant,
+    Timing,
+    double_integrator,
+    double_integrator_loop,
+    double_integrator_tracking,
+    pd_controller,
+    predict,
+)
 
 K0, K1, TS = 10.0, 5.0, 0.01
 NOISE = {"accel_noise": 1e-4, "position_noise": 1e-8, "rate_noise": 1e-6, "w_noise": 1e-4}
@@ -42,6 +58,28 @@ def forced() -> float:
     timing = Timing.delays(TS, [0.0, TS / 2, TS], [0.3, 0.5, 0.2])
     values = np.array([[0.1, 1.0], [-0.2, 0.0], [0.05, -0.5], [0.0, 0.3]])
     return predict(plant, controller, timing, Forcing(values)).rms([1.0, 0.0]).total
+
+
+def time_varying(N: int, delays: list[float], probabilities: list[float]) -> Callable[[], float]:
+    """A 5-state loop (two double integrators with drag, a coupled fifth state) varying over ``N`` periods."""
+    A0 = np.array([[0, 0, 1, 0, 0], [0, 0, 0, 1, 0], [0, 0, -0.1, 0, 0], [0, 0, 0, -0.1, 0], [0, 0, 0.1, -0.1, -0.5]])
+    B0 = np.array([[0, 0], [0, 0], [1, 0], [0, 1], [0.1, 0.1]])
+    K0 = np.array([[10, 0, 5, 0, 0], [0, 10, 0, 5, 0]])
+    plants, controllers = [], []
+    for k in range(N):
+        phase = 2 * np.pi * k / N
+        A = A0.astype(float)
+        A[4, 0] = 0.1 * np.cos(phase)
+        plants.append(Plant(A, B0, R1c=np.diag([0, 0, 1e-4, 1e-4, 0]), Q1=np.diag([1, 1, 0, 0, 0])))
+        controllers.append(Controller(np.eye(5), -K0 * (1 + 0.1 * np.sin(phase)), R2=np.eye(5) * 1e-8))
+    timing = Timing.delays(TS, delays, probabilities)
+    return lambda: predict(plants, controllers, timing).rms(np.eye(5)[:2]).total
+
+
+def tracking() -> float:
+    """The Lissajous figure's first axis, cos(πt/32), its acceleration held from each sample: 6400 periods."""
+    loop = double_integrator_tracking(K0, K1, TS, [(1.0, math.pi / 32, 0.0)], round(64 / TS), **NOISE)
+    return predict(*loop).rms([1.0, 0.0]).total
 
 
 def main() -> None:
@@ -64,21 +102,26 @@ def main() -> None:
         "delay 1.3 Ts": point(1.3 * TS),
         "jitter, 3 delays": point([0.0, TS / 2, TS], [0.3, 0.5, 0.2]),
         "jitter + forcing": forced,
+        "tracking, Lissajous x": tracking,
+        "time-varying, 640 periods": time_varying(640, [0.4 * TS], [1.0]),
+        "the same, 3 delays": time_varying(640, [0.0, TS / 2, TS], [0.3, 0.5, 0.2]),
     }
+    heavy = {"tracking, Lissajous x", "time-varying, 640 periods", "the same, 3 delays"}
     best = dict.fromkeys(variants, math.inf)
     for _ in range(args.repeat):
         for name, call in variants.items():
+            calls = max(1, args.calls // 100) if name in heavy else args.calls
             t0 = time.perf_counter()
-            for _ in range(args.calls):
+            for _ in range(calls):
                 call()
-            best[name] = min(best[name], (time.perf_counter() - t0) / args.calls)
+            best[name] = min(best[name], (time.perf_counter() - t0) / calls)
     base = best["periodic"]
     threads = os.environ.get("OPENBLAS_NUM_THREADS", "unset")
     print(f"cost of one prediction: best of {args.repeat} interleaved runs of {args.calls} calls")
     print(f"OPENBLAS_NUM_THREADS={threads}, load average {os.getloadavg()[0]:.2f}")
-    print(f"{'variant':20} {'us/point':>9} {'vs periodic':>11}")
+    print(f"{'variant':26} {'us/point':>11} {'vs periodic':>11}")
     for name in variants:
-        print(f"{name:20} {best[name] * 1e6:9.1f} {best[name] / base:11.2f}")
+        print(f"{name:26} {best[name] * 1e6:11.1f} {best[name] / base:11.2f}")
 
 
 if __name__ == "__main__":
