@@ -551,12 +551,13 @@ def test_the_jitters_discretisation_converges_at_second_order() -> None:
 # --- a reference whose acceleration changes inside a period ----------------------------------------
 
 
-@pytest.mark.parametrize("tau", [0.0, 0.02])
-def test_the_tracking_error_of_a_harmonic_reference_equals_an_ode_integration(tau: float) -> None:
-    # ζ_d = A1 cos(ω t) + A2 cos(2 ω t + φ), the law w_k = ζ̈_d(t_k) - K1 ė_k - K0 e_k held from t_k + τ:
-    # the error ë = w - ζ̈_d(t) integrated by DOP853 (rtol 1e-12) period by period, with ∫ e² dt and
-    # ∫ w² dt as two more states, over one cycle after 10 cycles of transient (the loop's radius is
-    # about 0.88 per period: 0.88^400 ≈ 1e-22). Tolerance 1e-9 relative: the integrator's (measured: 2e-13).
+@pytest.mark.parametrize(("sample", "tau"), [(0.0, 0.0), (0.0, 0.02), (0.01, 0.02)])
+def test_the_tracking_error_of_a_harmonic_reference_equals_an_ode_integration(sample: float, tau: float) -> None:
+    # ζ_d = A1 cos(ω t) + A2 cos(2 ω t + φ); the law samples at t_s = kh + s, w_k = ζ̈_d(t_s) - K1 ė(t_s) -
+    # K0 e(t_s), held from t_s + τ: the error ë = w - ζ̈_d(t) integrated by DOP853 (rtol 1e-12) event by
+    # event, with ∫ e² dt and ∫ w² dt as two more states, over one cycle after 10 cycles of transient (the
+    # loop's radius is about 0.88 per period: 0.88^400 ≈ 1e-22). Tolerance 1e-9 relative: the integrator's
+    # (measured: 2e-13).
     K0, K1, h, N = 10.0, 5.0, 0.05, 40
     omega = 2 * math.pi / (N * h)
     harmonics = [(0.5, omega, 0.0), (0.2, 2 * omega, 0.7)]
@@ -565,6 +566,8 @@ def test_the_tracking_error_of_a_harmonic_reference_equals_an_ode_integration(ta
         return sum(-A * w * w * math.cos(w * t + phi) for A, w, phi in harmonics)
 
     def flow(t0: float, t1: float, state: np.ndarray, w: float) -> np.ndarray:
+        if t1 <= t0:
+            return state
         sol = scipy.integrate.solve_ivp(
             lambda t, s: [s[1], w - acc(t), s[0] ** 2, w * w],
             (t0, t1),
@@ -582,13 +585,14 @@ def test_the_tracking_error_of_a_harmonic_reference_equals_an_ode_integration(ta
         if k == burn:
             state[2:] = 0.0
         t = k * h
-        w_new = acc(t) - K1 * state[1] - K0 * state[0]
-        if tau > 0:
-            state = flow(t, t + tau, state, w_old)
-        state = flow(t + tau, t + h, state, w_new)
+        state = flow(t, t + sample, state, w_old)
+        w_new = acc(t + sample) - K1 * state[1] - K0 * state[0]
+        state = flow(t + sample, t + sample + tau, state, w_old)
+        state = flow(t + sample + tau, t + h, state, w_new)
         w_old = w_new
     e2, w2 = state[2] / (N * h), state[3] / (N * h)
-    plant, controller, timing, forcing = double_integrator_tracking(K0, K1, h, harmonics, N, tau=tau)
+    plant, controller, _, forcing = double_integrator_tracking(K0, K1, h, harmonics, N)
+    timing = Timing(h, (TimingMode(1.0, sample, sample + tau),))
     result = predict(plant, controller, timing, forcing)
     assert result.mean_square(np.diag([1.0, 0.0, 0.0])).deterministic == pytest.approx(e2, rel=1e-9)
     assert result.mean_square(np.diag([0.0, 0.0, 1.0])).deterministic == pytest.approx(w2, rel=1e-9)
