@@ -792,75 +792,76 @@ def _odometry(loop: Loop, lin: Linearisation, start: float, stop: float) -> tupl
     est[3:, 1:] = 0.5 * Rc * np.diff(phi, axis=1) / Ts  # backward difference (from t_-1: no start-up)
     err = est - z  # ê*_k, from index 1 (k = 0) on
     err[2] = (err[2] + math.pi) % (2.0 * math.pi) - math.pi
-    # the affine map of one step, in the columns (s_k [12], n_k [2], 1)
-    T_phi = np.array([[0, 0, -wide / 2, 0, 0, 0.5], [0, 0, wide / 2, 0, 0, 0.5]])
+    # the affine map of every step k = 0 .. k_end - 1, in the columns (s_k [12], n_k [2], 1); index i = k + 1
+    n_k = ks.size - 2
+    i = np.arange(1, n_k + 1)
+    p = phase[i]
+    th_prev = np.where(i > 1, est[2, i - 1], est[2, i])
+    mid = 0.5 * (th_prev + est[2, i])
+    ds = 0.5 * Rc * np.sum(phi[:, i] - phi[:, i - 1], axis=0)
+    r = np.zeros((n_k, 2, 15))  # r_k = T_phi δp + n
+    r[:, :, :6] = [[0, 0, -wide / 2, 0, 0, 0.5], [0, 0, wide / 2, 0, 0, 0.5]]
+    r[:, :, 12:14] = np.eye(2)
+    r_prev = np.zeros((n_k, 2, 15))
+    r_prev[:, :, 6:8] = np.eye(2)
+    dr = r - r_prev
+    th_k = c_theta * (r[:, 1] - r[:, 0])
+    th_p = c_theta * (r_prev[:, 1] - r_prev[:, 0])
+    travel = 0.5 * Rc * (dr[:, 0] + dr[:, 1])
+    turn = 0.5 * (th_p + th_k)
+    xh = np.zeros((n_k, 15))
+    xh[:, 8] = 1.0
+    xh += np.cos(mid)[:, None] * travel - (ds * np.sin(mid))[:, None] * turn
+    yh = np.zeros((n_k, 15))
+    yh[:, 9] = 1.0
+    yh += np.sin(mid)[:, None] * travel + (ds * np.cos(mid))[:, None] * turn
+    zhat = np.stack([xh, yh, th_k, 0.5 * Rc / Ts * dr[:, 0], 0.5 * Rc / Ts * dr[:, 1]], axis=1)  # δẑ (n_k, 5, 15)
+    zhat[:, :, 14] += err[:, i].T  # + ê*: the estimate's deviation from z*(t_k)
+    du = lin.K[p] @ zhat  # (n_k, 2, 15)
+    du_prev = np.zeros((n_k, 2, 15))
+    du_prev[:, :, 10:12] = np.eye(2)
+    dp = np.zeros((6, 15))
+    dp[:, :6] = np.eye(6)
+    nxt = lin.Phi6[p] @ dp + lin.Gamma_a6[p] @ du_prev + lin.Gamma_b6[p] @ du
+    nxt[:, :, 14] += lin.d6[p]
+    E = np.concatenate([nxt, r, xh[:, None], yh[:, None], du], axis=1)  # (n_k, 12, 15)
     q = 2.0 * math.pi / loop.encoder_counts if loop.encoder_counts else 0.0
     V = q * q / 12.0 * np.eye(2)
+    noise = np.broadcast_to(V, (n_k, 2, 2)).copy()
+    noise[0] = 0.0  # none at t = 0: the wheels read 0 exactly
+    t_k = Ts * np.arange(n_k)
+    inside = np.flatnonzero((t_k + Ts > start) & (t_k < stop))
+    means = np.zeros((n_k, 12))
+    covs = np.zeros((inside.size, 12, 12))
     mean = np.zeros(12)
     cov = np.zeros((12, 12))
-    det2 = np.zeros(0)
-    var = np.zeros(0)
-    torque_max = 0.0
-    rows_det: list[Array] = []
-    rows_var: list[Array] = []
-    for i in range(1, ks.size - 1):
-        k, p = int(ks[i]), int(phase[i])
-        th_prev, th = est[2, i - 1] if i > 1 else est[2, i], est[2, i]
-        mid = 0.5 * (th_prev + th)
-        ds = 0.5 * Rc * float(np.sum(phi[:, i] - phi[:, i - 1]))
-        E = np.zeros((15, 15))  # rows: quantities as affine functions of (s, n, 1)
-        # r_k = T_phi δp + n
-        r = np.zeros((2, 15))
-        r[:, :6] = T_phi
-        r[:, 12:14] = np.eye(2)
-        r_prev = np.zeros((2, 15))
-        r_prev[:, 6:8] = np.eye(2)
-        dr = r - r_prev
-        th_k = c_theta * (r[1] - r[0])
-        th_p = c_theta * (r_prev[1] - r_prev[0])
-        xh = np.zeros(15)
-        xh[8] = 1.0
-        yh = np.zeros(15)
-        yh[9] = 1.0
-        xh = xh + 0.5 * Rc * math.cos(mid) * (dr[0] + dr[1]) - ds * math.sin(mid) * 0.5 * (th_p + th_k)
-        yh = yh + 0.5 * Rc * math.sin(mid) * (dr[0] + dr[1]) + ds * math.cos(mid) * 0.5 * (th_p + th_k)
-        zhat = np.array([xh, yh, th_k, 0.5 * Rc / Ts * dr[0], 0.5 * Rc / Ts * dr[1]])  # δẑ (5, 15)
-        zhat[:, 14] += err[:, i]  # + ê*: the estimate's deviation from z*(t_k)
-        du = lin.K[p] @ zhat  # (2, 15)
-        du_prev = np.zeros((2, 15))
-        du_prev[:, 10:12] = np.eye(2)
-        dp = np.zeros((6, 15))
-        dp[:, :6] = np.eye(6)
-        nxt = lin.Phi6[p] @ dp + lin.Gamma_a6[p] @ du_prev + lin.Gamma_b6[p] @ du
-        nxt[:, 14] += lin.d6[p]
-        E[:6], E[6:8], E[8], E[9], E[10:12] = nxt, r, xh, yh, du
-        E[12:14, 12:14] = np.eye(2)
-        E[14, 14] = 1.0
-        t_k = k * Ts
-        noise = V if k > 0 else np.zeros((2, 2))
-        if t_k + Ts > start and t_k < stop:
-            out = (
-                np.einsum("jab,bc->jac", lin.out_Phi[p], dp[:5])
-                + np.einsum("jab,bc->jac", lin.out_Gamma_a[p], du_prev)
-                + np.einsum("jab,bc->jac", lin.out_Gamma_b[p], du)
-            )
-            out[:, :, 14] += lin.out_d[p]
-            L = np.einsum("jab,jbc->jac", lin.C[p], out)  # (n_out, 2, 15)
-            m = L[:, :, :12] @ mean + L[:, :, 14] + lin.offset[p]
-            v = np.einsum("jab,bc,jac->j", L[:, :, :12], cov, L[:, :, :12])
-            v += np.einsum("jab,bc,jac->j", L[:, :, 12:14], noise, L[:, :, 12:14])
-            tj = t_k + lin.dt * np.arange(n_out)
-            keep = (tj >= start) & (tj < stop)
-            rows_det.append(np.sum(m**2, axis=1)[keep])
-            rows_var.append(v[keep])
-            u_mean = du[:, :12] @ mean + du[:, 14] + lin.u[p]
-            torque_max = max(torque_max, float(np.max(np.abs(u_mean))))
-        A = E[:12, :12]
-        Gn = E[:12, 12:14]
-        mean = A @ mean + E[:12, 14]
-        cov = A @ cov @ A.T + Gn @ noise @ Gn.T
-    det2 = np.concatenate(rows_det)
-    var = np.concatenate(rows_var)
+    slot = {int(k): j for j, k in enumerate(inside)}
+    A, c, Gn = E[:, :, :12], E[:, :, 14], E[:, :, 12:14]
+    Q = Gn @ noise @ np.swapaxes(Gn, 1, 2)
+    for k in range(int(inside[-1]) + 1 if inside.size else 0):
+        means[k] = mean
+        if k in slot:
+            covs[slot[k]] = cov
+        mean = A[k] @ mean + c[k]
+        cov = A[k] @ cov @ A[k].T + Q[k]
+    # the rows: δζ = C·(out_Phi δp + out_Γa δu_prev + out_Γb δu + out_d) at the output points of each step
+    pk = p[inside]
+    out = (
+        np.einsum("kjab,bc->kjac", lin.out_Phi[pk], dp[:5])
+        + np.einsum("kjab,kbc->kjac", lin.out_Gamma_a[pk], du_prev[inside])
+        + np.einsum("kjab,kbc->kjac", lin.out_Gamma_b[pk], du[inside])
+    )
+    out[:, :, :, 14] += lin.out_d[pk]
+    L = np.einsum("kjab,kjbc->kjac", lin.C[pk], out)  # (n_in, n_out, 2, 15)
+    m = np.einsum("kjab,kb->kja", L[..., :12], means[inside]) + L[..., 14] + lin.offset[pk]
+    v = np.einsum("kjab,kbc,kjac->kj", L[..., :12], covs, L[..., :12])
+    v += np.einsum("kjab,kbc,kjac->kj", L[..., 12:14], noise[inside], L[..., 12:14])
+    tj = t_k[inside, None] + lin.dt * np.arange(n_out)[None, :]
+    keep = (tj >= start) & (tj < stop)
+    det2 = np.sum(m**2, axis=-1)[keep]
+    var = v[keep]
+    u_mean = np.einsum("kab,kb->ka", du[inside, :, :12], means[inside]) + du[inside, :, 14] + lin.u[pk]
+    torque_max = float(np.max(np.abs(u_mean)))
     return math.sqrt(float(np.mean(det2))), math.sqrt(float(np.mean(var))), torque_max
 
 
