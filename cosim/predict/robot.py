@@ -794,11 +794,11 @@ def _odometry(loop: Loop, lin: Linearisation, start: float, stop: float) -> tupl
     err[2] = (err[2] + math.pi) % (2.0 * math.pi) - math.pi
     # the affine map of every step k = 0 .. k_end - 1, in the columns (s_k [12], n_k [2], 1); index i = k + 1
     n_k = ks.size - 2
-    i = np.arange(1, n_k + 1)
-    p = phase[i]
-    th_prev = np.where(i > 1, est[2, i - 1], est[2, i])
-    mid = 0.5 * (th_prev + est[2, i])
-    ds = 0.5 * Rc * np.sum(phi[:, i] - phi[:, i - 1], axis=0)
+    idx = np.arange(1, n_k + 1)
+    p = phase[idx]
+    th_prev = np.where(idx > 1, est[2, idx - 1], est[2, idx])
+    mid = 0.5 * (th_prev + est[2, idx])
+    ds = 0.5 * Rc * np.sum(phi[:, idx] - phi[:, idx - 1], axis=0)
     r = np.zeros((n_k, 2, 15))  # r_k = T_phi δp + n
     r[:, :, :6] = [[0, 0, -wide / 2, 0, 0, 0.5], [0, 0, wide / 2, 0, 0, 0.5]]
     r[:, :, 12:14] = np.eye(2)
@@ -816,7 +816,7 @@ def _odometry(loop: Loop, lin: Linearisation, start: float, stop: float) -> tupl
     yh[:, 9] = 1.0
     yh += np.sin(mid)[:, None] * travel + (ds * np.cos(mid))[:, None] * turn
     zhat = np.stack([xh, yh, th_k, 0.5 * Rc / Ts * dr[:, 0], 0.5 * Rc / Ts * dr[:, 1]], axis=1)  # δẑ (n_k, 5, 15)
-    zhat[:, :, 14] += err[:, i].T  # + ê*: the estimate's deviation from z*(t_k)
+    zhat[:, :, 14] += err[:, idx].T  # + ê*: the estimate's deviation from z*(t_k)
     du = lin.K[p] @ zhat  # (n_k, 2, 15)
     du_prev = np.zeros((n_k, 2, 15))
     du_prev[:, :, 10:12] = np.eye(2)
