@@ -682,7 +682,10 @@ class Prediction:
     with an LTI loop's).  ``torque_max``: the largest |u| the linear loop commands at a sample
     [N·m]; ``saturates``: it exceeds ``u_max``, and the prediction does not hold.  ``times``,
     ``error``: the output grid over one period and δζ there (n, 2) [s, m]; ``torques`` (N, 2) the
-    torques at the samples, ``deviation`` (N, 5) δz at the samples.
+    torques at the samples, ``deviation`` (N, 5) δz at the samples.  With odometry feedback the
+    error parts and ``torque_max`` are the odometry loop's (carried forward from t = 0), while
+    ``spectral_radius`` and the arrays are those of the same loop with true-state feedback (the
+    odometry's pose error, which nothing corrects, is a marginal mode on top: not included).
     """
 
     error_rms: float
