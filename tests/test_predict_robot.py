@@ -413,7 +413,14 @@ def test_dac_noise_against_a_monte_carlo_of_the_linear_model() -> None:
 
 
 def _odometry_monte_carlo(  # type: ignore[no-untyped-def]
-    Ts: float, counts: int, paths: int, h: float, stop: float, window: tuple[float, float], start: float = 0.0
+    Ts: float,
+    counts: int,
+    paths: int,
+    h: float,
+    stop: float,
+    window: tuple[float, float],
+    start: float = 0.0,
+    rate_window: int = 0,
 ):
     """The nonlinear sampled loop with odometry feedback, vectorised over paths; white encoder noise.
 
@@ -424,7 +431,9 @@ def _odometry_monte_carlo(  # type: ignore[no-untyped-def]
     (0 at the first sample), the law (8)–(10) in float64.  Path 0 has no noise.  Returns each path's
     mean square of |ζ − ζ_d| over the window's grid points (spacing ``h``).  ``start`` > 0: the loop
     starts at that time on the nominal motion instead (the odometry on its pose), and the times of
-    ``stop`` and ``window`` count from there.
+    ``stop`` and ``window`` count from there.  ``rate_window`` W > 0: the wheel rates are the slope of
+    the least-squares line through the last W readings (fewer at the start, as the controller does; from
+    the nominal's readings before ``start`` when starting on it).
     """
     from fmu_src.mk_law import law_constants
 
@@ -466,14 +475,26 @@ def _odometry_monte_carlo(  # type: ignore[no-untyped-def]
         phi = s[2:4] + noise
         if kk == 0:
             phi0, rates = phi, np.zeros((2, paths))
-            if start > 0.0:  # as the prediction: the backward difference from the nominal's sample before
-                rates = (phi - nom.wheels(np.array([start - Ts]))[:, :1]) / Ts
+            history = [phi]
+            if start > 0.0:  # as the prediction: the rates from the nominal's samples before
+                before = max(rate_window, 2) - 1
+                history = [nom.wheels(np.array([start - m * Ts]))[:, :1] + 0 * phi for m in range(before, 0, -1)]
+                history.append(phi)
+                rates = (phi - history[-2]) / Ts
         else:
             ds = R / 2 * ((phi[0] - phi_prev[0]) + (phi[1] - phi_prev[1]))
             theta = theta0 + R / (2 * d) * ((phi[1] - phi0[1]) - (phi[0] - phi0[0]))
             mid = 0.5 * (pose[2] + theta)
             pose = np.array([pose[0] + ds * np.cos(mid), pose[1] + ds * np.sin(mid), theta])
+            history.append(phi)
             rates = (phi - phi_prev) / Ts
+        if rate_window:
+            history = history[-rate_window:]
+            if len(history) >= 2:
+                tt = np.arange(len(history)) * Ts
+                tt = tt - tt.mean()
+                ang = np.array(history)
+                rates = np.einsum("i,i...->...", tt, ang - ang.mean(axis=0)) / np.sum(tt**2)
         phi_prev = phi
         zd, xd, ad = mk_model.lissajous(t)
         ref = tuple(np.full(paths, v) for v in (*zd, *xd, *ad))
@@ -495,7 +516,10 @@ def _odometry_monte_carlo(  # type: ignore[no-untyped-def]
     return sums / count
 
 
-def test_odometry_with_ideal_encoders_against_the_nonlinear_loop_on_the_nominal() -> None:
+@pytest.mark.parametrize(("estimator", "rate_window"), [("backward", 0), ("least_squares", 4), ("least_squares", 8)])
+def test_odometry_with_ideal_encoders_against_the_nonlinear_loop_on_the_nominal(
+    estimator: str, rate_window: int
+) -> None:
     """The deterministic part with odometry feedback (its lag and midpoint-rule drift) against the nonlinear loop.
 
     Both start on the nominal motion at the start of its second period, the odometry on the true pose, so
@@ -503,15 +527,25 @@ def test_odometry_with_ideal_encoders_against_the_nonlinear_loop_on_the_nominal(
     1e-3 m/s against the scales of 1 m, 1 rad and the nominal speed 0.06..0.2 m/s: ~1e-2 at most) and the
     plant's RK4 at 5 ms (1e-10 m): 2 %.  Also measured against the co-simulation, which starts at rest:
     0.6 % apart at Ts = 10 ms, 5.6 % at 40 ms (the start-up's turn adds to the odometry's drift, which
-    nothing corrects).
+    nothing corrects).  Measured here: within 1e-4 for the backward difference and least squares over
+    4 and 8 samples.
     """
     for Ts in (0.01, 0.04):
-        pred = predict(Loop(Ts=Ts, trajectory="lissajous", dt=0.005, window=(16.0, 80.0), feedback="odometry"))
-        ms = _odometry_monte_carlo(Ts, 4096, 1, 0.005, 80.0, (16.0, 80.0), start=64.0)
-        assert math.sqrt(ms[0]) == pytest.approx(pred.error_rms_deterministic, rel=0.02)
+        loop = Loop(
+            Ts=Ts,
+            trajectory="lissajous",
+            dt=0.005,
+            window=(16.0, 80.0),
+            feedback="odometry",
+            velocity_estimator=estimator,
+            velocity_window=max(rate_window, 2),
+        )
+        ms = _odometry_monte_carlo(Ts, 4096, 1, 0.005, 80.0, (16.0, 80.0), start=64.0, rate_window=rate_window)
+        assert math.sqrt(ms[0]) == pytest.approx(predict(loop).error_rms_deterministic, rel=0.02)
 
 
-def test_odometry_with_white_encoder_noise_against_a_nonlinear_monte_carlo() -> None:
+@pytest.mark.parametrize(("estimator", "rate_window"), [("backward", 0), ("least_squares", 4)])
+def test_odometry_with_white_encoder_noise_against_a_nonlinear_monte_carlo(estimator: str, rate_window: int) -> None:
     """Odometry feedback, Lissajous, Ts = 10 ms, white encoder noise of 16384 counts: the prediction against 201 paths.
 
     Deterministic part (path 0, no noise): the prediction's linearised estimator against the nonlinear
@@ -525,8 +559,18 @@ def test_odometry_with_white_encoder_noise_against_a_nonlinear_monte_carlo() -> 
     nonlinear loop has 1.34 times the predicted noise variance, at 1024 about 7).
     """
     Ts, counts, h, window = 0.01, 16384, 0.005, (16.0, 80.0)
-    pred = predict(Loop(Ts=Ts, trajectory="lissajous", dt=h, window=window, feedback="odometry", encoder_counts=counts))
-    ms = _odometry_monte_carlo(Ts, counts, 201, h, 80.0, window)
+    loop = Loop(
+        Ts=Ts,
+        trajectory="lissajous",
+        dt=h,
+        window=window,
+        feedback="odometry",
+        encoder_counts=counts,
+        velocity_estimator=estimator,
+        velocity_window=max(rate_window, 2),
+    )
+    pred = predict(loop)
+    ms = _odometry_monte_carlo(Ts, counts, 201, h, 80.0, window, rate_window=rate_window)
     assert math.sqrt(ms[0]) == pytest.approx(pred.error_rms_deterministic, rel=0.05)
     pairs = 0.5 * (ms[1:101] + ms[101:201]) - ms[0]
     se = float(np.std(pairs, ddof=1) / math.sqrt(pairs.size))

@@ -307,7 +307,10 @@ class Loop:
     copy of it (None: the plant's); ``gains`` the control point (e, δ) and K0, K1; ``u_max`` the
     torque limit [N·m]; ``dt`` the output grid [s] (the co-simulation's base step; None: the
     largest step ≤ 1 ms that divides Ts); ``window`` ``(start, stop)`` [s] of the RMS (None: one
-    period); ``h_int`` the longest RK4 step of the variational equations [s].
+    period); ``h_int`` the longest RK4 step of the variational equations [s]; ``dac_bits`` the DAC
+    (0: ideal); ``feedback`` ``ideal`` (true state) or ``odometry``, with ``encoder_counts`` (0: ideal)
+    and ``velocity_estimator`` ``backward`` or ``least_squares`` over ``velocity_window`` samples: the
+    controller FMU's parameters of those names.
     """
 
     Ts: float
@@ -323,6 +326,8 @@ class Loop:
     dac_bits: int = 0
     feedback: str = "ideal"
     encoder_counts: int = 0
+    velocity_estimator: str = "backward"
+    velocity_window: int = 4
 
     def __post_init__(self) -> None:
         if self.feedback not in ("ideal", "odometry"):
@@ -334,6 +339,13 @@ class Loop:
         if not (math.isfinite(self.Ts) and self.Ts > 0.0):
             raise ValueError(f"Ts = {self.Ts!r} is not allowed: the sampling period must be > 0")
         _ = self.dac_lsb  # refuses a DAC resolution the FMU refuses
+        if self.velocity_estimator not in ("backward", "least_squares"):
+            raise ValueError(
+                f"velocity_estimator = {self.velocity_estimator!r} is not allowed; "
+                "choose one of: backward, least_squares"
+            )
+        if not (isinstance(self.velocity_window, int) and self.velocity_window >= 2):
+            raise ValueError(f"velocity_window = {self.velocity_window!r} is not allowed: it must be >= 2")
 
     @property
     def dac_lsb(self) -> float:
@@ -757,18 +769,18 @@ def _odometry(loop: Loop, lin: Linearisation, start: float, stop: float) -> tupl
     """Deterministic and stochastic RMS [m] over the window, and the largest torque, with odometry feedback.
 
     The controller's estimate (``mk_sensors``: heading from the encoders, position by the midpoint
-    rule, wheel rates by the backward difference) is linearised about the estimator run on the nominal
-    motion (the FMU's own ``odometry_update`` on the nominal wheel angles), whose deterministic errors
-    (the backward difference's lag of about Ts/2, the midpoint rule's drift along the track) enter the
-    law through its Jacobian.  The state is ``(δx, δy, δθ, δη1, δη2, δσ, r_k-1, δx̂_k-1, δŷ_k-1, δu_k-1)``
-    (12; ``r`` the deviation of the encoders' reading).  The odometry's pose error is not corrected by
-    anything (an eigenvalue 1 of the loop, x and y): there is no periodic steady state, so the mean and
-    the covariance are carried forward from t = 0 — the robot on the nominal motion, the odometry started
-    on its pose — to the window's end.  Encoder quantisation: white noise of variance q²/12 on each
-    reading (q = 2π/counts), none at t = 0 (the wheels start at angle 0, a level).
+    rule, wheel rates by the backward difference or the least-squares slope over the last W readings)
+    is linearised about the estimator run on the nominal motion (the FMU's own ``odometry_update`` on
+    the nominal wheel angles), whose deterministic errors (the rate estimate's lag of about (W−1)/2
+    samples, the midpoint rule's drift along the track) enter the law through its Jacobian.  The state
+    is ``(δx, δy, δθ, δη1, δη2, δσ, r_k-1 … r_k-W+1, δx̂_k-1, δŷ_k-1, δu_k-1)`` (``r`` the deviations of
+    the encoders' readings; W = 2 for the backward difference).  The odometry's pose error is not
+    corrected by anything (an eigenvalue 1 of the loop, x and y): there is no periodic steady state, so
+    the mean and the covariance are carried forward from t = 0 — the robot on the nominal motion, the
+    odometry started on its pose, the rate estimate from the nominal's readings before — to the
+    window's end.  Encoder quantisation: white noise of variance q²/12 on each reading (q = 2π/counts),
+    none at t = 0 (the wheels start at angle 0, a level).
     """
-    if loop.dt is not None and abs(loop.grid_step - lin.dt) > 0.0:
-        raise ValueError("internal: the output grid differs")
     nom = lin.nominal
     model = loop.model if loop.model is not None else loop.plant
     Rc, dc = model.R, model.d
@@ -776,70 +788,89 @@ def _odometry(loop: Loop, lin: Linearisation, start: float, stop: float) -> tupl
     wide = 2.0 * nom.plant.d / nom.plant.R  # φ2 − φ1 = wide·θ in the plant
     Ts, N = lin.Ts, lin.t.size
     n_out = lin.out_Phi.shape[1]
+    # the rate estimate is Σ_i c_i·φ_(k-W+1+i) over the last W readings: the least-squares slope through
+    # them (Brown et al.), with W = 2 the backward difference (φ_k − φ_k-1)/Ts
+    W = 2 if loop.velocity_estimator == "backward" else loop.velocity_window
+    centred = np.arange(W) - 0.5 * (W - 1)
+    coef = centred / (Ts * float(np.sum(centred**2)))
     k_end = math.ceil(stop / Ts - 1e-9) + 1
-    ks = np.arange(-1, k_end + 1)
+    o = W - 1  # index of k = 0
+    ks = np.arange(-o, k_end + 1)
     phase = np.mod(ks, N)
     per = nom.wheels(np.array([nom.t0 + nom.period])) - nom.wheels(np.array([nom.t0]))
-    phi = nom.wheels(lin.t[phase]) + per * np.floor_divide(ks, N)  # (2, k_end + 2): φ* at t_-1 ... t_k_end
+    phi = nom.wheels(lin.t[phase]) + per * np.floor_divide(ks, N)  # (2, ks.size): φ* at t_k
     z = nom.state(lin.t[phase])
     # the estimator on the nominal motion, as the FMU runs it
     from fmu_src import mk_sensors
 
-    phi0 = (float(phi[0, 1]), float(phi[1, 1]))
-    o = mk_sensors.odometry_start(float(z[0, 1]), float(z[1, 1]), float(z[2, 1]), *phi0)
+    phi0 = (float(phi[0, o]), float(phi[1, o]))
+    odo = mk_sensors.odometry_start(float(z[0, o]), float(z[1, o]), float(z[2, o]), *phi0)
     est = np.zeros((5, ks.size))
-    for i in range(1, ks.size):
-        if i > 1:
-            o = mk_sensors.odometry_update(o, float(phi[0, i]), float(phi[1, i]), Rc, dc, float(z[2, 1]), phi0)
-        est[:3, i] = o.x, o.y, o.theta
-    est[3:, 1:] = 0.5 * Rc * np.diff(phi, axis=1) / Ts  # backward difference (from t_-1: no start-up)
-    err = est - z  # ê*_k, from index 1 (k = 0) on
+    for i in range(o, ks.size):
+        if i > o:
+            odo = mk_sensors.odometry_update(odo, float(phi[0, i]), float(phi[1, i]), Rc, dc, float(z[2, o]), phi0)
+        est[:3, i] = odo.x, odo.y, odo.theta
+    for i in range(W):  # the rates from the nominal's readings before t = 0 too: no start-up
+        est[3:, o:] += 0.5 * Rc * coef[i] * phi[:, i : i + ks.size - o]
+    err = est - z  # ê*_k, from index o (k = 0) on
     err[2] = (err[2] + math.pi) % (2.0 * math.pi) - math.pi
-    # the affine map of every step k = 0 .. k_end - 1, in the columns (s_k [12], n_k [2], 1); index i = k + 1
-    n_k = ks.size - 2
-    idx = np.arange(1, n_k + 1)
+    # the affine map of every step k = 0 .. k_end - 1 in the columns (s_k, n_k [2], 1); s_k = (δp [6],
+    # r_k-1 .. r_k-W+1 [2(W-1)], δx̂_k-1, δŷ_k-1, δu_k-1 [2]): ``r`` the deviations of the encoders' readings
+    nb = 2 * (W - 1)
+    XH, UP = 6 + nb, 8 + nb
+    S = 10 + nb
+    NZ, ONE = S, S + 2
+    cols = S + 3
+    n_k = ks.size - o - 1
+    idx = np.arange(o, o + n_k)
     p = phase[idx]
-    th_prev = np.where(idx > 1, est[2, idx - 1], est[2, idx])
+    th_prev = np.where(idx > o, est[2, idx - 1], est[2, idx])
     mid = 0.5 * (th_prev + est[2, idx])
     ds = 0.5 * Rc * np.sum(phi[:, idx] - phi[:, idx - 1], axis=0)
-    r = np.zeros((n_k, 2, 15))  # r_k = T_phi δp + n
+    r = np.zeros((n_k, 2, cols))  # r_k = T_phi δp + n
     r[:, :, :6] = [[0, 0, -wide / 2, 0, 0, 0.5], [0, 0, wide / 2, 0, 0, 0.5]]
-    r[:, :, 12:14] = np.eye(2)
-    r_prev = np.zeros((n_k, 2, 15))
-    r_prev[:, :, 6:8] = np.eye(2)
+    r[:, :, NZ : NZ + 2] = np.eye(2)
+    past = []  # r_k-1, r_k-2, ...
+    for m in range(1, W):
+        rm = np.zeros((n_k, 2, cols))
+        rm[:, :, 6 + 2 * (m - 1) : 6 + 2 * m] = np.eye(2)
+        past.append(rm)
+    r_prev = past[0]
     dr = r - r_prev
     th_k = c_theta * (r[:, 1] - r[:, 0])
     th_p = c_theta * (r_prev[:, 1] - r_prev[:, 0])
     travel = 0.5 * Rc * (dr[:, 0] + dr[:, 1])
     turn = 0.5 * (th_p + th_k)
-    xh = np.zeros((n_k, 15))
-    xh[:, 8] = 1.0
+    xh = np.zeros((n_k, cols))
+    xh[:, XH] = 1.0
     xh += np.cos(mid)[:, None] * travel - (ds * np.sin(mid))[:, None] * turn
-    yh = np.zeros((n_k, 15))
-    yh[:, 9] = 1.0
+    yh = np.zeros((n_k, cols))
+    yh[:, XH + 1] = 1.0
     yh += np.sin(mid)[:, None] * travel + (ds * np.cos(mid))[:, None] * turn
-    zhat = np.stack([xh, yh, th_k, 0.5 * Rc / Ts * dr[:, 0], 0.5 * Rc / Ts * dr[:, 1]], axis=1)  # δẑ (n_k, 5, 15)
-    zhat[:, :, 14] += err[:, idx].T  # + ê*: the estimate's deviation from z*(t_k)
-    du = lin.K[p] @ zhat  # (n_k, 2, 15)
-    du_prev = np.zeros((n_k, 2, 15))
-    du_prev[:, :, 10:12] = np.eye(2)
-    dp = np.zeros((6, 15))
+    readings = [*reversed(past), r]  # r_k-W+1 .. r_k
+    rate = 0.5 * Rc * sum(c * rd for c, rd in zip(coef, readings, strict=True))  # (n_k, 2, cols)
+    zhat = np.stack([xh, yh, th_k, rate[:, 0], rate[:, 1]], axis=1)  # δẑ (n_k, 5, cols)
+    zhat[:, :, ONE] += err[:, idx].T  # + ê*: the estimate's deviation from z*(t_k)
+    du = lin.K[p] @ zhat  # (n_k, 2, cols)
+    du_prev = np.zeros((n_k, 2, cols))
+    du_prev[:, :, UP : UP + 2] = np.eye(2)
+    dp = np.zeros((6, cols))
     dp[:, :6] = np.eye(6)
     nxt = lin.Phi6[p] @ dp + lin.Gamma_a6[p] @ du_prev + lin.Gamma_b6[p] @ du
-    nxt[:, :, 14] += lin.d6[p]
-    E = np.concatenate([nxt, r, xh[:, None], yh[:, None], du], axis=1)  # (n_k, 12, 15)
+    nxt[:, :, ONE] += lin.d6[p]
+    E = np.concatenate([nxt, r, *past[:-1], xh[:, None], yh[:, None], du], axis=1)  # (n_k, S, cols)
     q = 2.0 * math.pi / loop.encoder_counts if loop.encoder_counts else 0.0
     V = q * q / 12.0 * np.eye(2)
     noise = np.broadcast_to(V, (n_k, 2, 2)).copy()
     noise[0] = 0.0  # none at t = 0: the wheels read 0 exactly
     t_k = Ts * np.arange(n_k)
     inside = np.flatnonzero((t_k + Ts > start) & (t_k < stop))
-    means = np.zeros((n_k, 12))
-    covs = np.zeros((inside.size, 12, 12))
-    mean = np.zeros(12)
-    cov = np.zeros((12, 12))
+    means = np.zeros((n_k, S))
+    covs = np.zeros((inside.size, S, S))
+    mean = np.zeros(S)
+    cov = np.zeros((S, S))
     slot = {int(k): j for j, k in enumerate(inside)}
-    A, c, Gn = E[:, :, :12], E[:, :, 14], E[:, :, 12:14]
+    A, c, Gn = E[:, :, :S], E[:, :, ONE], E[:, :, NZ : NZ + 2]
     Q = Gn @ noise @ np.swapaxes(Gn, 1, 2)
     for k in range(int(inside[-1]) + 1 if inside.size else 0):
         means[k] = mean
@@ -854,16 +885,16 @@ def _odometry(loop: Loop, lin: Linearisation, start: float, stop: float) -> tupl
         + np.einsum("kjab,kbc->kjac", lin.out_Gamma_a[pk], du_prev[inside])
         + np.einsum("kjab,kbc->kjac", lin.out_Gamma_b[pk], du[inside])
     )
-    out[:, :, :, 14] += lin.out_d[pk]
+    out[:, :, :, ONE] += lin.out_d[pk]
     L = np.einsum("kjab,kjbc->kjac", lin.C[pk], out)  # (n_in, n_out, 2, 15)
-    m = np.einsum("kjab,kb->kja", L[..., :12], means[inside]) + L[..., 14] + lin.offset[pk]
-    v = np.einsum("kjab,kbc,kjac->kj", L[..., :12], covs, L[..., :12])
-    v += np.einsum("kjab,kbc,kjac->kj", L[..., 12:14], noise[inside], L[..., 12:14])
+    m = np.einsum("kjab,kb->kja", L[..., :S], means[inside]) + L[..., ONE] + lin.offset[pk]
+    v = np.einsum("kjab,kbc,kjac->kj", L[..., :S], covs, L[..., :S])
+    v += np.einsum("kjab,kbc,kjac->kj", L[..., NZ : NZ + 2], noise[inside], L[..., NZ : NZ + 2])
     tj = t_k[inside, None] + lin.dt * np.arange(n_out)[None, :]
     keep = (tj >= start) & (tj < stop)
     det2 = np.sum(m**2, axis=-1)[keep]
     var = v[keep]
-    u_mean = np.einsum("kab,kb->ka", du[inside, :, :12], means[inside]) + du[inside, :, 14] + lin.u[pk]
+    u_mean = np.einsum("kab,kb->ka", du[inside, :, :S], means[inside]) + du[inside, :, ONE] + lin.u[pk]
     torque_max = float(np.max(np.abs(u_mean)))
     return math.sqrt(float(np.mean(det2))), math.sqrt(float(np.mean(var))), torque_max
 
