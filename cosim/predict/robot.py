@@ -848,7 +848,9 @@ def _odometry(loop: Loop, lin: Linearisation, start: float, stop: float) -> tupl
     yh[:, XH + 1] = 1.0
     yh += np.sin(mid)[:, None] * travel + (ds * np.cos(mid))[:, None] * turn
     readings = [*reversed(past), r]  # r_k-W+1 .. r_k
-    rate = 0.5 * Rc * sum(c * rd for c, rd in zip(coef, readings, strict=True))  # (n_k, 2, cols)
+    rate = np.zeros((n_k, 2, cols))
+    for c_i, reading in zip(coef, readings, strict=True):
+        rate += 0.5 * Rc * c_i * reading
     zhat = np.stack([xh, yh, th_k, rate[:, 0], rate[:, 1]], axis=1)  # δẑ (n_k, 5, cols)
     zhat[:, :, ONE] += err[:, idx].T  # + ê*: the estimate's deviation from z*(t_k)
     du = lin.K[p] @ zhat  # (n_k, 2, cols)
