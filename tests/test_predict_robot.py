@@ -596,3 +596,26 @@ def test_a_configuration_the_model_cannot_predict_is_one_line(changes: dict[str,
     with pytest.raises(ValueError, match=re.escape(message)) as err:
         predict(Loop(**changes))  # type: ignore[arg-type]
     assert "\n" not in str(err.value)
+
+
+def test_at_256_counts_and_fast_sampling_the_prediction_says_it_does_not_hold(fmus: dict[str, Path]) -> None:
+    """256 counts/rev at Ts = 2 ms: the backward difference turns one count into R/2·q/Ts = 0.16 m/s of rate noise.
+
+    The linear loop's torque noise is then far beyond the 1.5 N·m limit, so the prediction says it
+    saturates (it does not hold); the co-simulation indeed clips a large share of its samples.  At
+    4096 counts and 10 ms the same loop stays well inside the limit (mean + 3 sigma < 1.5 N·m).
+    """
+    window = (16.0, 32.0)
+    pred = predict(Loop(Ts=0.002, trajectory="lissajous", feedback="odometry", encoder_counts=256, window=window))
+    assert pred.saturates
+    assert pred.torque_sigma > 1.5
+    calm = predict(Loop(Ts=0.01, trajectory="lissajous", feedback="odometry", encoder_counts=4096, window=window))
+    assert not calm.saturates
+    config = RunConfig(
+        dt=0.001,
+        stop_time=32.0,
+        steps={"controller": 0.002},
+        parameters={"controller": {"trajectory": 2, "feedback": 1, "encoder_counts": 256}},
+    )
+    result = run(config, fmus)
+    assert result.metrics["saturation_fraction"] > 0.1

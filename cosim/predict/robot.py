@@ -688,11 +688,14 @@ class Prediction:
 
     ``error_rms`` [m]: the RMS of |ζ − ζ_d| over the window on the output grid, the deterministic
     part (``error_rms_deterministic``, the steady periodic response to holding the torques) and the
-    stochastic part (``error_rms_stochastic``: 0, no noise is modelled here yet) combined as
+    stochastic part (``error_rms_stochastic``, of the quantisers as white noise; 0 without) combined as
     ``sqrt(det² + sto²)``.  ``spectral_radius``: of the monodromy matrix (the closed loop over one
     period of N samples; < 1: stable), ``spectral_radius_per_sample`` its N-th root (comparable
-    with an LTI loop's).  ``torque_max``: the largest |u| the linear loop commands at a sample
-    [N·m]; ``saturates``: it exceeds ``u_max``, and the prediction does not hold.  ``times``,
+    with an LTI loop's).  ``torque_max``: the largest |u| the linear loop commands at a sample on
+    average [N·m], ``torque_sigma``: the largest standard deviation of a torque at a sample (the
+    noise's); ``saturates``: ``torque_max + 3·torque_sigma`` exceeds ``u_max`` — the loop saturates
+    (or does so in more than a few samples in a thousand, for Gaussian noise) and the prediction does
+    not hold.  ``times``,
     ``error``: the output grid over one period and δζ there (n, 2) [s, m]; ``torques`` (N, 2) the
     torques at the samples, ``deviation`` (N, 5) δz at the samples.  With odometry feedback the
     error parts and ``torque_max`` are the odometry loop's (carried forward from t = 0), while
@@ -707,6 +710,7 @@ class Prediction:
     spectral_radius_per_sample: float
     stable: bool
     torque_max: float
+    torque_sigma: float
     u_max: float
     saturates: bool
     period: float
@@ -737,8 +741,10 @@ def _monodromy(F: Array) -> tuple[Array, float]:
     return P, log_scale
 
 
-def _torque_noise_variance(lin: Linearisation, F: Array, variance: float) -> Array:
+def _torque_noise_variance(lin: Linearisation, F: Array, variance: float) -> tuple[Array, float]:
     """E|δζ|² [m²] at every output point (N, n_out) of white noise of ``variance`` [N²·m²] on each applied torque.
+
+    And the largest standard deviation of an applied torque, K_k·δz_k + ν_k [N·m].
 
     The DAC's rounding ν_k (uniform over one LSB: variance LSB²/12, independent of the sample before)
     adds to the torque of sample k: ``w_k+1 = F_k w_k + G_k ν_k`` with ``G_k = (Γ_k^b, I)`` (it acts from
@@ -762,11 +768,13 @@ def _torque_noise_variance(lin: Linearisation, F: Array, variance: float) -> Arr
     M = np.concatenate([lin.out_Phi + lin.out_Gamma_b @ lin.K[:, None], lin.out_Gamma_a], axis=-1)  # (N, n_out, 5, 7)
     L = lin.C @ M  # (N, n_out, 2, 7)
     Lb = lin.C @ lin.out_Gamma_b  # (N, n_out, 2, 2)
-    return np.einsum("kjab,kbc,kjac->kj", L, sigmas, L) + variance * np.einsum("kjab,kjab->kj", Lb, Lb)
+    u_var = np.einsum("kab,kbc,kac->ka", lin.K, sigmas[:, :5, :5], lin.K) + variance
+    out = np.einsum("kjab,kbc,kjac->kj", L, sigmas, L) + variance * np.einsum("kjab,kjab->kj", Lb, Lb)
+    return out, math.sqrt(float(np.max(u_var)))
 
 
-def _odometry(loop: Loop, lin: Linearisation, start: float, stop: float) -> tuple[float, float, float]:
-    """Deterministic and stochastic RMS [m] over the window, and the largest torque, with odometry feedback.
+def _odometry(loop: Loop, lin: Linearisation, start: float, stop: float) -> tuple[float, float, float, float]:
+    """Deterministic and stochastic RMS [m] over the window, the largest torque and torque noise, with odometry.
 
     The controller's estimate (``mk_sensors``: heading from the encoders, position by the midpoint
     rule, wheel rates by the backward difference or the least-squares slope over the last W readings)
@@ -898,7 +906,10 @@ def _odometry(loop: Loop, lin: Linearisation, start: float, stop: float) -> tupl
     var = v[keep]
     u_mean = np.einsum("kab,kb->ka", du[inside, :, :S], means[inside]) + du[inside, :, ONE] + lin.u[pk]
     torque_max = float(np.max(np.abs(u_mean)))
-    return math.sqrt(float(np.mean(det2))), math.sqrt(float(np.mean(var))), torque_max
+    u_var = np.einsum("kab,kbc,kac->ka", du[inside, :, :S], covs, du[inside, :, :S])
+    u_var += np.einsum("kab,kbc,kac->ka", du[inside, :, NZ : NZ + 2], noise[inside], du[inside, :, NZ : NZ + 2])
+    torque_sigma = math.sqrt(float(np.max(u_var)))
+    return math.sqrt(float(np.mean(det2))), math.sqrt(float(np.mean(var))), torque_max, torque_sigma
 
 
 def predict(loop: Loop) -> Prediction:
@@ -924,7 +935,7 @@ def predict(loop: Loop) -> Prediction:
     times = (lin.t[:, None] + lin.dt * np.arange(lin.out_Phi.shape[1])[None, :]).ravel()
     if not stable:
         nan = math.nan
-        return Prediction(nan, nan, 0.0, rho, per_sample, False, nan, loop.u_max, False, ref.period, N, times,
+        return Prediction(nan, nan, 0.0, rho, per_sample, False, nan, nan, loop.u_max, False, ref.period, N, times,
                           np.full((times.size, 2), nan), np.full((N, 2), nan), np.full((N, 5), nan))  # fmt: skip
     # the response from w_0 = 0 over one period, then the periodic steady state w_0 = (I - Ψ)^-1 w_N
     w: Array = np.zeros(7)
@@ -958,7 +969,7 @@ def predict(loop: Loop) -> Prediction:
     deterministic = math.sqrt(float(np.mean(err2[phase])))
     stochastic = 0.0
     if loop.feedback == "odometry":
-        deterministic, stochastic, torque_max = _odometry(loop, lin, start, stop)
+        deterministic, stochastic, torque_max, torque_sigma = _odometry(loop, lin, start, stop)
         return Prediction(
             error_rms=math.hypot(deterministic, stochastic),
             error_rms_deterministic=deterministic,
@@ -967,8 +978,9 @@ def predict(loop: Loop) -> Prediction:
             spectral_radius_per_sample=per_sample,
             stable=True,
             torque_max=torque_max,
+            torque_sigma=torque_sigma,
             u_max=loop.u_max,
-            saturates=torque_max > loop.u_max,
+            saturates=torque_max + 3.0 * torque_sigma > loop.u_max,
             period=ref.period,
             samples_per_period=N,
             times=times,
@@ -976,8 +988,9 @@ def predict(loop: Loop) -> Prediction:
             torques=torques,
             deviation=dz,
         )
+    torque_sigma = 0.0
     if loop.dac_lsb > 0.0:
-        var = _torque_noise_variance(lin, F, loop.dac_lsb**2 / 12.0)
+        var, torque_sigma = _torque_noise_variance(lin, F, loop.dac_lsb**2 / 12.0)
         stochastic = math.sqrt(float(np.mean(var.ravel()[phase])))
     torque_max = float(np.max(np.abs(torques)))
     return Prediction(
@@ -988,8 +1001,9 @@ def predict(loop: Loop) -> Prediction:
         spectral_radius_per_sample=per_sample,
         stable=True,
         torque_max=torque_max,
+        torque_sigma=torque_sigma,
         u_max=loop.u_max,
-        saturates=torque_max > loop.u_max,
+        saturates=torque_max + 3.0 * torque_sigma > loop.u_max,
         period=ref.period,
         samples_per_period=N,
         times=times,
