@@ -114,10 +114,6 @@ def test_bad_input_is_what_cosim_run_says(args: tuple[str, ...], tmp_path: Path)
         (("--set", "controller.jitter=0.002"), "controller.jitter = 0.002 is not modelled"),
         (("--set", "controller.arithmetic=fixed"), "controller.arithmetic = 'fixed' is not modelled"),
         (
-            ("--set", "controller.feedback=odometry", "--set", "controller.velocity_estimator=least_squares"),
-            "controller.velocity_estimator = 'least_squares' is not modelled",
-        ),
-        (
             (
                 "--set",
                 "controller.feedback=odometry",
@@ -152,3 +148,17 @@ def test_saturation_is_said() -> None:
     done = _cosim("predict", "--set", "controller.u_max=0.1", "--set", "plant.u_max=0.1")
     assert done.returncode == 0
     assert "the torques saturate, and the prediction does not hold" in done.stderr
+
+
+def test_the_odometry_options_reach_the_prediction() -> None:
+    """The rate estimator and its window, the encoders: each changes the predicted error (white quantisation)."""
+    base = ("--trajectory", "lissajous", "--set", "controller.feedback=odometry")
+    backward = _predicted(*base)["prediction"]
+    squares = _predicted(*base, "--set", "controller.velocity_estimator=least_squares")["prediction"]
+    wider = _predicted(
+        *base, "--set", "controller.velocity_estimator=least_squares", "--set", "controller.velocity_window=8"
+    )["prediction"]
+    coarse = _predicted(*base, "--set", "controller.encoder_counts=1024")["prediction"]
+    assert len({backward["error_rms"], squares["error_rms"], wider["error_rms"], coarse["error_rms"]}) == 4
+    assert backward["error_rms_stochastic"] == 0.0  # ideal encoders: no quantisation noise
+    assert coarse["error_rms_stochastic"] > 0.0

@@ -80,7 +80,7 @@ def loop_of(config: RunConfig, window: tuple[float, float] | None = None) -> rob
 
     Raises :class:`cosim.errors.ConfigError` for what ``cosim run`` refuses, :class:`NotModelled`
     for what the prediction does not describe: the full plant, jitter, another arithmetic than
-    float64, the least-squares rate estimator, a gyro with bias, noise or resolution, a plant step
+    float64, a gyro with bias, noise or resolution, a plant step
     other than the base step, a DAC with odometry; a window outside the run or the periodic reference.
     """
     if config.system is not MK:
@@ -96,10 +96,6 @@ def loop_of(config: RunConfig, window: tuple[float, float] | None = None) -> rob
         kind = next(k for k, v in ARITHMETIC.items() if v == c["arithmetic"])
         raise _not_modelled("controller", "arithmetic", kind, "the law is linearised in float64")
     odometry = c["feedback"] == FEEDBACK["odometry"]
-    if odometry and c["velocity_estimator"] != VELOCITY_ESTIMATORS["backward"]:
-        raise _not_modelled(
-            "controller", "velocity_estimator", "least_squares", "the odometry's rates are the backward difference"
-        )
     if odometry and c["body_rate"] == BODY_RATE["gyro"]:
         for name in ("gyro_bias", "gyro_noise", "gyro_lsb"):
             if c[name] != 0.0:
@@ -144,6 +140,8 @@ def loop_of(config: RunConfig, window: tuple[float, float] | None = None) -> rob
             dac_bits=int(c["dac_bits"]),
             feedback="odometry" if odometry else "ideal",
             encoder_counts=int(c["encoder_counts"]) if odometry else 0,
+            velocity_estimator=next(k for k, v in VELOCITY_ESTIMATORS.items() if v == c["velocity_estimator"]),
+            velocity_window=int(c["velocity_window"]),
         )
     except ValueError as err:
         raise NotModelled(f"{err}", reason=str(err)) from None
