@@ -408,12 +408,13 @@ def cmd_export(args: argparse.Namespace, caught: list[int]) -> int:
     from .build import BuildError
     from .config import ConfigError
     from .master import Interrupted
+    from .mk_system import check_fmu_settings
 
     prefix = f"cosim export {args.format}"
     exporter = importlib.import_module(f".{args.format}", __package__)
     try:
         config = _config(args)
-        _fmu_check(config)
+        check_fmu_settings(config)
         if args.out is not None and not str(args.out):
             raise ConfigError("--out '' is empty; give a path")
         if args.out is not None and not str(args.out).strip():
@@ -451,29 +452,6 @@ def cmd_export(args: argparse.Namespace, caught: list[int]) -> int:
         return 2
     _say(f"{prefix}: wrote {written}")
     return 128 + caught[0] if caught else 0
-
-
-def _fmu_check(config: RunConfig) -> None:
-    """A ConfigError for what this installation's FMUs would refuse in ``config``, worded as ``cosim run`` says it.
-
-    ``cosim run`` learns it from the FMUs when it instantiates them; an export (always of these FMUs)
-    instantiates nothing, so it asks the FMUs' own checks (``fmu_src.mk_settings``) before writing.
-    """
-    from fmu_src import mk_settings
-
-    from .config import ConfigError
-
-    values = config.values()
-    found = {
-        "plant": mk_settings.plant_settings_problem(values["plant"], 0.0, config.resolved_stop_time),
-        "controller": mk_settings.controller_settings_problem(values["controller"]),
-    }
-    for instance, rejection in found.items():
-        if rejection is not None:
-            value = None if rejection.parameter is None else values[instance][rejection.parameter]
-            raise ConfigError(
-                f"{instance}.{rejection.message}", instance=instance, parameter=rejection.parameter, value=value
-            )
 
 
 def cmd_doctor(args: argparse.Namespace, caught: list[int]) -> int:

@@ -79,6 +79,33 @@ def _check(config: Any) -> None:
         )
 
 
+def check_fmu_settings(config: Any) -> None:
+    """A ConfigError for what the MK FMUs would refuse in ``config``, worded as ``cosim run`` says it.
+
+    ``cosim run`` learns it from the FMUs as it initialises them (``experiment._initialize``:
+    ``instance.<the FMU's line>``); what instantiates nothing (``cosim export``, ``cosim predict``)
+    asks the FMUs' own checks, ``fmu_src.mk_settings``, which the FMUs call.
+    """
+    from fmu_src import mk_settings
+
+    values = config.values()
+    found = {
+        "plant": mk_settings.plant_settings_problem(values["plant"], 0.0, config.resolved_stop_time),
+        "controller": mk_settings.controller_settings_problem(values["controller"]),
+    }
+    for instance, rejection in found.items():
+        if rejection is not None:
+            value = None if rejection.parameter is None else values[instance][rejection.parameter]
+            _head, sep, why = rejection.message.partition(" is not allowed: ")
+            raise ConfigError(
+                f"{instance}.{rejection.message}",
+                instance=instance,
+                parameter=rejection.parameter,
+                value=value,
+                reason=why if sep else rejection.message,
+            )
+
+
 def run_metrics(sim: SimulationResult, values: Values) -> dict[str, Any]:
     """The metrics of ``metrics.json`` (:func:`cosim.mk_metrics.run_metrics`; numpy loads on first use)."""
     from .mk_metrics import run_metrics as metrics

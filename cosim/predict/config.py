@@ -11,15 +11,13 @@ one-line :class:`cosim.errors.ConfigError`: the configuration's, then the FMUs' 
 from __future__ import annotations
 
 import math
-from typing import Any
 
 from fmu_src import mk_model
-from fmu_src.mk_settings import controller_settings_problem, plant_settings_problem
 from fmu_src.mk_variables import ARITHMETIC, BODY_RATE, FEEDBACK, MODELS, VELOCITY_ESTIMATORS
 
 from ..config import RunConfig
 from ..errors import ConfigError
-from ..mk_system import MK, trajectory_name
+from ..mk_system import MK, check_fmu_settings, trajectory_name
 from . import robot
 
 __all__ = ["PREDICTION_NAMES", "NotModelled", "default_window", "loop_of", "predict_config", "prediction_metrics"]
@@ -51,24 +49,6 @@ def _not_modelled(instance: str, name: str, value: object, why: str) -> NotModel
     )
 
 
-def _fmu_checks(config: RunConfig, values: dict[str, dict[str, Any]]) -> None:
-    """What the FMUs refuse, as ``cosim run`` says it (``experiment._initialize``): ``instance.<the FMU's line>``."""
-    stop = config.resolved_stop_time
-    for instance, found in (
-        ("plant", plant_settings_problem(values["plant"], 0.0, stop)),
-        ("controller", controller_settings_problem(values["controller"])),
-    ):
-        if found is not None:
-            _head, sep, why = found.message.partition(" is not allowed: ")
-            raise ConfigError(
-                f"{instance}.{found.message}",
-                instance=instance,
-                parameter=found.parameter,
-                value=values[instance].get(found.parameter) if found.parameter else None,
-                reason=why if sep else found.message,
-            )
-
-
 def default_window(config: RunConfig) -> tuple[float, float]:
     """The window of the prediction when none is given: the reference's second period ([8, 16) s, [64, 128) s)."""
     ref = robot.REFERENCES[trajectory_name(config.values())]
@@ -86,7 +66,7 @@ def loop_of(config: RunConfig, window: tuple[float, float] | None = None) -> rob
     if config.system is not MK:
         raise ConfigError("the linear prediction describes the MK system only", parameter="system")
     values = config.values()
-    _fmu_checks(config, values)
+    check_fmu_settings(config)
     p, c = values["plant"], values["controller"]
     if p["model"] != MODELS["simplified"]:
         raise _not_modelled("plant", "model", "full", "it linearises the simplified plant (3)-(4)")
