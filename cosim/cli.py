@@ -408,11 +408,13 @@ def cmd_export(args: argparse.Namespace, caught: list[int]) -> int:
     from .build import BuildError
     from .config import ConfigError
     from .master import Interrupted
+    from .mk_system import check_fmu_settings
 
     prefix = f"cosim export {args.format}"
     exporter = importlib.import_module(f".{args.format}", __package__)
     try:
         config = _config(args)
+        check_fmu_settings(config)
         if args.out is not None and not str(args.out):
             raise ConfigError("--out '' is empty; give a path")
         if args.out is not None and not str(args.out).strip():
