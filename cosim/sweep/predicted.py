@@ -101,8 +101,8 @@ def reasons(row: Mapping[str, Any], settings: Mapping[str, Any] | None) -> list[
         out.append(f"the run saturated {fraction:.1%} of its samples")
     if row.get("predicted.saturates") is True:
         torque = _number(row.get("predicted.torque_max"))
-        said = f" ({torque:.3g} N·m)" if torque is not None else ""
-        out.append(f"the linear loop's torques exceed u_max{said}")
+        said = f"; its largest mean torque {torque:.3g} N·m" if torque is not None else ""
+        out.append(f"the linear loop's torques reach u_max (predicted.saturates{said})")
     if row.get("predicted.stable") is False:
         out.append("the linear loop is unstable")
     if settings is not None:
