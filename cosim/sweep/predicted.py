@@ -100,9 +100,7 @@ def reasons(row: Mapping[str, Any], settings: Mapping[str, Any] | None) -> list[
     if fraction is not None and fraction > 0.0:
         out.append(f"the run saturated {fraction:.1%} of its samples")
     if row.get("predicted.saturates") is True:
-        torque = _number(row.get("predicted.torque_max"))
-        said = f"; its largest mean torque {torque:.3g} N·m" if torque is not None else ""
-        out.append(f"the linear loop's torques reach u_max (predicted.saturates{said})")
+        out.append("the linear loop's torques reach u_max (predicted.saturates)")
     if row.get("predicted.stable") is False:
         out.append("the linear loop is unstable")
     if settings is not None:

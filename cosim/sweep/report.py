@@ -72,6 +72,7 @@ _NOT_XML = re.compile("[^\t\n\r\x20-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
 _CONTROL = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\x7f]")  # no terminal escapes in a Markdown cell
 _SAID = {"skipped": "not judged", "error": "**error**"}  # a verdict in the summary's table
 _REASON_CHARS = 200  # of a reason in the summary's table
+_WHY_CHARS = 500  # of the reasons a prediction may not hold (every one of them, and a note)
 _TABLE_ROWS = 200  # most points the prediction's table lists (the table has them all)
 _AGREE_NAMED = 20  # the line of the points that agree names them when there are at most this many
 
@@ -130,7 +131,7 @@ def _prediction_section(rows: Sequence[Mapping[str, Any]], names: Sequence[str],
             why = "; ".join(c.why) if c.why else "not told by the row"
             if c.kind == "no prediction":
                 why = "no prediction: " + why
-            cells = [names[i], _cell(c.simulated), _cell(c.predicted), _ratio(c), _clip(why)]
+            cells = [names[i], _cell(c.simulated), _cell(c.predicted), _ratio(c), _clip(why, _WHY_CHARS)]
             lines.append("| " + " | ".join(_md(cell) for cell in cells) + " |")
         if len(shown) > _TABLE_ROWS:
             lines += ["", f"… and {len(shown) - _TABLE_ROWS} more points (differ, no prediction): see the table."]
@@ -387,8 +388,8 @@ def _cell(value: object) -> str:
     return str(value)
 
 
-def _clip(text: str) -> str:
-    return text if len(text) <= _REASON_CHARS else text[: _REASON_CHARS - 1] + "…"
+def _clip(text: str, chars: int = _REASON_CHARS) -> str:
+    return text if len(text) <= chars else text[: chars - 1] + "…"
 
 
 def _md(text: str) -> str:
