@@ -164,7 +164,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--points", type=int, default=16, help="circle points per measurement")
     parser.add_argument("--overhead-points", type=int, default=200, help="one-step points per measurement")
-    parser.add_argument("--predict-points", type=int, default=4, help="circle points with and without --predict")
+    parser.add_argument("--predict-points", type=int, default=16, help="circle points with and without --predict")
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
     from distributed import LocalCluster

@@ -30,7 +30,7 @@ SIGKILL); a point then costs the instantiation, initialisation and freeing of th
 two FMUs and its metrics (about 4.5 ms, measured by ``benchmarks/bench_sweep.py``) beyond its simulation;
 with ``--predict`` (``PointTask.predict``) also the point's linear prediction after its run
 (:func:`cosim.sweep.predicted.point_prediction`: about as long as the co-simulation for a worker's first
-point, 0.06-0.2 times it once the worker has the nominal motion of the reference, same benchmark).
+point, 0.06-0.21 times it once the worker has the nominal motion of the reference, same benchmark).
 """
 
 from __future__ import annotations
