@@ -27,7 +27,10 @@ Per FMU path and content digest, the child extracts the FMU once and reads its
 model description once (:class:`cosim.fmu.ExtractedFmu`, in the folder the parent
 gave it, which the parent removes after the child is reaped, even after a
 SIGKILL); a point then costs the instantiation, initialisation and freeing of the
-two FMUs and its metrics (about 4.5 ms, measured by ``benchmarks/bench_sweep.py``) beyond its simulation.
+two FMUs and its metrics (about 4.5 ms, measured by ``benchmarks/bench_sweep.py``) beyond its simulation;
+with ``--predict`` (``PointTask.predict``) also the point's linear prediction after its run
+(:func:`cosim.sweep.predicted.point_prediction`: about as long as the co-simulation for a worker's first
+point, 0.06-0.21 times it once the worker has the nominal motion of the reference, same benchmark).
 """
 
 from __future__ import annotations
@@ -164,10 +167,14 @@ def run_point(task: PointTask, fmus: Mapping[str, ExtractedFmu], scratch: Path) 
         except (ConfigError, FmuError) as err:  # raised before the first step (a step's error is the run's)
             return PointResult(task.index, "rejected", _one_line(str(err)))
         flat = flatten(result.metrics)
-        metrics = {name: _number(flat.get(name)) for name in METRIC_NAMES}
+        metrics: dict[str, Any] = {name: _number(flat.get(name)) for name in METRIC_NAMES}
         if task.window is not None:
             start, stop = task.window
             metrics["error_rms_window"] = _number(window_rms(result.simulation, config.values(), start, stop))
+        if task.predict:
+            from .predicted import point_prediction
+
+            metrics.update(point_prediction(config, task.window))
         files: dict[str, bytes] = {}
         if task.keep:
             for name, write in (
