@@ -328,6 +328,9 @@ class Loop:
     encoder_counts: int = 0
     velocity_estimator: str = "backward"
     velocity_window: int = 4
+    jitter: float = 0.0
+    jitter_distribution: str = "uniform"
+    jitter_points: int = 8
 
     def __post_init__(self) -> None:
         if self.feedback not in ("ideal", "odometry"):
@@ -346,6 +349,22 @@ class Loop:
             )
         if not (isinstance(self.velocity_window, int) and self.velocity_window >= 2):
             raise ValueError(f"velocity_window = {self.velocity_window!r} is not allowed: it must be >= 2")
+        if not (math.isfinite(self.jitter) and 0.0 <= self.jitter < self.Ts):
+            raise ValueError(f"jitter = {self.jitter!r} is not allowed: 0 <= jitter < Ts = {self.Ts!r} s")
+        if self.jitter_distribution not in ("uniform", "normal"):
+            raise ValueError(
+                f"jitter_distribution = {self.jitter_distribution!r} is not allowed; choose one of: uniform, normal"
+            )
+        if not (isinstance(self.jitter_points, int) and self.jitter_points >= 1):
+            raise ValueError(f"jitter_points = {self.jitter_points!r} is not allowed: it must be >= 1")
+        if self.jitter > 0.0:
+            if self.jitter + self.delay > self.Ts * (1.0 + 1e-12):
+                raise ValueError(
+                    f"jitter {self.jitter!r} s with a delay of {self.delay!r} s is not modelled: "
+                    f"jitter + delay must be <= Ts = {self.Ts!r} s (a torque acting after the next sample)"
+                )
+            if self.feedback != "ideal" or self.dac_bits:
+                raise ValueError("jitter with odometry feedback or a DAC is not modelled yet")
 
     @property
     def dac_lsb(self) -> float:
@@ -933,6 +952,8 @@ def predict(loop: Loop) -> Prediction:
     per_sample = math.exp(log_rho / N) if log_rho > -math.inf else 0.0
     stable = log_rho < 0.0
     times = (lin.t[:, None] + lin.dt * np.arange(lin.out_Phi.shape[1])[None, :]).ravel()
+    if loop.jitter > 0.0:
+        return _jitter(loop, start, stop, rho, per_sample)
     if not stable:
         nan = math.nan
         return Prediction(nan, nan, 0.0, rho, per_sample, False, nan, nan, loop.u_max, False, ref.period, N, times,
@@ -1010,4 +1031,210 @@ def predict(loop: Loop) -> Prediction:
         error=dzeta.reshape(-1, 2),
         torques=torques,
         deviation=dz,
+    )
+
+
+# -- 5. jitter: a Markov jump linear system over the sampling instants ------------------------------
+
+
+def _jitter_modes(loop: Loop) -> tuple[Array, Array]:
+    """The jitter's discrete values c_a [s] and probabilities p_a: ``linear.Timing.sampling_jitter``'s midpoint bins."""
+    from .linear import Timing
+
+    timing = Timing.sampling_jitter(loop.Ts, loop.jitter, loop.delay, loop.jitter_distribution, loop.jitter_points)
+    return np.array([m.sample for m in timing.modes]), np.array([m.probability for m in timing.modes])
+
+
+def _rk4_pieces(
+    nom: Nominal, B: Array, t_start: Array, pieces: Sequence[tuple[Array, int, int]], ncols: int, ubase: Array
+) -> tuple[Array, Array, Array]:
+    """The variational equations along the nominal for a batch of S systems, by classical RK4, torques held.
+
+    ``dX/ds = A(s)·X + B·[… I at the piece's input columns … | u_base − u*(s)]`` from ``X = [I | 0]``
+    (the first 5 columns δz, the last the forcing of holding ``u_base`` instead of u*(s)).  ``pieces``:
+    ``(lengths (S,), steps, first input column)`` in order.  Returns X at every node (S, n_nodes, 5,
+    ncols), the node times (S, n_nodes) and the trapezoid weights of the nodes (S, n_nodes) [s].
+    """
+    S = t_start.size
+    X = np.zeros((S, 5, ncols))
+    X[:, :, :5] = np.eye(5)
+    nodes, times, weights = [X], [t_start.copy()], [np.zeros(S)]
+    t = t_start.copy()
+    for lengths, m, col in pieces:
+        if m == 0:
+            continue
+        h = lengths / m
+        for _ in range(m):
+            stages = np.stack([t, t + 0.5 * h, t + h], axis=-1)  # (S, 3)
+            z = nom.state(stages)  # (5, S, 3)
+            A = plant_jacobian(z, nom.plant)  # (S, 3, 5, 5)
+            u_s, _ = law_torques(nom.law, z.reshape(5, -1), nom.reference.at(stages.ravel()))
+            force = np.einsum("ij,sjc->sic", B, ubase[:, :, None] - u_s.reshape(2, S, 3).transpose(1, 0, 2))
+
+            def deriv(Xc: Array, c: int, A: Array = A, force: Array = force, col: int = col) -> Array:
+                D = A[:, c] @ Xc
+                D[:, :, col : col + 2] += B
+                D[:, :, -1] += force[:, :, c]
+                return D
+
+            hh = h[:, None, None]
+            k1 = deriv(X, 0)
+            k2 = deriv(X + 0.5 * hh * k1, 1)
+            k3 = deriv(X + 0.5 * hh * k2, 1)
+            k4 = deriv(X + hh * k3, 2)
+            X = X + hh / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            weights[-1] = weights[-1] + 0.5 * h
+            t = t + h
+            nodes.append(X)
+            times.append(t.copy())
+            weights.append(0.5 * h)
+    return np.stack(nodes, axis=1), np.stack(times, axis=1), np.stack(weights, axis=1)
+
+
+def _control_rows(nom: Nominal, loop: Loop, X: Array, times: Array, head: Array | None) -> Array:
+    """δζ = C(s)·δz(s) + (ζ* − ζ_d)(s) at the nodes as a linear map of the step's vector: (S, n_nodes, 2, 8).
+
+    ``X`` (S, n_nodes, 5, ncols) from :func:`_rk4_pieces`; ``head`` (S, 10, 8): how the columns of X
+    depend on the step's vector (None: X's columns are that vector's already, ncols = 8).
+    """
+    shape = times.shape
+    z = nom.state(times)  # (5, S, n_nodes)
+    C = _control_point_jacobian(z[2], loop.gains.e, loop.gains.delta)  # (S, n_nodes, 2, 5)
+    ref = nom.reference.at(times.ravel())
+    _, zeta = law_torques(nom.law, z.reshape(5, -1), ref)
+    offset = (zeta - np.array(ref[:2])).reshape(2, *shape)
+    M = X if head is None else np.einsum("snic,scj->snij", X, head)
+    L = C @ M
+    L[..., -1] += np.moveaxis(offset, 0, -1)
+    return L
+
+
+def _jitter(loop: Loop, start: float, stop: float, rho: float, per_sample: float) -> Prediction:
+    """The loop with sampling jitter (module docstring, 5): the stationary mean square of the MJLS over the window."""
+    ref = loop.reference
+    Ts, tau = loop.Ts, loop.delay
+    N = _count("the sample period Ts", ref.period, Ts)
+    model = loop.model if loop.model is not None else loop.plant
+    nom = nominal(ref, loop.plant, model, loop.gains)
+    B = input_matrix(nom.plant)
+    c, p = _jitter_modes(loop)
+    n = c.size
+    grid = nom.t0 + Ts * np.arange(N)  # the nominal instants k·Ts of one period
+    # heads: from t_k^a = grid_k + c_a to grid_k+1, the previous torque until t_k^a + τ (columns v), then
+    # this sample's (columns δu); the step's vector ŵ = (δz_k, v_k, 1), v_k = u_k-1 − u*(t_k^a)
+    ta = (grid[:, None] + c[None, :]).ravel()  # (N·n,) k-major
+    u_a, K_a = law_jacobian(nom.law, nom.state(ta), ref.at(ta))  # (2, S), (S, 2, 5)
+    u_grid = nom.torque(grid)
+    u_grid_next = np.roll(u_grid, -1, axis=1)  # u*(grid_k+1), periodic
+    m1 = math.ceil(tau / loop.h_int - 1e-9) if tau > 0.0 else 0
+    m2 = max(1, math.ceil((Ts - tau) / loop.h_int - 1e-9))
+    S = N * n
+    lengths2 = np.broadcast_to(Ts - tau - c[None, :], (N, n)).ravel().copy()  # Ts − c_a − τ
+    lengths1 = np.full(S, tau)
+    # X's columns (δz, v, δu, 1) from ŵ: δu = K_a δz
+    col = np.zeros((S, 10, 8))
+    col[:, :5, :5] = np.eye(5)
+    col[:, 5:7, 5:7] = np.eye(2)
+    col[:, 7:9, :5] = K_a
+    col[:, 9, 7] = 1.0
+    H = np.zeros((S, 8, 8))  # ŵ -> h = (δz(grid_k+1), u_k − u*(grid_k+1), 1)
+    H[:, 5:7, :5] = K_a
+    H[:, 5:7, 7] = u_a.T - np.repeat(u_grid_next.T, n, axis=0)
+    H[:, 7, 7] = 1.0
+    nh = m1 + m2 + 1 if m1 else m2 + 1
+    Lh = np.zeros((S, nh, 2, 8))
+    wh = np.zeros((S, nh))
+    chunk = 4096  # systems integrated at once (memory: some 2 kB per node and system)
+    for lo in range(0, S, chunk):
+        sl = slice(lo, min(S, lo + chunk))
+        X, th, w = _rk4_pieces(nom, B, ta[sl], [(lengths1[sl], m1, 5), (lengths2[sl], m2, 7)], 10, u_a.T[sl])
+        H[sl, :5] = X[:, -1] @ col[sl]
+        Lh[sl] = _control_rows(nom, loop, X, th, col[sl])
+        wh[sl] = w
+    # tails: from grid_k (as grid_k+1 of the step before) to grid_k + c_b, this sample's torque held
+    tb = (grid[:, None] + 0.0 * c[None, :]).ravel()
+    mt = math.ceil(float(np.max(c)) / loop.h_int - 1e-9) if np.max(c) > 0.0 else 0
+    Xt, tt, wt = _rk4_pieces(nom, B, tb, [(np.tile(c, N), mt, 5)], 8, np.repeat(u_grid.T, n, axis=0))
+    u_b = nom.torque((grid[:, None] + c[None, :]).ravel())  # u*(t_k^b)
+    T = np.zeros((S, 8, 8))  # h -> ŵ of the next step: (δz, v = u_k − u*(t^b), 1)
+    T[:, :5] = Xt[:, -1]
+    T[:, 5:7, 5:7] = np.eye(2)
+    T[:, 5:7, 7] = np.repeat(u_grid.T, n, axis=0) - u_b.T
+    T[:, 7, 7] = 1.0
+    Lt = _control_rows(nom, loop, Xt, tt, None)  # (S, nt, 2, 8): the tail's nodes, its start the head's end
+    H = H.reshape(N, n, 8, 8)
+    T = T.reshape(N, n, 8, 8)
+    # the second moment M^a_k = E[ŵ ŵᵀ; j_k = a], from the jitter-free deterministic start; periods until stationary
+    pT = p[:, None, None] * T
+    HT, TT = np.swapaxes(H, -1, -2), np.swapaxes(T, -1, -2)
+    M = np.zeros((n, 8, 8))
+    M[:, 7, 7] = p
+    Ms = np.zeros((N, n, 8, 8))
+    Ss = np.zeros((N, 8, 8))
+    stationary, previous = False, None
+    for _period in range(12):
+        for k in range(N):
+            Ms[k] = M
+            Sk = np.sum(H[k] @ M @ HT[k], axis=0)
+            Ss[k] = Sk
+            kn = k + 1 if k + 1 < N else 0
+            M = pT[kn] @ Sk @ TT[kn]
+        total = float(np.sum(M))
+        if previous is not None and abs(total - previous) <= 1e-12 * abs(total):
+            stationary = True
+            break
+        if not math.isfinite(total):
+            break
+        previous = total
+    if not stationary:
+        nan = math.nan
+        return Prediction(nan, nan, nan, rho, per_sample, False, nan, nan, loop.u_max, False, ref.period, N,
+                          grid, np.full((N, 2), nan), np.full((N, 2), nan), np.full((N, 5), nan))  # fmt: skip
+    Lh = Lh.reshape(N, n, *Lh.shape[1:])  # (N, n, nh, 2, 8)
+    wh = wh.reshape(N, n, -1)
+    Lt = Lt.reshape(N, n, *Lt.shape[1:])  # tails by the phase of their start grid_k
+    wt = wt.reshape(N, n, -1)
+    nxt = np.roll(np.arange(N), -1)
+    # per step k: E ∫|δζ|² dt over the head (mode a) and over the tail that follows (phase k+1, mode b)
+    # the mean square splits into the conditional means' (given the sampling instants of the step) and the
+    # state's spread about them (carried from the earlier instants): E|δζ|² = |E[δζ | a]|² + tr(L Cov(ŵ | a) Lᵀ)
+    opt = {"optimize": True}
+    ms_head = np.einsum("kanij,kajl,kanil,kan->k", Lh, Ms, Lh, wh, **opt)
+    ms_tail = np.einsum("kbnij,kjl,kbnil,kbn,b->k", Lt[nxt], Ss, Lt[nxt], wt[nxt], p, **opt)
+    mean_head = np.einsum("kanij,kaj->kani", Lh, Ms[:, :, :, 7], **opt) / p[None, :, None, None]
+    mean_tail = np.einsum("kbnij,kj->kbni", Lt[nxt], Ss[:, :, 7], **opt)
+    det_head = np.einsum("kani,kani,kan,a->k", mean_head, mean_head, wh, p, **opt)
+    det_tail = np.einsum("kbni,kbni,kbn,b->k", mean_tail, mean_tail, wt[nxt], p, **opt)
+    ks = np.arange(math.ceil(start / Ts - 1e-9), math.ceil(stop / Ts - 1e-9))
+    phase = np.mod(ks - round(nom.t0 / Ts), N)
+    span = ks.size * Ts
+    total2 = float(np.sum((ms_head + ms_tail)[phase])) / span
+    det2 = float(np.sum((det_head + det_tail)[phase])) / span
+    # the torques at the samples: mean and spread per mode
+    u_mean = u_a.T.reshape(N, n, 2) + np.einsum("kaij,kaj->kai", K_a.reshape(N, n, 2, 5), Ms[:, :, :5, 7]) / p[:, None]
+    Ku = K_a.reshape(N, n, 2, 5)
+    second = np.einsum("kaij,kajl,kail->kai", Ku, Ms[:, :, :5, :5], Ku) / p[:, None]
+    u_var = second - (u_mean - u_a.T.reshape(N, n, 2)) ** 2
+    torque_max = float(np.max(np.abs(u_mean)))
+    torque_sigma = math.sqrt(max(0.0, float(np.max(u_var))))
+    deterministic = math.sqrt(max(det2, 0.0))
+    stochastic = math.sqrt(max(total2 - det2, 0.0))
+    mean_dev = np.einsum("kai->ki", Ms[:, :, :5, 7])
+    return Prediction(
+        error_rms=math.sqrt(max(total2, 0.0)),
+        error_rms_deterministic=deterministic,
+        error_rms_stochastic=stochastic,
+        spectral_radius=rho,
+        spectral_radius_per_sample=per_sample,
+        stable=True,
+        torque_max=torque_max,
+        torque_sigma=torque_sigma,
+        u_max=loop.u_max,
+        saturates=torque_max + 3.0 * torque_sigma > loop.u_max,
+        period=ref.period,
+        samples_per_period=N,
+        times=grid,
+        error=np.einsum("kai,a->ki", mean_head[:, :, 0], p),
+        torques=np.einsum("kai,a->ki", u_mean, p),
+        deviation=mean_dev,
     )
