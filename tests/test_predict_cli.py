@@ -111,7 +111,10 @@ def test_bad_input_is_what_cosim_run_says(args: tuple[str, ...], tmp_path: Path)
     ("args", "words"),
     [
         (("--set", "plant.model=full"), "plant.model = 'full' is not modelled by the linear prediction"),
-        (("--set", "controller.jitter=0.002"), "controller.jitter = 0.002 is not modelled"),
+        (
+            ("--set", "controller.jitter=0.002", "--set", "controller.feedback=odometry"),
+            "controller.jitter = 0.002 is not modelled",
+        ),
         (("--set", "controller.arithmetic=fixed"), "controller.arithmetic = 'fixed' is not modelled"),
         (
             (

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 
 from fmu_src import mk_model
-from fmu_src.mk_variables import ARITHMETIC, BODY_RATE, FEEDBACK, MODELS, VELOCITY_ESTIMATORS
+from fmu_src.mk_variables import ARITHMETIC, BODY_RATE, FEEDBACK, JITTER_DISTRIBUTIONS, MODELS, VELOCITY_ESTIMATORS
 
 from ..config import RunConfig
 from ..errors import ConfigError
@@ -32,6 +32,7 @@ PREDICTION_NAMES = (
     "stable",
     "torque_max",
     "saturates",
+    "rate_error_rms",
 )
 
 
@@ -59,7 +60,8 @@ def loop_of(config: RunConfig, window: tuple[float, float] | None = None) -> rob
     """The linear loop of ``config`` (MK system), over ``window`` [s] (default :func:`default_window`).
 
     Raises :class:`cosim.errors.ConfigError` for what ``cosim run`` refuses, :class:`NotModelled`
-    for what the prediction does not describe: the full plant, jitter, another arithmetic than
+    for what the prediction does not describe: the full plant, jitter with odometry or a DAC (or
+    with a delay: jitter + delay must stay within Ts), another arithmetic than
     float64, a gyro with bias, noise or resolution, a plant step
     other than the base step, a DAC with odometry; a window outside the run or the periodic reference.
     """
@@ -70,8 +72,11 @@ def loop_of(config: RunConfig, window: tuple[float, float] | None = None) -> rob
     p, c = values["plant"], values["controller"]
     if p["model"] != MODELS["simplified"]:
         raise _not_modelled("plant", "model", "full", "it linearises the simplified plant (3)-(4)")
-    if c["jitter"] != 0.0:
-        raise _not_modelled("controller", "jitter", c["jitter"], "the robot's loop is predicted for periodic sampling")
+    jittered = c["jitter"] != 0.0
+    if jittered and c["feedback"] == FEEDBACK["odometry"]:
+        raise _not_modelled("controller", "jitter", c["jitter"], "jitter is predicted with true-state feedback only")
+    if jittered and c["dac_bits"]:
+        raise _not_modelled("controller", "jitter", c["jitter"], "jitter is predicted without a DAC only")
     if c["arithmetic"] != ARITHMETIC["float64"]:
         kind = next(k for k, v in ARITHMETIC.items() if v == c["arithmetic"])
         raise _not_modelled("controller", "arithmetic", kind, "the law is linearised in float64")
@@ -122,6 +127,8 @@ def loop_of(config: RunConfig, window: tuple[float, float] | None = None) -> rob
             encoder_counts=int(c["encoder_counts"]) if odometry else 0,
             velocity_estimator=next(k for k, v in VELOCITY_ESTIMATORS.items() if v == c["velocity_estimator"]),
             velocity_window=int(c["velocity_window"]),
+            jitter=float(c["jitter"]),
+            jitter_distribution=next(k for k, v in JITTER_DISTRIBUTIONS.items() if v == c["jitter_distribution"]),
         )
     except ValueError as err:
         raise NotModelled(f"{err}", reason=str(err)) from None

@@ -720,6 +720,15 @@ class Prediction:
     error parts and ``torque_max`` are the odometry loop's (carried forward from t = 0), while
     ``spectral_radius`` and the arrays are those of the same loop with true-state feedback (the
     odometry's pose error, which nothing corrects, is a marginal mode on top: not included).
+
+    ``rate_error_rms`` [m/s]: the RMS over the window's samples of max_i |η̂_i − η_i|, the wheel-rate
+    estimate's error as the controller's output ``velocity_error`` takes it (the co-simulation's
+    ``velocity_estimate_error_rms`` is the RMS of that output over the whole run, held between samples:
+    over the window it is this; from t = 0 it adds the start-up); ``rate_error_rms_wheels`` the RMS of
+    η̂_1 − η_1 and of η̂_2 − η_2.  With true-state feedback both are 0 (the controller reads η itself).
+
+    With jitter (module docstring, 5) ``times`` are the nominal sampling instants k·Ts of one period,
+    ``error`` the mean δζ at the samples, ``torques`` the mean torques and ``deviation`` the mean δz there.
     """
 
     error_rms: float
@@ -738,6 +747,8 @@ class Prediction:
     error: Array = field(repr=False)
     torques: Array = field(repr=False)
     deviation: Array = field(repr=False)
+    rate_error_rms: float = 0.0
+    rate_error_rms_wheels: tuple[float, float] = (0.0, 0.0)
 
     def error_at(self, t: Array) -> Array:
         """δζ = ζ − ζ_d [m] of the steady periodic response at times ``t`` on the output grid: shape (len(t), 2)."""
@@ -792,8 +803,12 @@ def _torque_noise_variance(lin: Linearisation, F: Array, variance: float) -> tup
     return out, math.sqrt(float(np.max(u_var)))
 
 
-def _odometry(loop: Loop, lin: Linearisation, start: float, stop: float) -> tuple[float, float, float, float]:
+def _odometry(
+    loop: Loop, lin: Linearisation, start: float, stop: float
+) -> tuple[float, float, float, float, tuple[float, float, float]]:
     """Deterministic and stochastic RMS [m] over the window, the largest torque and torque noise, with odometry.
+
+    And the wheel-rate estimate's RMS errors (:func:`_rate_errors`).
 
     The controller's estimate (``mk_sensors``: heading from the encoders, position by the midpoint
     rule, wheel rates by the backward difference or the least-squares slope over the last W readings)
@@ -928,7 +943,39 @@ def _odometry(loop: Loop, lin: Linearisation, start: float, stop: float) -> tupl
     u_var = np.einsum("kab,kbc,kac->ka", du[inside, :, :S], covs, du[inside, :, :S])
     u_var += np.einsum("kab,kbc,kac->ka", du[inside, :, NZ : NZ + 2], noise[inside], du[inside, :, NZ : NZ + 2])
     torque_sigma = math.sqrt(float(np.max(u_var)))
-    return math.sqrt(float(np.mean(det2))), math.sqrt(float(np.mean(var))), torque_max, torque_sigma
+    # the wheel-rate estimate's error η̂_i − η_i at the samples t_k in the window: δη̂ (with the estimator's own
+    # error on the nominal, ê*) minus the true deviation δη
+    at = np.flatnonzero((t_k >= start - 1e-9 * Ts) & (t_k < stop - 1e-9 * Ts))
+    rate_err = zhat[at, 3:5] - dp[None, 3:5]  # (n_at, 2, cols)
+    mu = np.einsum("kab,kb->ka", rate_err[..., :S], means[at]) + rate_err[..., ONE]
+    cov_at = np.array([covs[slot[int(k)]] for k in at]) if at.size else np.zeros((0, S, S))
+    rate_cov = np.einsum("kab,kbc,kdc->kad", rate_err[..., :S], cov_at, rate_err[..., :S])
+    rate_cov += np.einsum("kab,kbc,kdc->kad", rate_err[..., NZ : NZ + 2], noise[at], rate_err[..., NZ : NZ + 2])
+    rates = _rate_errors(mu, rate_cov)
+    return math.sqrt(float(np.mean(det2))), math.sqrt(float(np.mean(var))), torque_max, torque_sigma, rates
+
+
+def _rate_errors(mu: Array, cov: Array) -> tuple[float, float, float]:
+    """RMS over the samples of η̂_1 − η_1, η̂_2 − η_2 and max_i |η̂_i − η_i| [m/s], of means (n, 2), covariances (n, 2, 2).
+
+    The wheels' own are exact in the linear model (mean square = μ² + σ²).  The largest of the two, as the
+    controller's ``velocity_error`` output takes it, is not a function of the moments alone: its mean square
+    E[max(a², b²)] is taken for a Gaussian (a, b) by a 2-D Gauss–Hermite rule of 20 × 20 points (exact
+    where the noise is negligible; for the encoders' rounding, a sum of uniform variables, an approximation).
+    """
+    if mu.shape[0] == 0:
+        return math.nan, math.nan, math.nan
+    per_wheel = np.mean(mu**2 + np.einsum("kii->ki", cov), axis=0)
+    x, w = np.polynomial.hermite_e.hermegauss(20)  # ∫ f(x) exp(-x²/2) dx
+    w = w / math.sqrt(2.0 * math.pi)
+    # a = μ + Lξ with L the Cholesky factor of the covariance (regularised where it is singular)
+    scale = max(float(np.max(np.abs(cov))), 1e-300)
+    L = np.linalg.cholesky(cov + 1e-14 * scale * np.eye(2))
+    xi = np.stack(np.meshgrid(x, x, indexing="ij"), axis=-1).reshape(-1, 2)  # (400, 2)
+    ww = np.outer(w, w).ravel()
+    pts = mu[:, None, :] + np.einsum("kab,pb->kpa", L, xi)  # (n, 400, 2)
+    largest = np.einsum("kp,p->k", np.max(pts**2, axis=-1), ww)
+    return math.sqrt(float(per_wheel[0])), math.sqrt(float(per_wheel[1])), math.sqrt(float(np.mean(largest)))
 
 
 def predict(loop: Loop) -> Prediction:
@@ -990,7 +1037,7 @@ def predict(loop: Loop) -> Prediction:
     deterministic = math.sqrt(float(np.mean(err2[phase])))
     stochastic = 0.0
     if loop.feedback == "odometry":
-        deterministic, stochastic, torque_max, torque_sigma = _odometry(loop, lin, start, stop)
+        deterministic, stochastic, torque_max, torque_sigma, rates = _odometry(loop, lin, start, stop)
         return Prediction(
             error_rms=math.hypot(deterministic, stochastic),
             error_rms_deterministic=deterministic,
@@ -1008,6 +1055,8 @@ def predict(loop: Loop) -> Prediction:
             error=dzeta.reshape(-1, 2),
             torques=torques,
             deviation=dz,
+            rate_error_rms=rates[2],
+            rate_error_rms_wheels=(rates[0], rates[1]),
         )
     torque_sigma = 0.0
     if loop.dac_lsb > 0.0:
