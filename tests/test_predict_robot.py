@@ -421,6 +421,7 @@ def _odometry_monte_carlo(  # type: ignore[no-untyped-def]
     window: tuple[float, float],
     start: float = 0.0,
     rate_window: int = 0,
+    rate_errors: bool = False,
 ):
     """The nonlinear sampled loop with odometry feedback, vectorised over paths; white encoder noise.
 
@@ -433,7 +434,8 @@ def _odometry_monte_carlo(  # type: ignore[no-untyped-def]
     starts at that time on the nominal motion instead (the odometry on its pose), and the times of
     ``stop`` and ``window`` count from there.  ``rate_window`` W > 0: the wheel rates are the slope of
     the least-squares line through the last W readings (fewer at the start, as the controller does; from
-    the nominal's readings before ``start`` when starting on it).
+    the nominal's readings before ``start`` when starting on it).  ``rate_errors``: also each path's mean
+    square over the samples in the window of η̂_i − η_i per wheel (paths, 2) and of max_i |η̂_i − η_i| (paths,).
     """
     from fmu_src.mk_law import law_constants
 
@@ -463,6 +465,7 @@ def _odometry_monte_carlo(  # type: ignore[no-untyped-def]
 
     n_sub = round(Ts / h)
     sums, count = np.zeros(paths), 0
+    rate_sums, rate_max, rate_count = np.zeros((2, paths)), np.zeros(paths), 0
     phi_prev = phi0 = np.zeros((2, paths))
     theta0 = float(pose[2, 0])
     for kk in range(round(stop / Ts)):
@@ -499,6 +502,11 @@ def _odometry_monte_carlo(  # type: ignore[no-untyped-def]
         zd, xd, ad = mk_model.lissajous(t)
         ref = tuple(np.full(paths, v) for v in (*zd, *xd, *ad))
         zhat = np.array([pose[0], pose[1], pose[2], R / 2 * rates[0], R / 2 * rates[1]])
+        if window[0] <= t - start < window[1]:
+            rate_err = zhat[3:] - s[4:6]
+            rate_sums += rate_err**2
+            rate_max += np.max(rate_err**2, axis=0)
+            rate_count += 1
         u = np.clip(law_torques(k, zhat, ref)[0], -1.5, 1.5)
         for j in range(n_sub):
             tj = t + j * h
@@ -513,6 +521,8 @@ def _odometry_monte_carlo(  # type: ignore[no-untyped-def]
             k3 = f(s + 0.5 * h * k2, u)
             k4 = f(s + h * k3, u)
             s = s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    if rate_errors:
+        return sums / count, (rate_sums / rate_count).T, rate_max / rate_count
     return sums / count
 
 
@@ -570,12 +580,27 @@ def test_odometry_with_white_encoder_noise_against_a_nonlinear_monte_carlo(estim
         velocity_window=max(rate_window, 2),
     )
     pred = predict(loop)
-    ms = _odometry_monte_carlo(Ts, counts, 201, h, 80.0, window, rate_window=rate_window)
+    ms, rate_ms, rate_max = _odometry_monte_carlo(
+        Ts, counts, 201, h, 80.0, window, rate_window=rate_window, rate_errors=True
+    )
     assert math.sqrt(ms[0]) == pytest.approx(pred.error_rms_deterministic, rel=0.05)
     pairs = 0.5 * (ms[1:101] + ms[101:201]) - ms[0]
     se = float(np.std(pairs, ddof=1) / math.sqrt(pairs.size))
     assert se < 0.2 * pred.error_rms_stochastic**2  # the Monte-Carlo resolves the noise part
     assert abs(float(np.mean(pairs)) - pred.error_rms_stochastic**2) < 4 * se
+    # the wheel-rate estimate's error at the samples (noise dominated: 2.5e-3 m/s against 9e-5 of lag):
+    # per wheel, its mean square is exact in the linear model: within 4 standard errors of the pairs' mean
+    for i in range(2):
+        wheel = 0.5 * (rate_ms[1:101, i] + rate_ms[101:201, i])
+        se_w = float(np.std(wheel, ddof=1) / math.sqrt(wheel.size))
+        assert abs(float(np.mean(wheel)) - pred.rate_error_rms_wheels[i] ** 2) < 4 * se_w
+    # the larger of the two, as the controller's velocity_error takes it: the prediction takes the noise as
+    # Gaussian, the backward difference's is a sum of two uniform roundings per wheel, whose E[max(a², b²)]
+    # is 1.600 variances against the Gaussian's 1 + 2/π = 1.637 (2.3 % more): within that and 4 standard errors
+    largest = 0.5 * (rate_max[1:101] + rate_max[101:201])
+    se_m = float(np.std(largest, ddof=1) / math.sqrt(largest.size))
+    gap = 0.023 * pred.rate_error_rms**2
+    assert abs(float(np.mean(largest)) - pred.rate_error_rms**2) < gap + 4 * se_m
 
 
 @pytest.mark.parametrize(
@@ -619,3 +644,57 @@ def test_at_256_counts_and_fast_sampling_the_prediction_says_it_does_not_hold(fm
     )
     result = run(config, fmus)
     assert result.metrics["saturation_fraction"] > 0.1
+
+
+@pytest.mark.parametrize(
+    ("Ts", "counts", "estimator"), [(0.01, 2**22, "backward"), (0.04, 0, "backward"), (0.01, 0, "least_squares")]
+)
+def test_the_wheel_rate_estimate_error_against_the_cosimulation(
+    fmus: dict[str, Path], Ts: float, counts: int, estimator: str
+) -> None:
+    """Odometry feedback, fine or ideal encoders: the RMS of max_i |η̂_i − η_i| at the samples over 16..80 s.
+
+    The co-simulation's is the controller's output ``velocity_error`` (the latest sample's, held) on the
+    window's rows.  The rate estimate's error is its lag behind the true rate (about (W−1)/2 samples of
+    the wheels' acceleration), linear in the deviation; the neglected terms are of second order, relative
+    ~1e-2 at most (as for the odometry's deterministic part above): 1e-2.  At 2^22 counts the rounding adds
+    a noise of ~3e-6 m/s against a lag of 9e-5 (its share of the mean square, 0.1 %, is in the prediction).
+    Measured: within 8e-6 (2^22 counts, 10 ms), 5e-7 (40 ms) and 2e-7 (least squares over 4 samples).  The
+    run's metric ``velocity_estimate_error_rms`` is over all rows from t = 0, start-up included: it is not
+    the window's (here 3 times it), and says so by differing.
+    """
+    window = (16.0, 80.0)
+    loop = Loop(
+        Ts=Ts,
+        trajectory="lissajous",
+        dt=0.001,
+        window=window,
+        feedback="odometry",
+        encoder_counts=counts,
+        velocity_estimator=estimator,
+    )
+    pred = predict(loop)
+    assert pred.rate_error_rms > 0.0
+    a, b = pred.rate_error_rms_wheels
+    assert max(a, b) <= pred.rate_error_rms <= math.hypot(a, b)  # the largest of two lies between
+    config = RunConfig(
+        dt=0.001,
+        stop_time=80.0,
+        steps={"controller": Ts},
+        parameters={
+            "controller": {
+                "trajectory": mk_model.TRAJECTORIES["lissajous"],
+                "feedback": 1,
+                "encoder_counts": counts,
+                "velocity_estimator": 0 if estimator == "backward" else 1,
+            }
+        },
+    )
+    result = run(config, fmus)
+    assert result.ok
+    sim = result.simulation
+    t = sim.column("time")
+    rows = (t >= window[0]) & (t < window[1])
+    measured = float(np.sqrt(np.mean(sim.column("controller.velocity_error")[rows] ** 2)))
+    assert measured == pytest.approx(pred.rate_error_rms, rel=1e-2)
+    assert result.metrics["velocity_estimate_error_rms"] > 2 * measured
