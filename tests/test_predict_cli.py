@@ -165,3 +165,25 @@ def test_the_odometry_options_reach_the_prediction() -> None:
     assert len({backward["error_rms"], squares["error_rms"], wider["error_rms"], coarse["error_rms"]}) == 4
     assert backward["error_rms_stochastic"] == 0.0  # ideal encoders: no quantisation noise
     assert coarse["error_rms_stochastic"] > 0.0
+
+
+def test_jitter_and_the_rate_estimate_error_reach_the_prediction() -> None:
+    """The controller's jitter and its distribution change the prediction; odometry gives a rate estimate error.
+
+    The prediction is the library's for the same loop (``cosim.predict.robot``): equal to the last digit
+    that JSON keeps; true-state feedback reads the rates themselves (0 error), odometry lags behind them.
+    """
+    from cosim.predict.robot import Loop, predict
+
+    base = ("--trajectory", "lissajous", "--step", "controller=0.04", "--window", "16:80")
+    periodic = _predicted(*base)["prediction"]
+    uniform = _predicted(*base, "--set", "controller.jitter=0.02")["prediction"]
+    normal = _predicted(*base, "--set", "controller.jitter=0.02", "--set", "controller.jitter_distribution=normal")[
+        "prediction"
+    ]
+    assert periodic["error_rms"] < normal["error_rms"] < uniform["error_rms"]  # the uniform's spread is wider
+    direct = predict(Loop(Ts=0.04, dt=0.001, window=(16.0, 80.0), jitter=0.02))
+    assert uniform["error_rms"] == pytest.approx(direct.error_rms, rel=1e-12)
+    assert periodic["rate_error_rms"] == 0.0
+    odometry = _predicted(*base, "--set", "controller.feedback=odometry")["prediction"]
+    assert odometry["rate_error_rms"] > 0.0

@@ -65,16 +65,16 @@ def test_the_prediction_with_jitter_against_the_cosimulation(
     """Ts = 40 ms, J = 20 ms: the mean over 4 seeds of the co-simulated RMS within the derived tolerance.
 
     The co-simulated RMS over 64 s is itself random (one draw of the jitter's sequence per seed): its
-    seed-to-seed standard deviation s (measured: 2.3e-3 relative for the uniform jitter, 1.5e-3 for the
-    half-normal) gives the standard error s/2 of the mean of 4 seeds; the prediction is compared with 4 of
-    them.  On top, as without jitter (``test_predict_robot``), the neglected second-order terms, 3·rel of
-    the prediction with rel = max|δθ| + max|δη|/min|v*| (about 1e-3 here).  The discretisation of the
-    jitter into 8 midpoint bins makes the jitter's variance 1/64 too small: a relative error of the
-    jitter's part of the mean square (4 % of it here) of 1.6 %, 0.06 % of the RMS, covered by 3·rel.
-    Measured: the prediction within 0.03 % (uniform) and 0.02 % (half-normal) of the seeds' mean, where
-    the jitter itself moves the RMS by 3.6 % and 2.0 % from the periodic prediction: that the tolerance is
-    below half the jitter's effect is checked, so a prediction that left out the jitter, or half of its
-    effect, would fail.
+    seed-to-seed standard deviation s (measured: 1.2e-3 relative for the uniform jitter with τ = 10 ms,
+    1.6e-3 for the half-normal) gives the standard error s/2 of the mean of 4 seeds; the prediction is
+    compared with 4 of them.  On top, as without jitter (``test_predict_robot``), the neglected
+    second-order terms, 3·rel of the prediction with rel = max|δθ| + max|δη|/min|v*| (about 2e-3 here).
+    The discretisation of the jitter into 8 midpoint bins makes the jitter's variance 1/64 too small: a
+    relative error of the jitter's part of the mean square (5 % of it here) of 1.6 %, under 0.1 % of
+    the RMS, within 3·rel.  Measured: the prediction within 0.03 % (uniform) and 0.01 % (half-normal) of
+    the seeds' mean, where the jitter itself moves the RMS by 2.4 % and 2.0 % from the periodic
+    prediction: that the tolerance is below half the jitter's effect is checked, so a prediction that
+    left out the jitter, or half of its effect, would fail.
     """
     Ts, J = 0.04, 0.02
     loop = Loop(Ts=Ts, delay=delay, dt=0.001, window=(16.0, 80.0), jitter=J, jitter_distribution=distribution)

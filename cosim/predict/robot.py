@@ -39,11 +39,39 @@ Gauss–Seidel, optional computation delay τ):
    with odometry feedback (``feedback="odometry"``, backward-difference rates) the estimator
    linearised about itself run on the nominal motion, and encoder quantisation as white noise of
    variance q²/12 on each reading, carried forward from t = 0 (``_odometry``: the odometry's pose
-   error is corrected by nothing, so there is no periodic steady state).
+   error is corrected by nothing, so there is no periodic steady state).  The wheel-rate estimate's
+   error η̂_i − η_i at the samples in the window is a row of the same affine map: its RMS per wheel is
+   exact in the linear model; the largest of the two (the controller's ``velocity_error``) takes the
+   noise as Gaussian (``_rate_errors``).
+
+5. **Jitter** (``jitter`` J, ``jitter_distribution``; true-state feedback, no DAC, J + τ ≤ Ts): the
+   controller samples at t_k = k·Ts + j_k (``mk_onboard.SampleClock``: j_k i.i.d. on [0, J)), its torque
+   acting from t_k + τ.  j_k is discretised as ``linear.Timing.sampling_jitter`` does (8 midpoint bins,
+   ``jitter_points``), and the loop, linearised along the same nominal motion, becomes a Markov jump
+   linear system over those values: the interval map from t_k to t_k+1 depends on (j_k, j_k+1).  It is
+   affine in the step's vector ``ŵ_k = (δz(t_k), u_k−1 − u*(t_k), 1)`` and splits at the nominal
+   instant (k+1)·Ts, which lies after t_k + τ: a *head* from t_k to (k+1)·Ts that depends on j_k only
+   (the law's Jacobian and u* at the jittered t_k, the previous torque until t_k + τ), then a *tail*
+   from (k+1)·Ts to t_k+1 that depends on j_k+1 only — so N·n variational integrations (RK4, as in 2)
+   instead of N·n².  The second moments conditioned on the mode, ``M^a_k = E[ŵ_k ŵ_kᵀ; j_k = a]``, obey
+   ``S_k = Σ_a H_k^a M^a_k H_k^aᵀ``, ``M^b_k+1 = p_b·T_k+1^b S_k T_k+1^bᵀ``, run period after period
+   from the nominal until the sum changes by less than 1e-12 (stationary; not within 12 periods: the
+   loop is reported not mean-square stable).  The mean square of δζ over the window is the time
+   integral over the RK4 nodes of each head and tail (the trapezoid rule), divided by the window's
+   length.  Its *deterministic* part is that of the conditional mean given the step's instants, its
+   *stochastic* part the state's spread about it (carried from earlier instants).  Jitter's effect is of
+   second order in J (a shift of all instants by E[j] changes nothing over a whole period of the
+   reference): the spread of the intervals' lengths.
 
 Measured (``tests/test_predict_robot.py``): with true-state feedback on the Lissajous figure the
 prediction and the co-simulation agree within 4e-7 (relative) at Ts = 10 and 40 ms, τ = 0 … Ts; on
-the circle both are ~0.  Where the real loop leaves the theory: the quantisers.  The DAC's and the
+the circle both are ~0.  With jitter (``tests/test_predict_robot_jitter.py``; Ts = 40 ms, J = 20 ms,
+where jitter raises the RMS by 2.4 % (uniform, τ = 10 ms) and 2.0 % (half-normal, τ = 0)), the
+prediction is within 0.03 % and 0.01 % of the co-simulation's mean over 4 seeds (seed-to-seed spread
+0.12 % and 0.16 %), and within 3e-5
+of a Monte-Carlo of the same linear model.  The wheel-rate estimate's error with odometry (the
+controller's ``velocity_error``) agrees with the co-simulation within 1e-5 (relative) with ideal or
+2^22-count encoders.  Where the real loop leaves the theory: the quantisers.  The DAC's and the
 encoders' rounding in the co-simulation are not white noise for this slowly moving robot: a 10-bit
 DAC changes the co-simulated error by 100 % where the white model says 17 %, and the odometry on
 4096-count encoders gives 3 times the white model's error (floor quantisation; with white noise of
@@ -52,8 +80,8 @@ its noise variance at 4096).
 
 Neglected: terms of second order in the deviation (a few 1e-4 m, 1e-3 rad), i.e. a relative
 error of order 1e-3 of the prediction; the plant's own RK4 error in the co-simulation (below
-1e-10 m at 1 ms).  Not modelled: jitter, the least-squares rate estimator, a DAC with odometry,
-saturation (the prediction says when its torques exceed ``u_max``: then it does not hold).
+1e-10 m at 1 ms).  Not modelled: jitter with odometry or a DAC, or with J + τ > Ts, a DAC with
+odometry, saturation (the prediction says when its torques exceed ``u_max``: then it does not hold).
 """
 
 from __future__ import annotations
@@ -1186,13 +1214,13 @@ def _jitter(loop: Loop, start: float, stop: float, rho: float, per_sample: float
     col[:, 5:7, 5:7] = np.eye(2)
     col[:, 7:9, :5] = K_a
     col[:, 9, 7] = 1.0
-    H = np.zeros((S, 8, 8))  # ŵ -> h = (δz(grid_k+1), u_k − u*(grid_k+1), 1)
+    H: Array = np.zeros((S, 8, 8))  # ŵ -> h = (δz(grid_k+1), u_k − u*(grid_k+1), 1)
     H[:, 5:7, :5] = K_a
     H[:, 5:7, 7] = u_a.T - np.repeat(u_grid_next.T, n, axis=0)
     H[:, 7, 7] = 1.0
     nh = m1 + m2 + 1 if m1 else m2 + 1
-    Lh = np.zeros((S, nh, 2, 8))
-    wh = np.zeros((S, nh))
+    Lh: Array = np.zeros((S, nh, 2, 8))
+    wh: Array = np.zeros((S, nh))
     chunk = 4096  # systems integrated at once (memory: some 2 kB per node and system)
     for lo in range(0, S, chunk):
         sl = slice(lo, min(S, lo + chunk))
@@ -1205,7 +1233,7 @@ def _jitter(loop: Loop, start: float, stop: float, rho: float, per_sample: float
     mt = math.ceil(float(np.max(c)) / loop.h_int - 1e-9) if np.max(c) > 0.0 else 0
     Xt, tt, wt = _rk4_pieces(nom, B, tb, [(np.tile(c, N), mt, 5)], 8, np.repeat(u_grid.T, n, axis=0))
     u_b = nom.torque((grid[:, None] + c[None, :]).ravel())  # u*(t_k^b)
-    T = np.zeros((S, 8, 8))  # h -> ŵ of the next step: (δz, v = u_k − u*(t^b), 1)
+    T: Array = np.zeros((S, 8, 8))  # h -> ŵ of the next step: (δz, v = u_k − u*(t^b), 1)
     T[:, :5] = Xt[:, -1]
     T[:, 5:7, 5:7] = np.eye(2)
     T[:, 5:7, 7] = np.repeat(u_grid.T, n, axis=0) - u_b.T
@@ -1247,13 +1275,12 @@ def _jitter(loop: Loop, start: float, stop: float, rho: float, per_sample: float
     # per step k: E ∫|δζ|² dt over the head (mode a) and over the tail that follows (phase k+1, mode b)
     # the mean square splits into the conditional means' (given the sampling instants of the step) and the
     # state's spread about them (carried from the earlier instants): E|δζ|² = |E[δζ | a]|² + tr(L Cov(ŵ | a) Lᵀ)
-    opt = {"optimize": True}
-    ms_head = np.einsum("kanij,kajl,kanil,kan->k", Lh, Ms, Lh, wh, **opt)
-    ms_tail = np.einsum("kbnij,kjl,kbnil,kbn,b->k", Lt[nxt], Ss, Lt[nxt], wt[nxt], p, **opt)
-    mean_head = np.einsum("kanij,kaj->kani", Lh, Ms[:, :, :, 7], **opt) / p[None, :, None, None]
-    mean_tail = np.einsum("kbnij,kj->kbni", Lt[nxt], Ss[:, :, 7], **opt)
-    det_head = np.einsum("kani,kani,kan,a->k", mean_head, mean_head, wh, p, **opt)
-    det_tail = np.einsum("kbni,kbni,kbn,b->k", mean_tail, mean_tail, wt[nxt], p, **opt)
+    ms_head = np.einsum("kanij,kajl,kanil,kan->k", Lh, Ms, Lh, wh, optimize=True)
+    ms_tail = np.einsum("kbnij,kjl,kbnil,kbn,b->k", Lt[nxt], Ss, Lt[nxt], wt[nxt], p, optimize=True)
+    mean_head = np.einsum("kanij,kaj->kani", Lh, Ms[:, :, :, 7], optimize=True) / p[None, :, None, None]
+    mean_tail = np.einsum("kbnij,kj->kbni", Lt[nxt], Ss[:, :, 7], optimize=True)
+    det_head = np.einsum("kani,kani,kan,a->k", mean_head, mean_head, wh, p, optimize=True)
+    det_tail = np.einsum("kbni,kbni,kbn,b->k", mean_tail, mean_tail, wt[nxt], p, optimize=True)
     ks = np.arange(math.ceil(start / Ts - 1e-9), math.ceil(stop / Ts - 1e-9))
     phase = np.mod(ks - round(nom.t0 / Ts), N)
     span = ks.size * Ts
