@@ -220,3 +220,20 @@ def test_a_jitter_the_model_cannot_predict_is_one_line(changes: dict[str, object
     with pytest.raises(ValueError, match=re.escape(message)) as err:
         predict(Loop(Ts=0.04, **changes))  # type: ignore[arg-type]
     assert "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize(("Ts", "delay"), [(0.25, 0.0), (0.4, 0.0), (0.5, 0.0), (0.2, 0.1999)])
+def test_mean_square_stability_with_a_small_jitter_is_the_periodic_loops(Ts: float, delay: float) -> None:
+    """J = 1e-4 s: the loop's mean-square spectral radius (its square root) tends to the periodic spectral radius.
+
+    The periodic loop's stability is checked against closed forms in ``test_predict_robot`` (the double
+    integrator with ZOH: Ts < 0.4 s without delay; with a one-sample delay the cubic's roots); on the
+    Lissajous figure 0.25 s is stable, 0.4 s, 0.5 s and 0.2 s with a sample's delay are not.  A jitter of
+    1e-4 s moves the radius per sample by O(J/Ts) at most (measured: below 3e-4 relative, in the case
+    with the delay where J/Ts is 5e-4): 1e-3.
+    """
+    periodic = predict(Loop(Ts=Ts, delay=delay))
+    jittered = predict(Loop(Ts=Ts, delay=delay, jitter=1e-4))
+    assert jittered.stable == periodic.stable
+    assert jittered.spectral_radius_per_sample == pytest.approx(periodic.spectral_radius_per_sample, rel=1e-3)
+    assert math.isfinite(jittered.error_rms) == periodic.stable

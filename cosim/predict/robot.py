@@ -55,8 +55,11 @@ Gauss–Seidel, optional computation delay τ):
    from (k+1)·Ts to t_k+1 that depends on j_k+1 only — so N·n variational integrations (RK4, as in 2)
    instead of N·n².  The second moments conditioned on the mode, ``M^a_k = E[ŵ_k ŵ_kᵀ; j_k = a]``, obey
    ``S_k = Σ_a H_k^a M^a_k H_k^aᵀ``, ``M^b_k+1 = p_b·T_k+1^b S_k T_k+1^bᵀ``, run period after period
-   from the nominal until the sum changes by less than 1e-12 (stationary; not within 12 periods: the
-   loop is reported not mean-square stable).  The mean square of δζ over the window is the time
+   from the nominal until the sum changes by less than 1e-12 (stationary).  Beside it the same
+   recursion without the forcing, from p_a·I, renormalised each period, is a power iteration of the
+   mean-square operator: its growth per period (after at least 5000 samples) is the mean-square
+   spectral radius, whose square root is reported as ``spectral_radius`` (it tends to the periodic
+   loop's as J → 0); below 1 the loop is mean-square stable.  The mean square of δζ over the window is the time
    integral over the RK4 nodes of each head and tail (the trapezoid rule), divided by the window's
    length.  Its *deterministic* part is that of the conditional mean given the step's instants, its
    *stochastic* part the state's spread about it (carried from earlier instants).  Jitter's effect is of
@@ -755,7 +758,8 @@ class Prediction:
     over the window it is this; from t = 0 it adds the start-up); ``rate_error_rms_wheels`` the RMS of
     η̂_1 − η_1 and of η̂_2 − η_2.  With true-state feedback both are 0 (the controller reads η itself).
 
-    With jitter (module docstring, 5) ``times`` are the nominal sampling instants k·Ts of one period,
+    With jitter (module docstring, 5) ``spectral_radius`` is the square root of the mean-square spectral
+    radius over one period (``stable``: below 1), ``times`` are the nominal sampling instants k·Ts of one period,
     ``error`` the mean δζ at the samples, ``torques`` the mean torques and ``deviation`` the mean δz there.
     """
 
@@ -1017,6 +1021,8 @@ def predict(loop: Loop) -> Prediction:
         )
     if loop.feedback == "odometry" and loop.dac_lsb > 0.0:
         raise ValueError("odometry feedback with a DAC is not modelled yet")
+    if loop.jitter > 0.0:
+        return _jitter(loop, start, stop)
     lin = linearise(loop)
     F, g = lin.closed_loop()
     N = F.shape[0]
@@ -1027,8 +1033,6 @@ def predict(loop: Loop) -> Prediction:
     per_sample = math.exp(log_rho / N) if log_rho > -math.inf else 0.0
     stable = log_rho < 0.0
     times = (lin.t[:, None] + lin.dt * np.arange(lin.out_Phi.shape[1])[None, :]).ravel()
-    if loop.jitter > 0.0:
-        return _jitter(loop, start, stop, rho, per_sample)
     if not stable:
         nan = math.nan
         return Prediction(nan, nan, 0.0, rho, per_sample, False, nan, nan, loop.u_max, False, ref.period, N, times,
@@ -1186,7 +1190,7 @@ def _control_rows(nom: Nominal, loop: Loop, X: Array, times: Array, head: Array 
     return L
 
 
-def _jitter(loop: Loop, start: float, stop: float, rho: float, per_sample: float) -> Prediction:
+def _jitter(loop: Loop, start: float, stop: float) -> Prediction:
     """The loop with sampling jitter (module docstring, 5): the stationary mean square of the MJLS over the window."""
     ref = loop.reference
     Ts, tau = loop.Ts, loop.delay
@@ -1244,28 +1248,41 @@ def _jitter(loop: Loop, start: float, stop: float, rho: float, per_sample: float
     # the second moment M^a_k = E[ŵ ŵᵀ; j_k = a], from the jitter-free deterministic start; periods until stationary
     pT = p[:, None, None] * T
     HT, TT = np.swapaxes(H, -1, -2), np.swapaxes(T, -1, -2)
-    M = np.zeros((n, 8, 8))
-    M[:, 7, 7] = p
+    # two recursions at once: [0] the affine one from the nominal; [1] the homogeneous one (ŵ's last
+    # coordinate 0: the forcing left out) from p_a·I, a power iteration of the mean-square operator over
+    # one period, renormalised each period: its growth per period is the loop's mean-square spectral radius
+    M = np.zeros((2, n, 8, 8))
+    M[0, :, 7, 7] = p
+    M[1, :, :7, :7] = p[:, None, None] * np.eye(7)
     Ms = np.zeros((N, n, 8, 8))
     Ss = np.zeros((N, 8, 8))
-    stationary, previous = False, None
-    for _period in range(12):
-        for k in range(N):
-            Ms[k] = M
-            Sk = np.sum(H[k] @ M @ HT[k], axis=0)
-            Ss[k] = Sk
-            kn = k + 1 if k + 1 < N else 0
-            M = pT[kn] @ Sk @ TT[kn]
-        total = float(np.sum(M))
-        if previous is not None and abs(total - previous) <= 1e-12 * abs(total):
-            stationary = True
-            break
-        if not math.isfinite(total):
-            break
-        previous = total
+    previous, growth, total = None, math.inf, 0.0
+    periods = max(12, math.ceil(5000 / N))  # at least some 5000 samples for the power iteration
+    with np.errstate(over="ignore", invalid="ignore"):  # an unstable loop's moments overflow: then it stops
+        for period in range(periods):
+            for k in range(N):
+                Ms[k] = M[0]
+                Sk = np.sum(H[k] @ M @ HT[k], axis=1)  # (2, 8, 8)
+                Ss[k] = Sk[0]
+                kn = k + 1 if k + 1 < N else 0
+                M = pT[kn] @ Sk[:, None] @ TT[kn]
+            size = float(np.trace(np.sum(M[1], axis=0)))
+            growth = size if math.isfinite(size) else math.inf
+            if size > 0.0 and math.isfinite(size):
+                M[1] /= size
+            total = float(np.sum(M[0]))
+            settled = (period + 1) * N >= 5000  # the power iteration's transient is over
+            if not math.isfinite(total) or (settled and growth >= 1.0):
+                break  # not mean-square stable
+            if settled and previous is not None and abs(total - previous) <= 1e-12 * abs(total):
+                break  # stationary
+            previous = total
+    stationary = math.isfinite(total) and growth < 1.0
+    ms_rho = math.sqrt(growth) if math.isfinite(growth) else math.inf
+    ms_per_sample = ms_rho ** (1.0 / N) if ms_rho > 0.0 else 0.0
     if not stationary:
         nan = math.nan
-        return Prediction(nan, nan, nan, rho, per_sample, False, nan, nan, loop.u_max, False, ref.period, N,
+        return Prediction(nan, nan, nan, ms_rho, ms_per_sample, False, nan, nan, loop.u_max, False, ref.period, N,
                           grid, np.full((N, 2), nan), np.full((N, 2), nan), np.full((N, 5), nan))  # fmt: skip
     Lh = Lh.reshape(N, n, *Lh.shape[1:])  # (N, n, nh, 2, 8)
     wh = wh.reshape(N, n, -1)
@@ -1300,8 +1317,8 @@ def _jitter(loop: Loop, start: float, stop: float, rho: float, per_sample: float
         error_rms=math.sqrt(max(total2, 0.0)),
         error_rms_deterministic=deterministic,
         error_rms_stochastic=stochastic,
-        spectral_radius=rho,
-        spectral_radius_per_sample=per_sample,
+        spectral_radius=ms_rho,
+        spectral_radius_per_sample=ms_per_sample,
         stable=True,
         torque_max=torque_max,
         torque_sigma=torque_sigma,
