@@ -237,3 +237,18 @@ def test_mean_square_stability_with_a_small_jitter_is_the_periodic_loops(Ts: flo
     assert jittered.stable == periodic.stable
     assert jittered.spectral_radius_per_sample == pytest.approx(periodic.spectral_radius_per_sample, rel=1e-3)
     assert math.isfinite(jittered.error_rms) == periodic.stable
+
+
+def test_an_unforced_unstable_loop_with_jitter_is_unstable() -> None:
+    """At rest (nothing forces the loop: its moments stay at the nominal) with Ts = 0.45 s, beyond the double
+    integrator's limit of 0.4 s: the mean-square recursion must say unstable, as the periodic loop does."""
+    from cosim.predict.robot import ReferenceSpec
+
+    Ts = 0.45
+    rest = ReferenceSpec("rest", lambda _t: ((0.3, 0.2), (0.0, 0.0), (0.0, 0.0)), period=Ts, theta_rest=0.4)
+    flat = ROBOT._replace(k1=0.0)
+    periodic = predict(Loop(Ts=Ts, trajectory=rest, plant=flat, u_max=1e9))
+    jittered = predict(Loop(Ts=Ts, trajectory=rest, plant=flat, u_max=1e9, jitter=1e-4))
+    assert not periodic.stable
+    assert not jittered.stable
+    assert jittered.spectral_radius_per_sample == pytest.approx(periodic.spectral_radius_per_sample, rel=1e-3)
