@@ -1233,16 +1233,23 @@ def _jitter(loop: Loop, start: float, stop: float) -> Prediction:
         Lh[sl] = _control_rows(nom, loop, X, th, col[sl])
         wh[sl] = w
     # tails: from grid_k (as grid_k+1 of the step before) to grid_k + c_b, this sample's torque held
-    tb = (grid[:, None] + 0.0 * c[None, :]).ravel()
+    tb = np.repeat(grid, n)  # the tail of mode b from grid_k
     mt = math.ceil(float(np.max(c)) / loop.h_int - 1e-9) if np.max(c) > 0.0 else 0
-    Xt, tt, wt = _rk4_pieces(nom, B, tb, [(np.tile(c, N), mt, 5)], 8, np.repeat(u_grid.T, n, axis=0))
     u_b = nom.torque((grid[:, None] + c[None, :]).ravel())  # u*(t_k^b)
+    u_base = np.repeat(u_grid.T, n, axis=0)
+    lengths_t = np.tile(c, N)
     T: Array = np.zeros((S, 8, 8))  # h -> ŵ of the next step: (δz, v = u_k − u*(t^b), 1)
-    T[:, :5] = Xt[:, -1]
     T[:, 5:7, 5:7] = np.eye(2)
-    T[:, 5:7, 7] = np.repeat(u_grid.T, n, axis=0) - u_b.T
+    T[:, 5:7, 7] = u_base - u_b.T
     T[:, 7, 7] = 1.0
-    Lt = _control_rows(nom, loop, Xt, tt, None)  # (S, nt, 2, 8): the tail's nodes, its start the head's end
+    Lt: Array = np.zeros((S, mt + 1, 2, 8))
+    wt: Array = np.zeros((S, mt + 1))
+    for lo in range(0, S, chunk):
+        sl = slice(lo, min(S, lo + chunk))
+        X, tt, w = _rk4_pieces(nom, B, tb[sl], [(lengths_t[sl], mt, 5)], 8, u_base[sl])
+        T[sl, :5] = X[:, -1]
+        Lt[sl] = _control_rows(nom, loop, X, tt, None)  # the tail's nodes, its start the head's end
+        wt[sl] = w
     H = H.reshape(N, n, 8, 8)
     T = T.reshape(N, n, 8, 8)
     # the second moment M^a_k = E[ŵ ŵᵀ; j_k = a], from the jitter-free deterministic start; periods until stationary
