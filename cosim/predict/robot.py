@@ -39,11 +39,42 @@ Gauss–Seidel, optional computation delay τ):
    with odometry feedback (``feedback="odometry"``, backward-difference rates) the estimator
    linearised about itself run on the nominal motion, and encoder quantisation as white noise of
    variance q²/12 on each reading, carried forward from t = 0 (``_odometry``: the odometry's pose
-   error is corrected by nothing, so there is no periodic steady state).
+   error is corrected by nothing, so there is no periodic steady state).  The wheel-rate estimate's
+   error η̂_i − η_i at the samples in the window is a row of the same affine map: its RMS per wheel is
+   exact in the linear model; the largest of the two (the controller's ``velocity_error``) takes the
+   noise as Gaussian (``_rate_errors``).
+
+5. **Jitter** (``jitter`` J, ``jitter_distribution``; true-state feedback, no DAC, J + τ ≤ Ts): the
+   controller samples at t_k = k·Ts + j_k (``mk_onboard.SampleClock``: j_k i.i.d. on [0, J)), its torque
+   acting from t_k + τ.  j_k is discretised as ``linear.Timing.sampling_jitter`` does (8 midpoint bins,
+   ``jitter_points``), and the loop, linearised along the same nominal motion, becomes a Markov jump
+   linear system over those values: the interval map from t_k to t_k+1 depends on (j_k, j_k+1).  It is
+   affine in the step's vector ``ŵ_k = (δz(t_k), u_k−1 − u*(t_k), 1)`` and splits at the nominal
+   instant (k+1)·Ts, which lies after t_k + τ: a *head* from t_k to (k+1)·Ts that depends on j_k only
+   (the law's Jacobian and u* at the jittered t_k, the previous torque until t_k + τ), then a *tail*
+   from (k+1)·Ts to t_k+1 that depends on j_k+1 only — so N·n variational integrations (RK4, as in 2)
+   instead of N·n².  The second moments conditioned on the mode, ``M^a_k = E[ŵ_k ŵ_kᵀ; j_k = a]``, obey
+   ``S_k = Σ_a H_k^a M^a_k H_k^aᵀ``, ``M^b_k+1 = p_b·T_k+1^b S_k T_k+1^bᵀ``, run period after period
+   from the nominal until the sum changes by less than 1e-12 (stationary).  Beside it the same
+   recursion without the forcing, from p_a·I, renormalised each period, is a power iteration of the
+   mean-square operator: its growth per period (after at least 5000 samples) is the mean-square
+   spectral radius, whose square root is reported as ``spectral_radius`` (it tends to the periodic
+   loop's as J → 0); below 1 the loop is mean-square stable.  The mean square of δζ over the window is the time
+   integral over the RK4 nodes of each head and tail (the trapezoid rule), divided by the window's
+   length.  Its *deterministic* part is that of the conditional mean given the step's instants, its
+   *stochastic* part the state's spread about it (carried from earlier instants).  Jitter's effect is of
+   second order in J (a shift of all instants by E[j] changes nothing over a whole period of the
+   reference): the spread of the intervals' lengths.
 
 Measured (``tests/test_predict_robot.py``): with true-state feedback on the Lissajous figure the
 prediction and the co-simulation agree within 4e-7 (relative) at Ts = 10 and 40 ms, τ = 0 … Ts; on
-the circle both are ~0.  Where the real loop leaves the theory: the quantisers.  The DAC's and the
+the circle both are ~0.  With jitter (``tests/test_predict_robot_jitter.py``; Ts = 40 ms, J = 20 ms,
+where jitter raises the RMS by 2.4 % (uniform, τ = 10 ms) and 2.0 % (half-normal, τ = 0)), the
+prediction is within 0.03 % and 0.01 % of the co-simulation's mean over 4 seeds (seed-to-seed spread
+0.12 % and 0.16 %), and within 3e-5
+of a Monte-Carlo of the same linear model.  The wheel-rate estimate's error with odometry (the
+controller's ``velocity_error``) agrees with the co-simulation within 1e-5 (relative) with ideal or
+2^22-count encoders.  Where the real loop leaves the theory: the quantisers.  The DAC's and the
 encoders' rounding in the co-simulation are not white noise for this slowly moving robot: a 10-bit
 DAC changes the co-simulated error by 100 % where the white model says 17 %, and the odometry on
 4096-count encoders gives 3 times the white model's error (floor quantisation; with white noise of
@@ -52,8 +83,8 @@ its noise variance at 4096).
 
 Neglected: terms of second order in the deviation (a few 1e-4 m, 1e-3 rad), i.e. a relative
 error of order 1e-3 of the prediction; the plant's own RK4 error in the co-simulation (below
-1e-10 m at 1 ms).  Not modelled: jitter, the least-squares rate estimator, a DAC with odometry,
-saturation (the prediction says when its torques exceed ``u_max``: then it does not hold).
+1e-10 m at 1 ms).  Not modelled: jitter with odometry or a DAC, or with J + τ > Ts, a DAC with
+odometry, saturation (the prediction says when its torques exceed ``u_max``: then it does not hold).
 """
 
 from __future__ import annotations
@@ -328,6 +359,9 @@ class Loop:
     encoder_counts: int = 0
     velocity_estimator: str = "backward"
     velocity_window: int = 4
+    jitter: float = 0.0
+    jitter_distribution: str = "uniform"
+    jitter_points: int = 8
 
     def __post_init__(self) -> None:
         if self.feedback not in ("ideal", "odometry"):
@@ -346,6 +380,22 @@ class Loop:
             )
         if not (isinstance(self.velocity_window, int) and self.velocity_window >= 2):
             raise ValueError(f"velocity_window = {self.velocity_window!r} is not allowed: it must be >= 2")
+        if not (math.isfinite(self.jitter) and 0.0 <= self.jitter < self.Ts):
+            raise ValueError(f"jitter = {self.jitter!r} is not allowed: 0 <= jitter < Ts = {self.Ts!r} s")
+        if self.jitter_distribution not in ("uniform", "normal"):
+            raise ValueError(
+                f"jitter_distribution = {self.jitter_distribution!r} is not allowed; choose one of: uniform, normal"
+            )
+        if not (isinstance(self.jitter_points, int) and self.jitter_points >= 1):
+            raise ValueError(f"jitter_points = {self.jitter_points!r} is not allowed: it must be >= 1")
+        if self.jitter > 0.0:
+            if self.jitter + self.delay > self.Ts * (1.0 + 1e-12):
+                raise ValueError(
+                    f"jitter {self.jitter!r} s with a delay of {self.delay!r} s is not modelled: "
+                    f"jitter + delay must be <= Ts = {self.Ts!r} s (a torque acting after the next sample)"
+                )
+            if self.feedback != "ideal" or self.dac_bits:
+                raise ValueError("jitter with odometry feedback or a DAC is not modelled yet")
 
     @property
     def dac_lsb(self) -> float:
@@ -701,6 +751,16 @@ class Prediction:
     error parts and ``torque_max`` are the odometry loop's (carried forward from t = 0), while
     ``spectral_radius`` and the arrays are those of the same loop with true-state feedback (the
     odometry's pose error, which nothing corrects, is a marginal mode on top: not included).
+
+    ``rate_error_rms`` [m/s]: the RMS over the window's samples of max_i |η̂_i − η_i|, the wheel-rate
+    estimate's error as the controller's output ``velocity_error`` takes it (the co-simulation's
+    ``velocity_estimate_error_rms`` is the RMS of that output over the whole run, held between samples:
+    over the window it is this; from t = 0 it adds the start-up); ``rate_error_rms_wheels`` the RMS of
+    η̂_1 − η_1 and of η̂_2 − η_2.  With true-state feedback both are 0 (the controller reads η itself).
+
+    With jitter (module docstring, 5) ``spectral_radius`` is the square root of the mean-square spectral
+    radius over one period (``stable``: below 1), ``times`` are the nominal sampling instants k·Ts of one period,
+    ``error`` the mean δζ at the samples, ``torques`` the mean torques and ``deviation`` the mean δz there.
     """
 
     error_rms: float
@@ -719,6 +779,8 @@ class Prediction:
     error: Array = field(repr=False)
     torques: Array = field(repr=False)
     deviation: Array = field(repr=False)
+    rate_error_rms: float = 0.0
+    rate_error_rms_wheels: tuple[float, float] = (0.0, 0.0)
 
     def error_at(self, t: Array) -> Array:
         """δζ = ζ − ζ_d [m] of the steady periodic response at times ``t`` on the output grid: shape (len(t), 2)."""
@@ -773,8 +835,12 @@ def _torque_noise_variance(lin: Linearisation, F: Array, variance: float) -> tup
     return out, math.sqrt(float(np.max(u_var)))
 
 
-def _odometry(loop: Loop, lin: Linearisation, start: float, stop: float) -> tuple[float, float, float, float]:
+def _odometry(
+    loop: Loop, lin: Linearisation, start: float, stop: float
+) -> tuple[float, float, float, float, tuple[float, float, float]]:
     """Deterministic and stochastic RMS [m] over the window, the largest torque and torque noise, with odometry.
+
+    And the wheel-rate estimate's RMS errors (:func:`_rate_errors`).
 
     The controller's estimate (``mk_sensors``: heading from the encoders, position by the midpoint
     rule, wheel rates by the backward difference or the least-squares slope over the last W readings)
@@ -909,7 +975,39 @@ def _odometry(loop: Loop, lin: Linearisation, start: float, stop: float) -> tupl
     u_var = np.einsum("kab,kbc,kac->ka", du[inside, :, :S], covs, du[inside, :, :S])
     u_var += np.einsum("kab,kbc,kac->ka", du[inside, :, NZ : NZ + 2], noise[inside], du[inside, :, NZ : NZ + 2])
     torque_sigma = math.sqrt(float(np.max(u_var)))
-    return math.sqrt(float(np.mean(det2))), math.sqrt(float(np.mean(var))), torque_max, torque_sigma
+    # the wheel-rate estimate's error η̂_i − η_i at the samples t_k in the window: δη̂ (with the estimator's own
+    # error on the nominal, ê*) minus the true deviation δη
+    at = np.flatnonzero((t_k >= start - 1e-9 * Ts) & (t_k < stop - 1e-9 * Ts))
+    rate_err = zhat[at, 3:5] - dp[None, 3:5]  # (n_at, 2, cols)
+    mu = np.einsum("kab,kb->ka", rate_err[..., :S], means[at]) + rate_err[..., ONE]
+    cov_at = np.array([covs[slot[int(k)]] for k in at]) if at.size else np.zeros((0, S, S))
+    rate_cov = np.einsum("kab,kbc,kdc->kad", rate_err[..., :S], cov_at, rate_err[..., :S])
+    rate_cov += np.einsum("kab,kbc,kdc->kad", rate_err[..., NZ : NZ + 2], noise[at], rate_err[..., NZ : NZ + 2])
+    rates = _rate_errors(mu, rate_cov)
+    return math.sqrt(float(np.mean(det2))), math.sqrt(float(np.mean(var))), torque_max, torque_sigma, rates
+
+
+def _rate_errors(mu: Array, cov: Array) -> tuple[float, float, float]:
+    """RMS over the samples of η̂_1 − η_1, η̂_2 − η_2 and max_i |η̂_i − η_i| [m/s], of means (n, 2), covariances (n, 2, 2).
+
+    The wheels' own are exact in the linear model (mean square = μ² + σ²).  The largest of the two, as the
+    controller's ``velocity_error`` output takes it, is not a function of the moments alone: its mean square
+    E[max(a², b²)] is taken for a Gaussian (a, b) by a 2-D Gauss–Hermite rule of 20 × 20 points (exact
+    where the noise is negligible; for the encoders' rounding, a sum of uniform variables, an approximation).
+    """
+    if mu.shape[0] == 0:
+        return math.nan, math.nan, math.nan
+    per_wheel = np.mean(mu**2 + np.einsum("kii->ki", cov), axis=0)
+    x, w = np.polynomial.hermite_e.hermegauss(20)  # ∫ f(x) exp(-x²/2) dx
+    w = w / math.sqrt(2.0 * math.pi)
+    # a = μ + Lξ with L the Cholesky factor of the covariance (regularised where it is singular)
+    scale = max(float(np.max(np.abs(cov))), 1e-300)
+    L = np.linalg.cholesky(cov + 1e-14 * scale * np.eye(2))
+    xi = np.stack(np.meshgrid(x, x, indexing="ij"), axis=-1).reshape(-1, 2)  # (400, 2)
+    ww = np.outer(w, w).ravel()
+    pts = mu[:, None, :] + np.einsum("kab,pb->kpa", L, xi)  # (n, 400, 2)
+    largest = np.einsum("kp,p->k", np.max(pts**2, axis=-1), ww)
+    return math.sqrt(float(per_wheel[0])), math.sqrt(float(per_wheel[1])), math.sqrt(float(np.mean(largest)))
 
 
 def predict(loop: Loop) -> Prediction:
@@ -923,6 +1021,8 @@ def predict(loop: Loop) -> Prediction:
         )
     if loop.feedback == "odometry" and loop.dac_lsb > 0.0:
         raise ValueError("odometry feedback with a DAC is not modelled yet")
+    if loop.jitter > 0.0:
+        return _jitter(loop, start, stop)
     lin = linearise(loop)
     F, g = lin.closed_loop()
     N = F.shape[0]
@@ -969,7 +1069,7 @@ def predict(loop: Loop) -> Prediction:
     deterministic = math.sqrt(float(np.mean(err2[phase])))
     stochastic = 0.0
     if loop.feedback == "odometry":
-        deterministic, stochastic, torque_max, torque_sigma = _odometry(loop, lin, start, stop)
+        deterministic, stochastic, torque_max, torque_sigma, rates = _odometry(loop, lin, start, stop)
         return Prediction(
             error_rms=math.hypot(deterministic, stochastic),
             error_rms_deterministic=deterministic,
@@ -987,6 +1087,8 @@ def predict(loop: Loop) -> Prediction:
             error=dzeta.reshape(-1, 2),
             torques=torques,
             deviation=dz,
+            rate_error_rms=rates[2],
+            rate_error_rms_wheels=(rates[0], rates[1]),
         )
     torque_sigma = 0.0
     if loop.dac_lsb > 0.0:
@@ -1010,4 +1112,229 @@ def predict(loop: Loop) -> Prediction:
         error=dzeta.reshape(-1, 2),
         torques=torques,
         deviation=dz,
+    )
+
+
+# -- 5. jitter: a Markov jump linear system over the sampling instants ------------------------------
+
+
+def _jitter_modes(loop: Loop) -> tuple[Array, Array]:
+    """The jitter's discrete values c_a [s] and probabilities p_a: ``linear.Timing.sampling_jitter``'s midpoint bins."""
+    from .linear import Timing
+
+    timing = Timing.sampling_jitter(loop.Ts, loop.jitter, loop.delay, loop.jitter_distribution, loop.jitter_points)
+    return np.array([m.sample for m in timing.modes]), np.array([m.probability for m in timing.modes])
+
+
+def _rk4_pieces(
+    nom: Nominal, B: Array, t_start: Array, pieces: Sequence[tuple[Array, int, int]], ncols: int, ubase: Array
+) -> tuple[Array, Array, Array]:
+    """The variational equations along the nominal for a batch of S systems, by classical RK4, torques held.
+
+    ``dX/ds = A(s)·X + B·[… I at the piece's input columns … | u_base − u*(s)]`` from ``X = [I | 0]``
+    (the first 5 columns δz, the last the forcing of holding ``u_base`` instead of u*(s)).  ``pieces``:
+    ``(lengths (S,), steps, first input column)`` in order.  Returns X at every node (S, n_nodes, 5,
+    ncols), the node times (S, n_nodes) and the trapezoid weights of the nodes (S, n_nodes) [s].
+    """
+    S = t_start.size
+    X = np.zeros((S, 5, ncols))
+    X[:, :, :5] = np.eye(5)
+    nodes, times, weights = [X], [t_start.copy()], [np.zeros(S)]
+    t = t_start.copy()
+    for lengths, m, col in pieces:
+        if m == 0:
+            continue
+        h = lengths / m
+        for _ in range(m):
+            stages = np.stack([t, t + 0.5 * h, t + h], axis=-1)  # (S, 3)
+            z = nom.state(stages)  # (5, S, 3)
+            A = plant_jacobian(z, nom.plant)  # (S, 3, 5, 5)
+            u_s, _ = law_torques(nom.law, z.reshape(5, -1), nom.reference.at(stages.ravel()))
+            force = np.einsum("ij,sjc->sic", B, ubase[:, :, None] - u_s.reshape(2, S, 3).transpose(1, 0, 2))
+
+            def deriv(Xc: Array, c: int, A: Array = A, force: Array = force, col: int = col) -> Array:
+                D = A[:, c] @ Xc
+                D[:, :, col : col + 2] += B
+                D[:, :, -1] += force[:, :, c]
+                return D
+
+            hh = h[:, None, None]
+            k1 = deriv(X, 0)
+            k2 = deriv(X + 0.5 * hh * k1, 1)
+            k3 = deriv(X + 0.5 * hh * k2, 1)
+            k4 = deriv(X + hh * k3, 2)
+            X = X + hh / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            weights[-1] = weights[-1] + 0.5 * h
+            t = t + h
+            nodes.append(X)
+            times.append(t.copy())
+            weights.append(0.5 * h)
+    return np.stack(nodes, axis=1), np.stack(times, axis=1), np.stack(weights, axis=1)
+
+
+def _control_rows(nom: Nominal, loop: Loop, X: Array, times: Array, head: Array | None) -> Array:
+    """δζ = C(s)·δz(s) + (ζ* − ζ_d)(s) at the nodes as a linear map of the step's vector: (S, n_nodes, 2, 8).
+
+    ``X`` (S, n_nodes, 5, ncols) from :func:`_rk4_pieces`; ``head`` (S, 10, 8): how the columns of X
+    depend on the step's vector (None: X's columns are that vector's already, ncols = 8).
+    """
+    shape = times.shape
+    z = nom.state(times)  # (5, S, n_nodes)
+    C = _control_point_jacobian(z[2], loop.gains.e, loop.gains.delta)  # (S, n_nodes, 2, 5)
+    ref = nom.reference.at(times.ravel())
+    _, zeta = law_torques(nom.law, z.reshape(5, -1), ref)
+    offset = (zeta - np.array(ref[:2])).reshape(2, *shape)
+    M = X if head is None else np.einsum("snic,scj->snij", X, head)
+    L = C @ M
+    L[..., -1] += np.moveaxis(offset, 0, -1)
+    return L
+
+
+def _jitter(loop: Loop, start: float, stop: float) -> Prediction:
+    """The loop with sampling jitter (module docstring, 5): the stationary mean square of the MJLS over the window."""
+    ref = loop.reference
+    Ts, tau = loop.Ts, loop.delay
+    N = _count("the sample period Ts", ref.period, Ts)
+    model = loop.model if loop.model is not None else loop.plant
+    nom = nominal(ref, loop.plant, model, loop.gains)
+    B = input_matrix(nom.plant)
+    c, p = _jitter_modes(loop)
+    n = c.size
+    grid = nom.t0 + Ts * np.arange(N)  # the nominal instants k·Ts of one period
+    # heads: from t_k^a = grid_k + c_a to grid_k+1, the previous torque until t_k^a + τ (columns v), then
+    # this sample's (columns δu); the step's vector ŵ = (δz_k, v_k, 1), v_k = u_k-1 − u*(t_k^a)
+    ta = (grid[:, None] + c[None, :]).ravel()  # (N·n,) k-major
+    u_a, K_a = law_jacobian(nom.law, nom.state(ta), ref.at(ta))  # (2, S), (S, 2, 5)
+    u_grid = nom.torque(grid)
+    u_grid_next = np.roll(u_grid, -1, axis=1)  # u*(grid_k+1), periodic
+    m1 = math.ceil(tau / loop.h_int - 1e-9) if tau > 0.0 else 0
+    m2 = max(1, math.ceil((Ts - tau) / loop.h_int - 1e-9))
+    S = N * n
+    lengths2 = np.broadcast_to(Ts - tau - c[None, :], (N, n)).ravel().copy()  # Ts − c_a − τ
+    lengths1 = np.full(S, tau)
+    # X's columns (δz, v, δu, 1) from ŵ: δu = K_a δz
+    col = np.zeros((S, 10, 8))
+    col[:, :5, :5] = np.eye(5)
+    col[:, 5:7, 5:7] = np.eye(2)
+    col[:, 7:9, :5] = K_a
+    col[:, 9, 7] = 1.0
+    H: Array = np.zeros((S, 8, 8))  # ŵ -> h = (δz(grid_k+1), u_k − u*(grid_k+1), 1)
+    H[:, 5:7, :5] = K_a
+    H[:, 5:7, 7] = u_a.T - np.repeat(u_grid_next.T, n, axis=0)
+    H[:, 7, 7] = 1.0
+    nh = m1 + m2 + 1 if m1 else m2 + 1
+    Lh: Array = np.zeros((S, nh, 2, 8))
+    wh: Array = np.zeros((S, nh))
+    chunk = 4096  # systems integrated at once (memory: some 2 kB per node and system)
+    for lo in range(0, S, chunk):
+        sl = slice(lo, min(S, lo + chunk))
+        X, th, w = _rk4_pieces(nom, B, ta[sl], [(lengths1[sl], m1, 5), (lengths2[sl], m2, 7)], 10, u_a.T[sl])
+        H[sl, :5] = X[:, -1] @ col[sl]
+        Lh[sl] = _control_rows(nom, loop, X, th, col[sl])
+        wh[sl] = w
+    # tails: from grid_k (as grid_k+1 of the step before) to grid_k + c_b, this sample's torque held
+    tb = np.repeat(grid, n)  # the tail of mode b from grid_k
+    mt = math.ceil(float(np.max(c)) / loop.h_int - 1e-9) if np.max(c) > 0.0 else 0
+    u_b = nom.torque((grid[:, None] + c[None, :]).ravel())  # u*(t_k^b)
+    u_base = np.repeat(u_grid.T, n, axis=0)
+    lengths_t = np.tile(c, N)
+    T: Array = np.zeros((S, 8, 8))  # h -> ŵ of the next step: (δz, v = u_k − u*(t^b), 1)
+    T[:, 5:7, 5:7] = np.eye(2)
+    T[:, 5:7, 7] = u_base - u_b.T
+    T[:, 7, 7] = 1.0
+    Lt: Array = np.zeros((S, mt + 1, 2, 8))
+    wt: Array = np.zeros((S, mt + 1))
+    for lo in range(0, S, chunk):
+        sl = slice(lo, min(S, lo + chunk))
+        X, tt, w = _rk4_pieces(nom, B, tb[sl], [(lengths_t[sl], mt, 5)], 8, u_base[sl])
+        T[sl, :5] = X[:, -1]
+        Lt[sl] = _control_rows(nom, loop, X, tt, None)  # the tail's nodes, its start the head's end
+        wt[sl] = w
+    H = H.reshape(N, n, 8, 8)
+    T = T.reshape(N, n, 8, 8)
+    # the second moment M^a_k = E[ŵ ŵᵀ; j_k = a], from the jitter-free deterministic start; periods until stationary
+    pT = p[:, None, None] * T
+    HT, TT = np.swapaxes(H, -1, -2), np.swapaxes(T, -1, -2)
+    # two recursions at once: [0] the affine one from the nominal; [1] the homogeneous one (ŵ's last
+    # coordinate 0: the forcing left out) from p_a·I, a power iteration of the mean-square operator over
+    # one period, renormalised each period: its growth per period is the loop's mean-square spectral radius
+    M = np.zeros((2, n, 8, 8))
+    M[0, :, 7, 7] = p
+    M[1, :, :7, :7] = p[:, None, None] * np.eye(7)
+    Ms = np.zeros((N, n, 8, 8))
+    Ss = np.zeros((N, 8, 8))
+    previous, growth, total = None, math.inf, 0.0
+    periods = max(12, math.ceil(5000 / N))  # at least some 5000 samples for the power iteration
+    with np.errstate(over="ignore", invalid="ignore"):  # an unstable loop's moments overflow: then it stops
+        for period in range(periods):
+            for k in range(N):
+                Ms[k] = M[0]
+                Sk = np.sum(H[k] @ M @ HT[k], axis=1)  # (2, 8, 8)
+                Ss[k] = Sk[0]
+                kn = k + 1 if k + 1 < N else 0
+                M = pT[kn] @ Sk[:, None] @ TT[kn]
+            size = float(np.trace(np.sum(M[1], axis=0)))
+            growth = size if math.isfinite(size) else math.inf
+            if size > 0.0 and math.isfinite(size):
+                M[1] /= size
+            total = float(np.sum(M[0]))
+            settled = (period + 1) * N >= 5000  # the power iteration's transient is over
+            if not math.isfinite(total) or (settled and growth >= 1.0):
+                break  # not mean-square stable
+            if settled and previous is not None and abs(total - previous) <= 1e-12 * abs(total):
+                break  # stationary
+            previous = total
+    stationary = math.isfinite(total) and growth < 1.0
+    ms_rho = math.sqrt(growth) if math.isfinite(growth) else math.inf
+    ms_per_sample = ms_rho ** (1.0 / N) if ms_rho > 0.0 else 0.0
+    if not stationary:
+        nan = math.nan
+        return Prediction(nan, nan, nan, ms_rho, ms_per_sample, False, nan, nan, loop.u_max, False, ref.period, N,
+                          grid, np.full((N, 2), nan), np.full((N, 2), nan), np.full((N, 5), nan))  # fmt: skip
+    Lh = Lh.reshape(N, n, *Lh.shape[1:])  # (N, n, nh, 2, 8)
+    wh = wh.reshape(N, n, -1)
+    Lt = Lt.reshape(N, n, *Lt.shape[1:])  # tails by the phase of their start grid_k
+    wt = wt.reshape(N, n, -1)
+    nxt = np.roll(np.arange(N), -1)
+    # per step k: E ∫|δζ|² dt over the head (mode a) and over the tail that follows (phase k+1, mode b)
+    # the mean square splits into the conditional means' (given the sampling instants of the step) and the
+    # state's spread about them (carried from the earlier instants): E|δζ|² = |E[δζ | a]|² + tr(L Cov(ŵ | a) Lᵀ)
+    ms_head = np.einsum("kanij,kajl,kanil,kan->k", Lh, Ms, Lh, wh, optimize=True)
+    ms_tail = np.einsum("kbnij,kjl,kbnil,kbn,b->k", Lt[nxt], Ss, Lt[nxt], wt[nxt], p, optimize=True)
+    mean_head = np.einsum("kanij,kaj->kani", Lh, Ms[:, :, :, 7], optimize=True) / p[None, :, None, None]
+    mean_tail = np.einsum("kbnij,kj->kbni", Lt[nxt], Ss[:, :, 7], optimize=True)
+    det_head = np.einsum("kani,kani,kan,a->k", mean_head, mean_head, wh, p, optimize=True)
+    det_tail = np.einsum("kbni,kbni,kbn,b->k", mean_tail, mean_tail, wt[nxt], p, optimize=True)
+    ks = np.arange(math.ceil(start / Ts - 1e-9), math.ceil(stop / Ts - 1e-9))
+    phase = np.mod(ks - round(nom.t0 / Ts), N)
+    span = ks.size * Ts
+    total2 = float(np.sum((ms_head + ms_tail)[phase])) / span
+    det2 = float(np.sum((det_head + det_tail)[phase])) / span
+    # the torques at the samples: mean and spread per mode
+    u_mean = u_a.T.reshape(N, n, 2) + np.einsum("kaij,kaj->kai", K_a.reshape(N, n, 2, 5), Ms[:, :, :5, 7]) / p[:, None]
+    Ku = K_a.reshape(N, n, 2, 5)
+    second = np.einsum("kaij,kajl,kail->kai", Ku, Ms[:, :, :5, :5], Ku) / p[:, None]
+    u_var = second - (u_mean - u_a.T.reshape(N, n, 2)) ** 2
+    torque_max = float(np.max(np.abs(u_mean)))
+    torque_sigma = math.sqrt(max(0.0, float(np.max(u_var))))
+    deterministic = math.sqrt(max(det2, 0.0))
+    stochastic = math.sqrt(max(total2 - det2, 0.0))
+    mean_dev = np.einsum("kai->ki", Ms[:, :, :5, 7])
+    return Prediction(
+        error_rms=math.sqrt(max(total2, 0.0)),
+        error_rms_deterministic=deterministic,
+        error_rms_stochastic=stochastic,
+        spectral_radius=ms_rho,
+        spectral_radius_per_sample=ms_per_sample,
+        stable=True,
+        torque_max=torque_max,
+        torque_sigma=torque_sigma,
+        u_max=loop.u_max,
+        saturates=torque_max + 3.0 * torque_sigma > loop.u_max,
+        period=ref.period,
+        samples_per_period=N,
+        times=grid,
+        error=np.einsum("kai,a->ki", mean_head[:, :, 0], p),
+        torques=np.einsum("kai,a->ki", u_mean, p),
+        deviation=mean_dev,
     )
