@@ -360,6 +360,8 @@ def cmd_predict(args: argparse.Namespace, caught: list[int]) -> int:
             "trajectory": config.resolved()["trajectory"],
             "Ts": loop.Ts,
             "delay": loop.delay,
+            "jitter": loop.jitter,
+            "jitter_distribution": loop.jitter_distribution,
             "feedback": loop.feedback,
             "window": [start, stop],
             "prediction": numbers,
@@ -374,7 +376,8 @@ def cmd_predict(args: argparse.Namespace, caught: list[int]) -> int:
     verdict = "stable" if prediction.stable else "UNSTABLE"
     lines = [
         f"cosim predict: {config.resolved()['trajectory']}, Ts = {loop.Ts:g} s, delay = {loop.delay:g} s, "
-        f"{loop.feedback} feedback, window {start:g}-{stop:g} s: {verdict} (linear theory)",
+        + (f"jitter = {loop.jitter:g} s ({loop.jitter_distribution}), " if loop.jitter else "")
+        + f"{loop.feedback} feedback, window {start:g}-{stop:g} s: {verdict} (linear theory)",
         f"  {'error_rms':<26}{shown('error_rms', 'm')}",
         f"  {'error_rms_deterministic':<26}{shown('error_rms_deterministic', 'm')}",
         f"  {'error_rms_stochastic':<26}{shown('error_rms_stochastic', 'm')}",
@@ -382,6 +385,10 @@ def cmd_predict(args: argparse.Namespace, caught: list[int]) -> int:
         f"({prediction.samples_per_period} samples; {shown('spectral_radius_per_sample', '')} per sample)",
         f"  {'torque_max':<26}{shown('torque_max', 'N.m')} (u_max {loop.u_max:g} N.m)",
     ]
+    if loop.feedback == "odometry":
+        lines.insert(
+            4, f"  {'rate_error_rms':<26}{shown('rate_error_rms', 'm/s')} (the wheel-rate estimate's, max over wheels)"
+        )
     _say("\n".join(lines))
     if prediction.stable and prediction.saturates:
         _error(

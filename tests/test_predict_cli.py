@@ -187,3 +187,15 @@ def test_jitter_and_the_rate_estimate_error_reach_the_prediction() -> None:
     assert periodic["rate_error_rms"] == 0.0
     odometry = _predicted(*base, "--set", "controller.feedback=odometry")["prediction"]
     assert odometry["rate_error_rms"] > 0.0
+
+
+def test_the_text_names_the_jitter_and_the_rate_estimate_error() -> None:
+    jittered = _cosim("predict", "--trajectory", "lissajous", "--set", "controller.jitter=0.004")
+    assert jittered.returncode == 0, jittered.stderr
+    assert "jitter = 0.004 s (uniform)" in jittered.stdout.splitlines()[0]
+    assert "rate_error_rms" not in jittered.stdout  # true-state feedback: no estimate
+    odometry = _cosim("predict", "--trajectory", "lissajous", "--set", "controller.feedback=odometry")
+    assert odometry.returncode == 0, odometry.stderr
+    (line,) = [x for x in odometry.stdout.splitlines() if x.split()[0] == "rate_error_rms"]
+    document = _predicted("--trajectory", "lissajous", "--set", "controller.feedback=odometry")
+    assert float(line.split()[1]) == pytest.approx(document["prediction"]["rate_error_rms"], rel=1e-5)  # %.6g
