@@ -22,6 +22,7 @@ from cosim.config import RunConfig
 from cosim.experiment import run
 from cosim.mk_metrics import window_rms
 from cosim.sweep.table import fmu_digest, point_digest, read_rows
+from fmu_src import mk_variables
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 TEXT = (DOCS / "study.md").read_text()
@@ -167,6 +168,77 @@ def reversal_table() -> str:
         cells = [f"{shares[span]:.2f}" for span in REVERSAL_SPANS] + [f"{r['metrics']['torque_reversals']:.2f}"]
         lines.append(f"| {trajectory}, {ts * 1e3:g} ms, {feedback} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+#: The prediction's columns (cosim sweep --predict): the predicted RMS error, whether the linear loop's torques
+#: reach u_max, and the note of a point the linear model does not describe
+PREDICTED, SATURATES, NOTE = "predicted.error_rms", "predicted.saturates", "predicted.note"
+
+
+def _ratio(row: dict[str, Any]) -> float:
+    """Simulated over predicted RMS error of one row (both there)."""
+    return float(row["error_rms_window"] / row[PREDICTED])
+
+
+def _times(ratio: float) -> str:
+    """A ratio as the prediction tables show it: two decimals below 10, whole numbers up to 1e4, then a power of ten."""
+    if ratio >= 1e4:
+        return f"{ratio:.1e}"
+    return f"{ratio:.0f}" if ratio >= 10 else f"{ratio:.2f}"
+
+
+def _predicted_cell(row: dict[str, Any]) -> str:
+    """``predicted (×simulated/predicted)``, ``*`` where the linear loop's torques reach u_max; or ``not modelled``."""
+    if row[PREDICTED] is None:
+        assert "is not modelled by the linear prediction" in row[NOTE], row[NOTE]
+        return "not modelled"
+    star = "*" if row[SATURATES] else ""
+    return f"{row[PREDICTED]:.3g}{star} (×{_times(_ratio(row))})"
+
+
+def predicted_tables() -> dict[str, str]:
+    """The prediction beside the simulation, a table per sweep, as docs/study.md shows them."""
+    blocks = {}
+    periods = " | ".join(f"{ts * 1e3:g} ms" for ts in PERIODS)
+    rows = {
+        (r["controller.encoder_counts"], r["controller.velocity_estimator"], r["controller.Ts"]): r
+        for r in _rows("encoders")
+    }
+    lines = [f"| encoder \\ Ts | {periods} |", "| --- |" + " --- |" * len(PERIODS)]
+    for label, counts, estimator in ENCODERS:
+        cells = " | ".join(_predicted_cell(rows[counts, estimator, ts]) for ts in PERIODS)
+        lines.append(f"| {label} | {cells} |")
+    blocks["encoders-predicted"] = "\n".join(lines)
+    delays = {(r["controller.Ts"], round(r["controller.delay"] / r["controller.Ts"], 12)): r for r in _rows("delay")}
+    lines = ["| Ts \\ τ/Ts | " + " | ".join(f"{f:g}" for f in FRACTIONS) + " |", "| --- |" + " --- |" * len(FRACTIONS)]
+    for ts in (0.01, 0.04):
+        cells = " | ".join(f"{delays[ts, f][PREDICTED]:.3g} ({_ratio(delays[ts, f]) - 1:+.1e})" for f in FRACTIONS)
+        lines.append(f"| {ts * 1e3:g} ms | {cells} |")
+    blocks["delay-predicted"] = "\n".join(lines)
+    full = _full()
+    lines = [f"| plant, feedback \\ Ts | {periods} |", "| --- |" + " --- |" * len(PERIODS)]
+    for m in MODELS:
+        for f in FEEDBACKS:
+            lines.append(f"| {m}, {f} | " + " | ".join(_predicted_cell(full[m, f, ts]) for ts in PERIODS) + " |")
+    blocks["full-predicted"] = "\n".join(lines)
+    periods = " | ".join(f"{ts * 1e3:g} ms" for ts in GAIN_PERIODS)
+    for name in GAIN_SWEEPS:
+        gains = _gains(name)
+        lines = [f"| gains, feedback \\ Ts | {periods} |", "| --- |" + " --- |" * len(GAIN_PERIODS)]
+        for k0, k1 in GAINS:
+            for f in FEEDBACKS:
+                cells = " | ".join(_predicted_cell(gains[k0, "simplified", f, ts]) for ts in GAIN_PERIODS)
+                lines.append(f"| K0 = {k0:g}, K1 = {k1:g}; {f} | {cells} |")
+        blocks[f"{name}-predicted"] = "\n".join(lines)
+    circle = {ts: rows[0, "backward", ts] for ts in GAIN_PERIODS}  # encoders.toml's ideal encoders
+    liss = {r["controller.Ts"]: r for r in _rows("odometry")}
+    assert set(liss) == set(GAIN_PERIODS)
+    lines = [f"| trajectory (sweep) \\ Ts | {periods} |", "| --- |" + " --- |" * len(GAIN_PERIODS)]
+    for label, odometry in (("circle (encoders.toml)", circle), ("Lissajous (odometry.toml)", liss)):
+        cells = [f"{odometry[ts]['error_rms_window']:.3g} / {_predicted_cell(odometry[ts])}" for ts in GAIN_PERIODS]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    blocks["odometry-predicted"] = "\n".join(lines)
+    return blocks
 
 
 def _block(name: str) -> str:
@@ -386,21 +458,29 @@ def test_every_number_the_text_quotes() -> None:
         ),
     ],
 )
-def test_a_committed_row_is_what_this_code_gives(fmus: dict[str, Path], sweep: str, pick: dict[str, Any]) -> None:
+def _point(sweep: str, pick: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any], RunConfig]:
+    """The committed row of ``sweep`` that ``pick`` names, its study (study.json) and the point's configuration."""
     import json
 
     (row,) = [r for r in _rows(sweep) if all(r[k] == v for k, v in pick.items())]
     study = json.loads((DOCS / "study" / sweep / "study.json").read_text())["study"]
     base = study["base"]
     parameters = {i: dict(v) for i, v in base["parameters"].items()}
-    codes = {"backward": 0, "least_squares": 1, "odometry": 1, "full": 1}
+    codes = {**mk_variables.FEEDBACK, **mk_variables.MODELS, **mk_variables.VELOCITY_ESTIMATORS}  # the FMUs' named choices as the integers they take
     for key, value in pick.items():
         instance, name = key.split(".")
         if name != "Ts":
             parameters.setdefault(instance, {})[name] = codes.get(value, value)
     config = RunConfig(dt=base["dt"], steps={"controller": pick["controller.Ts"]}, parameters=parameters)
-    # the very configuration and FMUs the row was made with: its digest covers both (and the window)
-    assert point_digest(fmu_digest(fmus), config.digest(), tuple(study["window"])) == row["digest"]
+    return row, study, config
+
+
+def test_a_committed_row_is_what_this_code_gives(fmus: dict[str, Path], sweep: str, pick: dict[str, Any]) -> None:
+    row, study, config = _point(sweep, pick)
+    # the very configuration and FMUs the row was made with: its digest covers both (and the window, and that
+    # the row carries the prediction: every sweep of the study ran with --predict)
+    assert NOTE in row
+    assert point_digest(fmu_digest(fmus), config.digest(), tuple(study["window"]), predict=True) == row["digest"]
     result = run(config, fmus)
     start, stop = study["window"]
     # the configuration and FMUs are the row's (the digest above); the metrics are numpy's means over the rows,
@@ -412,9 +492,43 @@ def test_a_committed_row_is_what_this_code_gives(fmus: dict[str, Path], sweep: s
     assert result.metrics["error_rms"] == pytest.approx(row["error_rms"], **ulps)
 
 
+@pytest.mark.parametrize(
+    ("sweep", "pick"),
+    [
+        ("delay", {"controller.Ts": 0.04, "controller.delay": 0.02}),
+        ("encoders", {"controller.Ts": 0.01, "controller.encoder_counts": 4096, "controller.velocity_estimator": "backward"}),
+        ("encoders", {"controller.Ts": 0.002, "controller.encoder_counts": 256, "controller.velocity_estimator": "backward"}),
+        (
+            "lissajous",
+            {
+                "controller.Ts": 0.04,
+                "controller.feedback": "odometry",
+                "plant.model": "simplified",
+                **{"controller.K0_1": 2.5, "controller.K0_2": 2.5, "controller.K1_1": 2.5, "controller.K1_2": 2.5},
+            },
+        ),
+        ("full", {"controller.Ts": 0.01, "controller.feedback": "ideal", "plant.model": "full"}),
+    ],
+)
+def test_a_committed_prediction_is_what_this_code_predicts(sweep: str, pick: dict[str, Any]) -> None:
+    """The row's predicted.* columns as ``cosim sweep --predict``'s worker makes them now, from the point's configuration."""
+    from cosim.sweep.predicted import PREDICTED_COLUMNS, point_prediction
+
+    row, study, config = _point(sweep, pick)
+    now = point_prediction(config, tuple(study["window"]))
+    assert set(now) == set(PREDICTED_COLUMNS)
+    for column in PREDICTED_COLUMNS:
+        if isinstance(row[column], float):
+            # the prediction is deterministic (DOP853 at rtol 1e-12, RK4, LAPACK): another NumPy/SciPy build may
+            # move its last digits (the BLAS's order of summation), not the ninth
+            assert now[column] == pytest.approx(row[column], rel=1e-9, abs=0), column
+        else:  # the note (empty where there is a prediction), the truth values, None where there is no number
+            assert now[column] == row[column], column
+
+
 def _blocks() -> dict[str, str]:
     """The tables of the full plant's later sections, by the name of their marker in docs/study.md."""
-    return {**gain_tables(), "series": series_table(), "series-reversals": reversal_table()}
+    return {**gain_tables(), "series": series_table(), "series-reversals": reversal_table(), **predicted_tables()}
 
 
 if __name__ == "__main__":  # python tests/test_study.py: writes those tables into docs/study.md after a rerun
