@@ -25,6 +25,7 @@ from cosim.sweep.table import fmu_digest, point_digest, read_rows
 from fmu_src import mk_variables
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
+SWEEPS = ("encoders", "delay", "full", "gains", "lissajous")  # the study's sweeps but odometry.toml
 TEXT = (DOCS / "study.md").read_text()
 PERIODS = (0.002, 0.005, 0.01, 0.02, 0.04)
 ENCODERS = (  # (label, encoder_counts, velocity_estimator) as the rows of the first table
@@ -423,6 +424,83 @@ def test_every_number_the_text_quotes() -> None:
         assert all(abs(s / mean - 1) < 0.15 for s in steps), steps
     _quoted(f"{delay[0.01, 1.0] / delay[0.01, 0.0]:.1f}× at 10 ms, {delay[0.04, 1.0] / delay[0.04, 0.0]:.1f}× at 40 ms")
     _quoted(f"{delay[0.04, 0.0] / delay[0.01, 0.0]:.1f}× for 4× the\n  period")
+
+
+def test_the_prediction_tables_are_the_sweeps_tables() -> None:
+    for name, text in predicted_tables().items():
+        assert _block(name) == text, name
+
+
+def test_every_number_the_prediction_text_quotes() -> None:
+    """Where the loop follows linear theory and where it leaves it: each number from the sweeps' tables."""
+    delay, odometry, full = _rows("delay"), _rows("odometry"), _full()
+    enc = {
+        (r["controller.encoder_counts"], r["controller.velocity_estimator"], r["controller.Ts"]): r
+        for r in _rows("encoders")
+    }
+    liss, circle = _gains("lissajous"), _gains("gains")
+    every = [r for name in (*SWEEPS, "odometry") for r in _rows(name)]
+    assert all(r[NOTE] is not None for r in every)  # every sweep ran with --predict
+    # follows: true-state feedback on the Lissajous figure, with delay
+    assert len(delay) == 10
+    _quoted(f"|simulated/predicted − 1| ≤ {max(abs(_ratio(r) - 1) for r in delay):.1e}")
+    true_state = [liss[k0, "simplified", "ideal", ts] for k0, _ in GAINS for ts in GAIN_PERIODS]
+    assert len(true_state) == 9
+    _quoted(f"(three\n  gain pairs, Ts = 10–40 ms) agree within {max(abs(_ratio(r) - 1) for r in true_state):.1e}")
+    assert not any(r[SATURATES] for r in delay + true_state)  # "the torques stay within u_max"
+    _quoted(f"agrees within a factor of {_span([_ratio(r) for r in odometry], '.2f')} (`odometry.toml`)")
+    # leaves: 4096 counts/rev where the linear loop's torques stay within u_max
+    fine = [enc[4096, "backward", ts] for ts in PERIODS if not enc[4096, "backward", ts][SATURATES]]
+    assert [r["controller.Ts"] for r in fine] == [0.01, 0.02, 0.04]
+    _quoted(f"the co-simulation is {_span([_ratio(r) for r in fine], '.2f')}× the prediction on the circle (10–40 ms)")
+    paper = [liss[10.0, "simplified", "odometry", ts] for ts in GAIN_PERIODS]
+    assert not any(r[SATURATES] for r in paper)
+    _quoted(f"{_span([_ratio(r) for r in paper], '.2f')}× on the Lissajous figure at the paper's gains")
+    assert max(paper, key=_ratio)["controller.Ts"] == 0.01
+    assert max(fine, key=_ratio)["controller.Ts"] == 0.01  # "the factor is largest at 10 ms"
+    at_10 = [_ratio(liss[k0, "simplified", "odometry", 0.01]) for k0, _ in GAINS]
+    _quoted(f"at\n  10 ms it is {_span(at_10, '.2f')} over the three gain pairs")
+    ideal_10, coarse_10 = (enc[c, "backward", 0.01]["error_rms_window"] for c in (0, 4096))
+    _quoted(f"ideal encoders' error at 10 ms is {ideal_10:.3g} m, of {coarse_10:.3g} m")
+    _quoted(f"the co-simulation is {_ratio(enc[1024, 'backward', 0.04]):.2f}× the prediction")
+    _quoted(f"({_ratio(enc[1024, 'least_squares', 0.04]):.2f}× with the least-squares rate)")
+    # leaves: saturation where the linear loop's own torques reach u_max
+    starred = {(c, e): [ts for ts in PERIODS if enc[c, e, ts][SATURATES]] for c, e in {k[:2] for k in enc}}
+    assert starred[256, "backward"] == list(PERIODS)
+    assert starred[1024, "backward"] == [0.002, 0.005, 0.01, 0.02]
+    assert starred[4096, "backward"] == [0.002, 0.005]
+    assert starred[0, "backward"] == []
+    _quoted("reach u_max (`*`) at 256 counts/rev at every period, at\n  1024 counts/rev up to 20 ms and at 4096")
+    growing = [enc[256, "backward", ts][PREDICTED] for ts in PERIODS]
+    assert growing == sorted(growing)  # "its prediction grows with Ts"
+    coarse = [enc[256, "backward", ts] for ts in (0.002, 0.005, 0.01)]
+    _quoted(f"the run saturated\n  {_span([r['saturation_fraction'] * 100 for r in coarse], '.3g')} % of its samples")
+    _quoted(f"its error is {_span([_ratio(r) for r in coarse], '.0f')}× the prediction")
+    start = [enc[0, "backward", ts]["saturation_fraction"] * 100 for ts in PERIODS]
+    _quoted(f"saturates {_span(start, '.0f')} % of them, as with ideal encoders")
+    # leaves: the full plant
+    swinging = [r for r in every if r.get("plant.model") == "full"]
+    assert all(r[PREDICTED] is None and "it linearises the simplified plant" in r[NOTE] for r in swinging)
+    _quoted(f"All {len(swinging)} full-plant points")
+    # leaves: the circle's start in the window
+    tail = [full["simplified", "ideal", ts] for ts in PERIODS]
+    _quoted(f"the co-simulation's {_span([r['error_rms_window'] for r in tail], '.3g')} m")
+    _quoted(f"e^(−2.5 t) from 0.9 m ({0.9 * math.exp(-2.5 * 10):.3g} m at 10 s)")
+    assert {f"{r[PREDICTED]:.0e}" for r in tail} == {"1e-15"}
+    _quoted("where the prediction\n    is about 1e-15 m (rounding)")
+    # K0 = K1 = 2.5: the error dynamics' roots are -1.25 +- 0.97i
+    soft = [circle[2.5, "simplified", "ideal", ts] for ts in GAIN_PERIODS]
+    _quoted(f"decays as e^(−1.25 t) ({0.9 * math.exp(-1.25 * 10):.3g} m at 10 s)")
+    _quoted(f"the co-simulation's {_span([r['error_rms_window'] for r in soft], '.3g')} m at every period")
+    assert max(r[PREDICTED] for r in soft) < 1e-14
+    ratios = [_ratio(enc[0, "backward", ts]) for ts in PERIODS]
+    _quoted(f"with ideal encoders on the circle the co-simulation is\n    {_span(ratios, '.2f')}× the prediction")
+    _quoted(f"where on the Lissajous figure it is {_span([_ratio(r) for r in odometry], '.2f')}×")
+    lost = [circle[40.0, "simplified", "ideal", ts] for ts in (0.02, 0.04)]
+    assert all(r["predicted.stable"] and not r[SATURATES] for r in lost)
+    _quoted(f"never reaches the circle: {_span([r['error_rms_window'] for r in lost], '.3g')} m with")
+    _quoted(f"saturated at {_span([r['saturation_fraction'] * 100 for r in lost], '.3g')} % of the samples")
+    _quoted(f"The prediction is {max(r[PREDICTED] for r in lost):.2g} m.")
 
 
 @pytest.mark.parametrize(
