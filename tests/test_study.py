@@ -1,12 +1,13 @@
 """The study in docs/: its tables and every number its text quotes are those of the sweeps' tables, which rerun alike.
 
-``docs/study/{encoders,delay,full,gains,lissajous}/points.csv`` are what
+``docs/study/{encoders,delay,full,gains,lissajous,odometry}/points.csv`` are what
 ``cosim sweep docs/study/*.toml`` wrote, and ``docs/study/full/series.json`` what
 ``docs/study/series.py`` wrote; ``docs/study.md`` shows them as tables and draws
 conclusions from them.  These tests rebuild the tables from those files (``python
 tests/test_study.py`` writes those of the later sections into the text), recompute each
 quoted number, and rerun a point of each sweep to see that the committed rows are what
-this code gives (the series are checked against the sweeps' rows in test_study_series.py).
+this code gives (the series are checked against the sweeps' rows in test_study_series.py),
+and recompute the prediction of a few of them (every sweep ran with ``--predict``).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from cosim.sweep.table import fmu_digest, point_digest, read_rows
 from fmu_src import mk_variables
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
-SWEEPS = ("encoders", "delay", "full", "gains", "lissajous")  # the study's sweeps but odometry.toml
+SWEEPS = ("encoders", "delay", "full", "gains", "lissajous", "odometry")  # docs/study/*.toml, each run with --predict
 TEXT = (DOCS / "study.md").read_text()
 PERIODS = (0.002, 0.005, 0.01, 0.02, 0.04)
 ENCODERS = (  # (label, encoder_counts, velocity_estimator) as the rows of the first table
@@ -439,7 +440,8 @@ def test_every_number_the_prediction_text_quotes() -> None:
         for r in _rows("encoders")
     }
     liss, circle = _gains("lissajous"), _gains("gains")
-    every = [r for name in (*SWEEPS, "odometry") for r in _rows(name)]
+    assert {f.stem for f in (DOCS / "study").glob("*.toml")} == set(SWEEPS)
+    every = [r for name in SWEEPS for r in _rows(name)]
     assert all(r[NOTE] is not None for r in every)  # every sweep ran with --predict
     # follows: true-state feedback on the Lissajous figure, with delay
     assert len(delay) == 10
@@ -503,6 +505,24 @@ def test_every_number_the_prediction_text_quotes() -> None:
     _quoted(f"The prediction is {max(r[PREDICTED] for r in lost):.2g} m.")
 
 
+def _point(sweep: str, pick: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any], RunConfig]:
+    """The committed row of ``sweep`` that ``pick`` names, its study (study.json) and the point's configuration."""
+    import json
+
+    (row,) = [r for r in _rows(sweep) if all(r[k] == v for k, v in pick.items())]
+    study = json.loads((DOCS / "study" / sweep / "study.json").read_text())["study"]
+    base = study["base"]
+    parameters = {i: dict(v) for i, v in base["parameters"].items()}
+    # the FMUs' named choices as the integers they take
+    codes = {**mk_variables.FEEDBACK, **mk_variables.MODELS, **mk_variables.VELOCITY_ESTIMATORS}
+    for key, value in pick.items():
+        instance, name = key.split(".")
+        if name != "Ts":
+            parameters.setdefault(instance, {})[name] = codes.get(value, value)
+    config = RunConfig(dt=base["dt"], steps={"controller": pick["controller.Ts"]}, parameters=parameters)
+    return row, study, config
+
+
 @pytest.mark.parametrize(
     ("sweep", "pick"),
     [
@@ -534,25 +554,9 @@ def test_every_number_the_prediction_text_quotes() -> None:
                 **{"controller.K0_1": 10.0, "controller.K0_2": 10.0, "controller.K1_1": 5.0, "controller.K1_2": 5.0},
             },
         ),
+        ("odometry", {"controller.Ts": 0.04}),
     ],
 )
-def _point(sweep: str, pick: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any], RunConfig]:
-    """The committed row of ``sweep`` that ``pick`` names, its study (study.json) and the point's configuration."""
-    import json
-
-    (row,) = [r for r in _rows(sweep) if all(r[k] == v for k, v in pick.items())]
-    study = json.loads((DOCS / "study" / sweep / "study.json").read_text())["study"]
-    base = study["base"]
-    parameters = {i: dict(v) for i, v in base["parameters"].items()}
-    codes = {**mk_variables.FEEDBACK, **mk_variables.MODELS, **mk_variables.VELOCITY_ESTIMATORS}  # the FMUs' named choices as the integers they take
-    for key, value in pick.items():
-        instance, name = key.split(".")
-        if name != "Ts":
-            parameters.setdefault(instance, {})[name] = codes.get(value, value)
-    config = RunConfig(dt=base["dt"], steps={"controller": pick["controller.Ts"]}, parameters=parameters)
-    return row, study, config
-
-
 def test_a_committed_row_is_what_this_code_gives(fmus: dict[str, Path], sweep: str, pick: dict[str, Any]) -> None:
     row, study, config = _point(sweep, pick)
     # the very configuration and FMUs the row was made with: its digest covers both (and the window, and that
@@ -574,8 +578,14 @@ def test_a_committed_row_is_what_this_code_gives(fmus: dict[str, Path], sweep: s
     ("sweep", "pick"),
     [
         ("delay", {"controller.Ts": 0.04, "controller.delay": 0.02}),
-        ("encoders", {"controller.Ts": 0.01, "controller.encoder_counts": 4096, "controller.velocity_estimator": "backward"}),
-        ("encoders", {"controller.Ts": 0.002, "controller.encoder_counts": 256, "controller.velocity_estimator": "backward"}),
+        (
+            "encoders",
+            {"controller.Ts": 0.01, "controller.encoder_counts": 4096, "controller.velocity_estimator": "backward"},
+        ),
+        (
+            "encoders",
+            {"controller.Ts": 0.002, "controller.encoder_counts": 256, "controller.velocity_estimator": "backward"},
+        ),
         (
             "lissajous",
             {
@@ -589,7 +599,7 @@ def test_a_committed_row_is_what_this_code_gives(fmus: dict[str, Path], sweep: s
     ],
 )
 def test_a_committed_prediction_is_what_this_code_predicts(sweep: str, pick: dict[str, Any]) -> None:
-    """The row's predicted.* columns as ``cosim sweep --predict``'s worker makes them now, from the point's configuration."""
+    """The row's predicted.* columns as the sweep's worker makes them now (``--predict``), from the point's config."""
     from cosim.sweep.predicted import PREDICTED_COLUMNS, point_prediction
 
     row, study, config = _point(sweep, pick)
