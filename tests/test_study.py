@@ -449,7 +449,8 @@ def test_every_number_the_prediction_text_quotes() -> None:
     true_state = [liss[k0, "simplified", "ideal", ts] for k0, _ in GAINS for ts in GAIN_PERIODS]
     assert len(true_state) == 9
     _quoted(f"(three\n  gain pairs, Ts = 10–40 ms) agree within {max(abs(_ratio(r) - 1) for r in true_state):.1e}")
-    assert not any(r[SATURATES] for r in delay + true_state)  # "the torques stay within u_max"
+    assert not any(r[SATURATES] for r in delay + true_state)  # "the linear loop's torques stay within u_max"
+    _quoted(f"runs saturate at most {max(r['saturation_fraction'] for r in delay + true_state) * 100:.2f} % of their")
     _quoted(f"agrees within a factor of {_span([_ratio(r) for r in odometry], '.2f')} (`odometry.toml`)")
     # leaves: 4096 counts/rev where the linear loop's torques stay within u_max
     fine = [enc[4096, "backward", ts] for ts in PERIODS if not enc[4096, "backward", ts][SATURATES]]
