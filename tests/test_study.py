@@ -1,12 +1,13 @@
 """The study in docs/: its tables and every number its text quotes are those of the sweeps' tables, which rerun alike.
 
-``docs/study/{encoders,delay,full,gains,lissajous}/points.csv`` are what
+``docs/study/{encoders,delay,full,gains,lissajous,odometry}/points.csv`` are what
 ``cosim sweep docs/study/*.toml`` wrote, and ``docs/study/full/series.json`` what
 ``docs/study/series.py`` wrote; ``docs/study.md`` shows them as tables and draws
 conclusions from them.  These tests rebuild the tables from those files (``python
 tests/test_study.py`` writes those of the later sections into the text), recompute each
 quoted number, and rerun a point of each sweep to see that the committed rows are what
-this code gives (the series are checked against the sweeps' rows in test_study_series.py).
+this code gives (the series are checked against the sweeps' rows in test_study_series.py),
+and recompute the prediction of a few of them (every sweep ran with ``--predict``).
 """
 
 from __future__ import annotations
@@ -22,8 +23,10 @@ from cosim.config import RunConfig
 from cosim.experiment import run
 from cosim.mk_metrics import window_rms
 from cosim.sweep.table import fmu_digest, point_digest, read_rows
+from fmu_src import mk_variables
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
+SWEEPS = ("encoders", "delay", "full", "gains", "lissajous", "odometry")  # docs/study/*.toml, each run with --predict
 TEXT = (DOCS / "study.md").read_text()
 PERIODS = (0.002, 0.005, 0.01, 0.02, 0.04)
 ENCODERS = (  # (label, encoder_counts, velocity_estimator) as the rows of the first table
@@ -167,6 +170,77 @@ def reversal_table() -> str:
         cells = [f"{shares[span]:.2f}" for span in REVERSAL_SPANS] + [f"{r['metrics']['torque_reversals']:.2f}"]
         lines.append(f"| {trajectory}, {ts * 1e3:g} ms, {feedback} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+#: The prediction's columns (cosim sweep --predict): the predicted RMS error, whether the linear loop's torques
+#: reach u_max, and the note of a point the linear model does not describe
+PREDICTED, SATURATES, NOTE = "predicted.error_rms", "predicted.saturates", "predicted.note"
+
+
+def _ratio(row: dict[str, Any]) -> float:
+    """Simulated over predicted RMS error of one row (both there)."""
+    return float(row["error_rms_window"] / row[PREDICTED])
+
+
+def _times(ratio: float) -> str:
+    """A ratio as the prediction tables show it: two decimals below 10, whole numbers up to 1e4, then a power of ten."""
+    if ratio >= 1e4:
+        return f"{ratio:.1e}"
+    return f"{ratio:.0f}" if ratio >= 10 else f"{ratio:.2f}"
+
+
+def _predicted_cell(row: dict[str, Any]) -> str:
+    """``predicted (×simulated/predicted)``, ``*`` where the linear loop's torques reach u_max; or ``not modelled``."""
+    if row[PREDICTED] is None:
+        assert "is not modelled by the linear prediction" in row[NOTE], row[NOTE]
+        return "not modelled"
+    star = "*" if row[SATURATES] else ""
+    return f"{row[PREDICTED]:.3g}{star} (×{_times(_ratio(row))})"
+
+
+def predicted_tables() -> dict[str, str]:
+    """The prediction beside the simulation, a table per sweep, as docs/study.md shows them."""
+    blocks = {}
+    periods = " | ".join(f"{ts * 1e3:g} ms" for ts in PERIODS)
+    rows = {
+        (r["controller.encoder_counts"], r["controller.velocity_estimator"], r["controller.Ts"]): r
+        for r in _rows("encoders")
+    }
+    lines = [f"| encoder \\ Ts | {periods} |", "| --- |" + " --- |" * len(PERIODS)]
+    for label, counts, estimator in ENCODERS:
+        cells = " | ".join(_predicted_cell(rows[counts, estimator, ts]) for ts in PERIODS)
+        lines.append(f"| {label} | {cells} |")
+    blocks["encoders-predicted"] = "\n".join(lines)
+    delays = {(r["controller.Ts"], round(r["controller.delay"] / r["controller.Ts"], 12)): r for r in _rows("delay")}
+    lines = ["| Ts \\ τ/Ts | " + " | ".join(f"{f:g}" for f in FRACTIONS) + " |", "| --- |" + " --- |" * len(FRACTIONS)]
+    for ts in (0.01, 0.04):
+        cells = " | ".join(f"{delays[ts, f][PREDICTED]:.3g} ({_ratio(delays[ts, f]) - 1:+.1e})" for f in FRACTIONS)
+        lines.append(f"| {ts * 1e3:g} ms | {cells} |")
+    blocks["delay-predicted"] = "\n".join(lines)
+    full = _full()
+    lines = [f"| plant, feedback \\ Ts | {periods} |", "| --- |" + " --- |" * len(PERIODS)]
+    for m in MODELS:
+        for f in FEEDBACKS:
+            lines.append(f"| {m}, {f} | " + " | ".join(_predicted_cell(full[m, f, ts]) for ts in PERIODS) + " |")
+    blocks["full-predicted"] = "\n".join(lines)
+    periods = " | ".join(f"{ts * 1e3:g} ms" for ts in GAIN_PERIODS)
+    for name in GAIN_SWEEPS:
+        gains = _gains(name)
+        lines = [f"| gains, feedback \\ Ts | {periods} |", "| --- |" + " --- |" * len(GAIN_PERIODS)]
+        for k0, k1 in GAINS:
+            for f in FEEDBACKS:
+                cells = " | ".join(_predicted_cell(gains[k0, "simplified", f, ts]) for ts in GAIN_PERIODS)
+                lines.append(f"| K0 = {k0:g}, K1 = {k1:g}; {f} | {cells} |")
+        blocks[f"{name}-predicted"] = "\n".join(lines)
+    circle = {ts: rows[0, "backward", ts] for ts in GAIN_PERIODS}  # encoders.toml's ideal encoders
+    liss = {r["controller.Ts"]: r for r in _rows("odometry")}
+    assert set(liss) == set(GAIN_PERIODS)
+    lines = [f"| trajectory (sweep) \\ Ts | {periods} |", "| --- |" + " --- |" * len(GAIN_PERIODS)]
+    for label, odometry in (("circle (encoders.toml)", circle), ("Lissajous (odometry.toml)", liss)):
+        cells = [f"{odometry[ts]['error_rms_window']:.3g} / {_predicted_cell(odometry[ts])}" for ts in GAIN_PERIODS]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    blocks["odometry-predicted"] = "\n".join(lines)
+    return blocks
 
 
 def _block(name: str) -> str:
@@ -353,6 +427,103 @@ def test_every_number_the_text_quotes() -> None:
     _quoted(f"{delay[0.04, 0.0] / delay[0.01, 0.0]:.1f}× for 4× the\n  period")
 
 
+def test_the_prediction_tables_are_the_sweeps_tables() -> None:
+    for name, text in predicted_tables().items():
+        assert _block(name) == text, name
+
+
+def test_every_number_the_prediction_text_quotes() -> None:
+    """Where the loop follows linear theory and where it leaves it: each number from the sweeps' tables."""
+    delay, odometry, full = _rows("delay"), _rows("odometry"), _full()
+    enc = {
+        (r["controller.encoder_counts"], r["controller.velocity_estimator"], r["controller.Ts"]): r
+        for r in _rows("encoders")
+    }
+    liss, circle = _gains("lissajous"), _gains("gains")
+    assert {f.stem for f in (DOCS / "study").glob("*.toml")} == set(SWEEPS)
+    every = [r for name in SWEEPS for r in _rows(name)]
+    assert all(r[NOTE] is not None for r in every)  # every sweep ran with --predict
+    # follows: true-state feedback on the Lissajous figure, with delay
+    assert len(delay) == 10
+    _quoted(f"|simulated/predicted − 1| ≤ {max(abs(_ratio(r) - 1) for r in delay):.1e}")
+    true_state = [liss[k0, "simplified", "ideal", ts] for k0, _ in GAINS for ts in GAIN_PERIODS]
+    assert len(true_state) == 9
+    _quoted(f"(three\n  gain pairs, Ts = 10–40 ms) agree within {max(abs(_ratio(r) - 1) for r in true_state):.1e}")
+    assert not any(r[SATURATES] for r in delay + true_state)  # "the linear loop's torques stay within u_max"
+    _quoted(f"runs saturate at most {max(r['saturation_fraction'] for r in delay + true_state) * 100:.2f} % of their")
+    _quoted(f"agrees within a factor of {_span([_ratio(r) for r in odometry], '.2f')} (`odometry.toml`)")
+    # leaves: 4096 counts/rev where the linear loop's torques stay within u_max
+    fine = [enc[4096, "backward", ts] for ts in PERIODS if not enc[4096, "backward", ts][SATURATES]]
+    assert [r["controller.Ts"] for r in fine] == [0.01, 0.02, 0.04]
+    _quoted(f"the co-simulation is {_span([_ratio(r) for r in fine], '.2f')}× the prediction on the circle (10–40 ms)")
+    paper = [liss[10.0, "simplified", "odometry", ts] for ts in GAIN_PERIODS]
+    assert not any(r[SATURATES] for r in paper)
+    _quoted(f"{_span([_ratio(r) for r in paper], '.2f')}× on the Lissajous figure at the paper's gains")
+    assert max(paper, key=_ratio)["controller.Ts"] == 0.01
+    assert max(fine, key=_ratio)["controller.Ts"] == 0.01  # "the factor is largest at 10 ms"
+    at_10 = [_ratio(liss[k0, "simplified", "odometry", 0.01]) for k0, _ in GAINS]
+    _quoted(f"at\n  10 ms it is {_span(at_10, '.2f')} over the three gain pairs")
+    ideal_10, coarse_10 = (enc[c, "backward", 0.01]["error_rms_window"] for c in (0, 4096))
+    _quoted(f"ideal encoders' error at 10 ms is {ideal_10:.3g} m, of {coarse_10:.3g} m")
+    _quoted(f"the co-simulation is {_ratio(enc[1024, 'backward', 0.04]):.2f}× the prediction")
+    _quoted(f"({_ratio(enc[1024, 'least_squares', 0.04]):.2f}× with the least-squares rate)")
+    # leaves: saturation where the linear loop's own torques reach u_max
+    starred = {(c, e): [ts for ts in PERIODS if enc[c, e, ts][SATURATES]] for c, e in {k[:2] for k in enc}}
+    assert starred[256, "backward"] == list(PERIODS)
+    assert starred[1024, "backward"] == [0.002, 0.005, 0.01, 0.02]
+    assert starred[4096, "backward"] == [0.002, 0.005]
+    assert starred[0, "backward"] == []
+    _quoted("reach u_max (`*`) at 256 counts/rev at every period, at\n  1024 counts/rev up to 20 ms and at 4096")
+    growing = [enc[256, "backward", ts][PREDICTED] for ts in PERIODS]
+    assert growing == sorted(growing)  # "its prediction grows with Ts"
+    coarse = [enc[256, "backward", ts] for ts in (0.002, 0.005, 0.01)]
+    _quoted(f"the run saturated\n  {_span([r['saturation_fraction'] * 100 for r in coarse], '.3g')} % of its samples")
+    _quoted(f"its error is {_span([_ratio(r) for r in coarse], '.0f')}× the prediction")
+    start = [enc[0, "backward", ts]["saturation_fraction"] * 100 for ts in PERIODS]
+    _quoted(f"saturates {_span(start, '.0f')} % of them, as with ideal encoders")
+    # leaves: the full plant
+    swinging = [r for r in every if r.get("plant.model") == "full"]
+    assert all(r[PREDICTED] is None and "it linearises the simplified plant" in r[NOTE] for r in swinging)
+    _quoted(f"All {len(swinging)} full-plant points")
+    # leaves: the circle's start in the window
+    tail = [full["simplified", "ideal", ts] for ts in PERIODS]
+    _quoted(f"the co-simulation's {_span([r['error_rms_window'] for r in tail], '.3g')} m")
+    _quoted(f"e^(−2.5 t) from 0.9 m ({0.9 * math.exp(-2.5 * 10):.3g} m at 10 s)")
+    assert {f"{r[PREDICTED]:.0e}" for r in tail} == {"1e-15"}
+    _quoted("where the prediction\n    is about 1e-15 m (rounding)")
+    # K0 = K1 = 2.5: the error dynamics' roots are -1.25 +- 0.97i
+    soft = [circle[2.5, "simplified", "ideal", ts] for ts in GAIN_PERIODS]
+    _quoted(f"decays as e^(−1.25 t) ({0.9 * math.exp(-1.25 * 10):.3g} m at 10 s)")
+    _quoted(f"the co-simulation's {_span([r['error_rms_window'] for r in soft], '.3g')} m at every period")
+    assert max(r[PREDICTED] for r in soft) < 1e-14
+    ratios = [_ratio(enc[0, "backward", ts]) for ts in PERIODS]
+    _quoted(f"with ideal encoders on the circle the co-simulation is\n    {_span(ratios, '.2f')}× the prediction")
+    _quoted(f"where on the Lissajous figure it is {_span([_ratio(r) for r in odometry], '.2f')}×")
+    lost = [circle[40.0, "simplified", "ideal", ts] for ts in (0.02, 0.04)]
+    assert all(r["predicted.stable"] and not r[SATURATES] for r in lost)
+    _quoted(f"never reaches the circle: {_span([r['error_rms_window'] for r in lost], '.3g')} m with")
+    _quoted(f"saturated at {_span([r['saturation_fraction'] * 100 for r in lost], '.3g')} % of the samples")
+    _quoted(f"The prediction is {max(r[PREDICTED] for r in lost):.2g} m.")
+
+
+def _point(sweep: str, pick: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any], RunConfig]:
+    """The committed row of ``sweep`` that ``pick`` names, its study (study.json) and the point's configuration."""
+    import json
+
+    (row,) = [r for r in _rows(sweep) if all(r[k] == v for k, v in pick.items())]
+    study = json.loads((DOCS / "study" / sweep / "study.json").read_text())["study"]
+    base = study["base"]
+    parameters = {i: dict(v) for i, v in base["parameters"].items()}
+    # the FMUs' named choices as the integers they take
+    codes = {**mk_variables.FEEDBACK, **mk_variables.MODELS, **mk_variables.VELOCITY_ESTIMATORS}
+    for key, value in pick.items():
+        instance, name = key.split(".")
+        if name != "Ts":
+            parameters.setdefault(instance, {})[name] = codes.get(value, value)
+    config = RunConfig(dt=base["dt"], steps={"controller": pick["controller.Ts"]}, parameters=parameters)
+    return row, study, config
+
+
 @pytest.mark.parametrize(
     ("sweep", "pick"),
     [
@@ -384,23 +555,15 @@ def test_every_number_the_text_quotes() -> None:
                 **{"controller.K0_1": 10.0, "controller.K0_2": 10.0, "controller.K1_1": 5.0, "controller.K1_2": 5.0},
             },
         ),
+        ("odometry", {"controller.Ts": 0.04}),
     ],
 )
 def test_a_committed_row_is_what_this_code_gives(fmus: dict[str, Path], sweep: str, pick: dict[str, Any]) -> None:
-    import json
-
-    (row,) = [r for r in _rows(sweep) if all(r[k] == v for k, v in pick.items())]
-    study = json.loads((DOCS / "study" / sweep / "study.json").read_text())["study"]
-    base = study["base"]
-    parameters = {i: dict(v) for i, v in base["parameters"].items()}
-    codes = {"backward": 0, "least_squares": 1, "odometry": 1, "full": 1}
-    for key, value in pick.items():
-        instance, name = key.split(".")
-        if name != "Ts":
-            parameters.setdefault(instance, {})[name] = codes.get(value, value)
-    config = RunConfig(dt=base["dt"], steps={"controller": pick["controller.Ts"]}, parameters=parameters)
-    # the very configuration and FMUs the row was made with: its digest covers both (and the window)
-    assert point_digest(fmu_digest(fmus), config.digest(), tuple(study["window"])) == row["digest"]
+    row, study, config = _point(sweep, pick)
+    # the very configuration and FMUs the row was made with: its digest covers both (and the window, and that
+    # the row carries the prediction: every sweep of the study ran with --predict)
+    assert NOTE in row
+    assert point_digest(fmu_digest(fmus), config.digest(), tuple(study["window"]), predict=True) == row["digest"]
     result = run(config, fmus)
     start, stop = study["window"]
     # the configuration and FMUs are the row's (the digest above); the metrics are numpy's means over the rows,
@@ -412,9 +575,49 @@ def test_a_committed_row_is_what_this_code_gives(fmus: dict[str, Path], sweep: s
     assert result.metrics["error_rms"] == pytest.approx(row["error_rms"], **ulps)
 
 
+@pytest.mark.parametrize(
+    ("sweep", "pick"),
+    [
+        ("delay", {"controller.Ts": 0.04, "controller.delay": 0.02}),
+        (
+            "encoders",
+            {"controller.Ts": 0.01, "controller.encoder_counts": 4096, "controller.velocity_estimator": "backward"},
+        ),
+        (
+            "encoders",
+            {"controller.Ts": 0.002, "controller.encoder_counts": 256, "controller.velocity_estimator": "backward"},
+        ),
+        (
+            "lissajous",
+            {
+                "controller.Ts": 0.04,
+                "controller.feedback": "odometry",
+                "plant.model": "simplified",
+                **{"controller.K0_1": 2.5, "controller.K0_2": 2.5, "controller.K1_1": 2.5, "controller.K1_2": 2.5},
+            },
+        ),
+        ("full", {"controller.Ts": 0.01, "controller.feedback": "ideal", "plant.model": "full"}),
+    ],
+)
+def test_a_committed_prediction_is_what_this_code_predicts(sweep: str, pick: dict[str, Any]) -> None:
+    """The row's predicted.* columns as the sweep's worker makes them now (``--predict``), from the point's config."""
+    from cosim.sweep.predicted import PREDICTED_COLUMNS, point_prediction
+
+    row, study, config = _point(sweep, pick)
+    now = point_prediction(config, tuple(study["window"]))
+    assert set(now) == set(PREDICTED_COLUMNS)
+    for column in PREDICTED_COLUMNS:
+        if isinstance(row[column], float):
+            # the prediction is deterministic (DOP853 at rtol 1e-12, RK4, LAPACK): another NumPy/SciPy build may
+            # move its last digits (the BLAS's order of summation), not the ninth
+            assert now[column] == pytest.approx(row[column], rel=1e-9, abs=0), column
+        else:  # the note (empty where there is a prediction), the truth values, None where there is no number
+            assert now[column] == row[column], column
+
+
 def _blocks() -> dict[str, str]:
     """The tables of the full plant's later sections, by the name of their marker in docs/study.md."""
-    return {**gain_tables(), "series": series_table(), "series-reversals": reversal_table()}
+    return {**gain_tables(), "series": series_table(), "series-reversals": reversal_table(), **predicted_tables()}
 
 
 if __name__ == "__main__":  # python tests/test_study.py: writes those tables into docs/study.md after a rerun
