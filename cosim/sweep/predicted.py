@@ -44,6 +44,7 @@ PREDICTION_NAMES = (
     "stable",
     "torque_max",
     "saturates",
+    "rate_error_rms",
 )
 #: The columns ``--predict`` adds to a sweep's table, after the metrics.
 PREDICTED_COLUMNS = (*(f"predicted.{name}" for name in PREDICTION_NAMES), NOTE)
