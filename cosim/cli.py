@@ -331,8 +331,53 @@ def _run_into(
     return 0 if result.ok else 1
 
 
+class _Stopped(BaseException):
+    """A stop signal during ``cosim predict``'s computation (which writes nothing: it is abandoned at once).
+
+    A BaseException, as KeyboardInterrupt: no ``except Exception`` in a library takes it.
+    """
+
+
+@contextlib.contextmanager
+def _signals_raise(caught: list[int]) -> Iterator[None]:
+    """While in the block, a stop signal (one not ignored) is appended to ``caught`` and raises :class:`_Stopped`.
+
+    For pure computation with nothing to clean up (the prediction: NumPy and SciPy, no FMU), where a
+    flag nobody checks would leave Ctrl-C and SIGTERM without effect until the end.
+    """
+    import signal
+    import threading
+
+    if caught:
+        raise _Stopped
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(number: int, frame: object) -> None:
+        caught.append(number)
+        raise _Stopped
+
+    previous = {}
+    for name in _STOP_SIGNALS:
+        signum = getattr(signal, name, None)
+        if signum is not None and signal.getsignal(signum) is not signal.SIG_IGN:
+            previous[signum] = signal.signal(signum, stop)
+    try:
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+    if caught:
+        raise _Stopped
+
+
 def cmd_predict(args: argparse.Namespace, caught: list[int]) -> int:
     """``cosim predict``: what linear sampled-data theory predicts for the run the options describe."""
+    import warnings
+
+    import numpy as np
+
     from .config import ConfigError
     from .sweep.command import _window
 
@@ -347,9 +392,20 @@ def cmd_predict(args: argparse.Namespace, caught: list[int]) -> int:
             _error(f"cosim predict: interrupted by signal {caught[0]}")
             return 128 + caught[0]
         try:
-            prediction = predict(loop)
-        except ValueError as err:
+            with _signals_raise(caught), warnings.catch_warnings(), np.errstate(all="ignore"):
+                warnings.simplefilter("ignore", RuntimeWarning)  # an overflow in a stiff loop: said in one line below
+                prediction = predict(loop)
+        except (ValueError, RuntimeError) as err:  # RuntimeError: the nominal motion could not be integrated
             raise ConfigError(str(err)) from None
+        except MemoryError:
+            raise ConfigError(
+                f"not enough memory for the prediction of {loop.reference.period / loop.Ts:,.0f} samples per "
+                f"period with dt = {loop.grid_step:g} s (some kB per sample and output point); give a longer "
+                "--dt or controller step"
+            ) from None
+    except _Stopped:
+        _error(f"cosim predict: interrupted by signal {caught[0]}")
+        return 128 + caught[0]
     except ConfigError as err:
         _error(f"cosim predict: error: {_phrased(err)}")
         return 2
@@ -391,9 +447,11 @@ def cmd_predict(args: argparse.Namespace, caught: list[int]) -> int:
         )
     _say("\n".join(lines))
     if prediction.stable and prediction.saturates:
+        peak = prediction.torque_max + 3.0 * prediction.torque_sigma  # what `saturates` compares with u_max
+        noise = f" + 3 sigma of its noise = {peak:.3g} N.m" if prediction.torque_sigma > 0.0 else ""
         _error(
-            f"cosim predict: warning: the linear loop commands {prediction.torque_max:.3g} N.m, beyond u_max = "
-            f"{loop.u_max:g} N.m: the torques saturate, and the prediction does not hold"
+            f"cosim predict: warning: the linear loop commands {prediction.torque_max:.3g} N.m{noise}, beyond "
+            f"u_max = {loop.u_max:g} N.m: the torques saturate, and the prediction does not hold"
         )
     return 0
 

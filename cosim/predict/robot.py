@@ -523,6 +523,15 @@ def _on_reference(ref: ReferenceSpec, c: mk_model.Coefficients, e: float, delta:
     return [z1 - e * cp, z2 - e * sp, theta, 0.5 * (v - c.d * omega), 0.5 * (v + c.d * omega)]
 
 
+#: The most right-hand sides DOP853 may evaluate for the nominal motion: some 40 s (measured: 12,017 on the circle
+#: with the paper's gains, 325,088 with all gains 1e3, 1,467,125 with 1e4; the count grows with the gains' stiffness).
+NOMINAL_EVALUATIONS = 2_000_000
+
+
+class _TooStiff(Exception):
+    """The nominal motion took more than :data:`NOMINAL_EVALUATIONS` evaluations."""
+
+
 @lru_cache(maxsize=16)
 def nominal(
     reference: ReferenceSpec, plant: mk_model.Robot, model: mk_model.Robot, gains: mk_model.Controller
@@ -536,6 +545,8 @@ def nominal(
 
     def rhs(t: float, z: Array) -> list[float]:
         count[0] += 1
+        if count[0] > NOMINAL_EVALUATIONS:  # a stiff loop (huge gains): DOP853's steps shrink without end
+            raise _TooStiff
         x, y, theta, eta1, eta2, _sigma = (float(v) for v in z)
         (u1, u2), _ = mk_model.control(law, x, y, theta, eta1, eta2, reference.function(t))
         s6 = (x, y, -theta * half, theta * half, eta1, eta2)  # the wheel angles of the heading θ
@@ -547,7 +558,14 @@ def nominal(
     if not t1 < reference.end:
         raise ValueError(f"the reference {reference.name} is periodic only until {reference.end} s, not 2 periods")
     z0 = [*_on_reference(reference, pc, gains.e, gains.delta), 0.0]  # and σ = φ1 + φ2 from 0
-    sol = solve_ivp(rhs, (0.0, t1), z0, method="DOP853", rtol=1e-12, atol=1e-12, dense_output=True)
+    try:
+        sol = solve_ivp(rhs, (0.0, t1), z0, method="DOP853", rtol=1e-12, atol=1e-12, dense_output=True)
+    except _TooStiff:
+        raise RuntimeError(
+            f"the nominal motion along {reference.name} could not be integrated: more than "
+            f"{NOMINAL_EVALUATIONS:,} evaluations of the loop (the paper's gains need some 12,000 on the circle), "
+            f"the gains K0 = ({gains.K0_1:g}, {gains.K0_2:g}), K1 = ({gains.K1_1:g}, {gains.K1_2:g}) make it too stiff"
+        ) from None
     if not sol.success:
         raise RuntimeError(f"the nominal motion along {reference.name} could not be integrated: {sol.message}")
     a, b = sol.sol(t0)[:5], sol.sol(t1)[:5]
