@@ -31,7 +31,8 @@ def test_not_enough_memory_is_one_line_exit_2() -> None:
     )
     assert done.returncode == 2, done.stderr
     assert "Traceback" not in done.stderr
-    assert done.stderr.count("\n") == 1 and "memory" in done.stderr, done.stderr
+    assert done.stderr.count("\n") == 1, done.stderr
+    assert "memory" in done.stderr
     assert done.stdout == ""
 
 
@@ -50,7 +51,9 @@ def test_a_stop_signal_during_the_prediction_stops_it(signum: int) -> None:
     out, err = child.communicate(timeout=120)
     assert child.returncode == 128 + signum, (out, err)
     assert out == ""
-    assert "Traceback" not in err and err.count("\n") == 1 and "interrupted" in err, err
+    assert "Traceback" not in err
+    assert err.count("\n") == 1, err
+    assert "interrupted" in err
 
 
 @pytest.mark.parametrize("gain", ["1e300", "1e8"])
@@ -59,8 +62,10 @@ def test_gains_too_stiff_for_the_nominal_motion_are_one_line(gain: str) -> None:
     sets = [arg for name in ("K0_1", "K0_2", "K1_1", "K1_2") for arg in ("--set", f"controller.{name}={gain}")]
     done = subprocess.run([*COSIM, *sets], capture_output=True, text=True, timeout=300)
     assert done.returncode == 2, done.stderr[-2000:]
-    assert "Traceback" not in done.stderr and "Warning" not in done.stderr
-    assert done.stderr.count("\n") == 1 and "nominal motion" in done.stderr, done.stderr
+    assert "Traceback" not in done.stderr
+    assert "Warning" not in done.stderr
+    assert done.stderr.count("\n") == 1, done.stderr
+    assert "nominal motion" in done.stderr
 
 
 def test_the_saturation_warning_gives_the_number_that_exceeds_u_max() -> None:
