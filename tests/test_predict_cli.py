@@ -134,6 +134,11 @@ def test_bad_input_is_what_cosim_run_says(args: tuple[str, ...], tmp_path: Path)
         ),
         (("--window", "5:30"), "window 5.0:30.0 is not allowed: the prediction needs 0 <= START < STOP <= 24.0 s"),
         (("--window", "abc"), "--window 'abc' is not START:STOP in seconds"),
+        (
+            ("--stop-time", "10"),
+            "the default window 8.0:16.0 (the circle's second period) does not fit in the run, which stops at 10 s: "
+            "give --window START:STOP with STOP <= 10.0 s",
+        ),
         (("--window", "9:8"), "window 9.0:8.0 is not allowed"),
     ],
 )

@@ -99,6 +99,13 @@ def loop_of(config: RunConfig, window: tuple[float, float] | None = None) -> rob
     ref = robot.REFERENCES[trajectory_name(values)]
     start, stop = window if window is not None else default_window(config)
     end = min(ref.end, config.resolved_stop_time)
+    if window is None and not stop <= end:  # the user gave no window: say which one was meant, and what to do
+        raise ConfigError(
+            f"the default window {start!r}:{stop!r} (the {ref.name}'s second period) does not fit in the run, "
+            f"which stops at {config.resolved_stop_time:g} s: give --window START:STOP with STOP <= {end!r} s",
+            parameter="window",
+            value=(start, stop),
+        )
     if not (math.isfinite(start) and math.isfinite(stop) and 0.0 <= start < stop <= end):
         raise ConfigError(
             f"window {start!r}:{stop!r} is not allowed: the prediction needs 0 <= START < STOP <= {end!r} s "
