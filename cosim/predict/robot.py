@@ -1086,33 +1086,15 @@ def predict(loop: Loop) -> Prediction:
         raise ValueError(f"window = {start!r}:{stop!r} holds no point of the output grid (dt = {dt!r} s)")
     deterministic = math.sqrt(float(np.mean(err2[phase])))
     stochastic = 0.0
+    rates = (0.0, 0.0, 0.0)  # per wheel, and the max over wheels: only an estimator has an error
     if loop.feedback == "odometry":
         deterministic, stochastic, torque_max, torque_sigma, rates = _odometry(loop, lin, start, stop)
-        return Prediction(
-            error_rms=math.hypot(deterministic, stochastic),
-            error_rms_deterministic=deterministic,
-            error_rms_stochastic=stochastic,
-            spectral_radius=rho,
-            spectral_radius_per_sample=per_sample,
-            stable=True,
-            torque_max=torque_max,
-            torque_sigma=torque_sigma,
-            u_max=loop.u_max,
-            saturates=torque_max + 3.0 * torque_sigma > loop.u_max,
-            period=ref.period,
-            samples_per_period=N,
-            times=times,
-            error=dzeta.reshape(-1, 2),
-            torques=torques,
-            deviation=dz,
-            rate_error_rms=rates[2],
-            rate_error_rms_wheels=(rates[0], rates[1]),
-        )
-    torque_sigma = 0.0
-    if loop.dac_lsb > 0.0:
-        var, torque_sigma = _torque_noise_variance(lin, F, loop.dac_lsb**2 / 12.0)
-        stochastic = math.sqrt(float(np.mean(var.ravel()[phase])))
-    torque_max = float(np.max(np.abs(torques)))
+    else:
+        torque_sigma = 0.0
+        if loop.dac_lsb > 0.0:
+            var, torque_sigma = _torque_noise_variance(lin, F, loop.dac_lsb**2 / 12.0)
+            stochastic = math.sqrt(float(np.mean(var.ravel()[phase])))
+        torque_max = float(np.max(np.abs(torques)))
     return Prediction(
         error_rms=math.hypot(deterministic, stochastic),
         error_rms_deterministic=deterministic,
@@ -1130,6 +1112,8 @@ def predict(loop: Loop) -> Prediction:
         error=dzeta.reshape(-1, 2),
         torques=torques,
         deviation=dz,
+        rate_error_rms=rates[2],
+        rate_error_rms_wheels=(rates[0], rates[1]),
     )
 
 
